@@ -1,0 +1,98 @@
+"""Mean value encoding, MVE (eq. 10-15).
+
+For each ring centre ``v_i`` with neighbours ``v_j`` (counter-clockwise):
+
+* ``l = (1/d_i) Σ_j v_j`` and ``n_i = normalise(Σ_j (v_j - l) × (v_{j+1} - l))`` (eq. 10);
+* the projection plane passes through ``l`` with normal ``n_i``: ``v' = v - ((v - l)·n_i) n_i``;
+* ``w_ij`` are the mean-value weights of ``v'_i`` in the projected ring (eq. 11);
+* ``b_ij = c_ij / sqrt(1 - c_ij²)``, ``c_ij = (v_i - v_j)·n_i / ||v_i - v_j||`` (eq. 12), the
+  cotangent of the angle between the edge and the normal;
+* ``F_i(V; w, b) = Σ_j w_ij (v_j + ||N_i Σ_k w_ik (v_k - v_j)|| b_ij n_i)`` (eq. 14), with
+  ``N_i = I - n_i n_iᵀ`` and ``n_i`` recomputed from the current ``V``; ``F_i`` does not
+  depend on ``v_i``;
+* the residual of the inverse problem (15) is ``r_i(V) = v_i - F_i(V; w, b)``.
+
+``w, b`` are invariant under translation, rotation and isotropic scaling, hence so is the
+map ``V ↦ F(V; w(V), b(V))``: it returns ``V`` itself on every mesh whose projected rings
+are star-shaped.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from ._safe import normalize, safe_divide, safe_norm
+from .mean_value import mean_value_weights, project_on_plane, weighted_ring_sum
+from .rings import Rings, gather_ring
+
+
+def ring_centroids(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows 3"]:
+    """``l``: the mean of each ring's neighbours."""
+    m = rings.mask[..., None].astype(V.dtype)
+    return jnp.sum(V[rings.neighbors] * m, axis=1) / jnp.sum(m, axis=1)
+
+
+def mve_normals(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows 3"]:
+    """The MVE normal of eq. (10)."""
+    _, vn, vnext, _ = gather_ring(V, rings)
+    l = ring_centroids(V, rings)[:, None, :]
+    cross = jnp.where(rings.mask[..., None], jnp.cross(vn - l, vnext - l), 0.0)
+    return normalize(jnp.sum(cross, axis=1))
+
+
+def edge_normal_cosines(V, rings: Rings, normals) -> Float[Array, "rows D"]:
+    """``c_ij = (v_i - v_j)·n_i / ||v_i - v_j||`` of eq. (12)."""
+    vc, vn, _, _ = gather_ring(V, rings)
+    e = vc[:, None, :] - vn
+    return safe_divide(jnp.sum(e * normals[:, None, :], axis=-1), safe_norm(e))
+
+
+def mve_encoding(V: Float[Array, "nv 3"], rings: Rings):
+    """The MVE coefficients ``(w, b)`` of eq. (11)-(12), each of shape ``(rows, D)``.
+
+    No checks happen here (this runs under ``jit``); use
+    :func:`gttjax.descriptors.check_mve_encoding` on the result in preprocessing.
+    """
+    normals = mve_normals(V, rings)
+    w = mean_value_weights(V, rings, normals)
+    c = edge_normal_cosines(V, rings, normals)
+    b = safe_divide(c, jnp.sqrt(jnp.clip(1.0 - c * c, 0.0)))
+    return w, jnp.where(rings.mask, b, 0.0)
+
+
+def mve_coordinates(V: Float[Array, "nv 3"], rings: Rings, w, b) -> Float[Array, "rows 3"]:
+    """``δ_M`` of eq. (13): the displacement of ``v_i`` from its projection ``v'_i``.
+
+    ``δ_M,i = Σ_j w_ij (||v'_i - v'_j|| b_ij + (v_j - v'_j)·n_i) n_i``.
+    """
+    normals = mve_normals(V, rings)
+    vc, vn, _, _ = gather_ring(V, rings)
+    n = normals[:, None, :]
+    l = ring_centroids(V, rings)[:, None, :]
+    in_plane = safe_norm(project_on_plane(vc[:, None, :] - vn, n))
+    height = jnp.sum((vn - l) * n, axis=-1)
+    return jnp.sum(w * (in_plane * b + height), axis=-1)[:, None] * normals
+
+
+def mve_reconstruction(V: Float[Array, "nv 3"], rings: Rings, w, b, freeze_normals: bool = False):
+    """``F(V; w, b)`` of eq. (14) at every ring centre.
+
+    With ``freeze_normals=True`` the normals (and ``N_i``) are wrapped in
+    ``jax.lax.stop_gradient``: the value is unchanged, and derivatives are those of
+    Prop. 6.1, which treats ``n_i`` as a constant.
+    """
+    normals = mve_normals(V, rings)
+    if freeze_normals:
+        normals = jax.lax.stop_gradient(normals)
+    vn = V[rings.neighbors]
+    mean = weighted_ring_sum(V, rings, w)
+    u = project_on_plane(mean[:, None, :] - vn, normals[:, None, :])
+    lift = jnp.sum(w * b * safe_norm(u), axis=-1)
+    return mean + lift[:, None] * normals
+
+
+def mve_residual(V: Float[Array, "nv 3"], rings: Rings, w, b, freeze_normals: bool = False):
+    """``r_i(V) = v_i - F_i(V; w, b)`` (eq. 35) at every ring centre."""
+    return V[rings.centers] - mve_reconstruction(V, rings, w, b, freeze_normals)

@@ -1,0 +1,184 @@
+"""One-ring topology in NumPy, vectorised over vertices (preprocessing tier)."""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..descriptors.rings import OneRings, Rings
+from ..errors import NonManifoldError, OrientationError
+
+
+def size_bucket(n: int, minimum: int = 64) -> int:
+    """Round ``n`` up to a bucket: 4 buckets per octave (at most 25% padding)."""
+    if n <= minimum:
+        return minimum
+    step = 2 ** max(int(math.floor(math.log2(n))) - 2, 0)
+    return int(-(-n // step) * step)
+
+
+def valence_bucket(d: int) -> int:
+    """Round a maximum valence up to a multiple of 4 (at least 4)."""
+    return max(4, -(-d // 4) * 4)
+
+
+def _link_edges(F: np.ndarray):
+    """Per face corner: ``(centre, from, to)`` with ``to`` following ``from`` in the ring."""
+    a, b, c = F[:, 0], F[:, 1], F[:, 2]
+    centre = np.concatenate([a, b, c])
+    frm = np.concatenate([b, c, a])
+    to = np.concatenate([c, a, b])
+    return centre, frm, to
+
+
+def boundary_loops(F: np.ndarray, n_vertices: int) -> tuple[np.ndarray, ...]:
+    """Ordered boundary loops, each following the direction its faces imply.
+
+    A boundary edge ``a → b`` is a directed face edge without its twin ``b → a``; each loop
+    walks those edges (so it runs counter-clockwise seen from the normal side, for a disk
+    whose faces are counter-clockwise). Loops are returned longest first.
+    """
+    src = F.ravel()
+    dst = F[:, [1, 2, 0]].ravel()
+    key = src.astype(np.int64) * n_vertices + dst
+    twin = dst.astype(np.int64) * n_vertices + src
+    is_bnd = ~np.isin(key, twin)
+    bs, bd = src[is_bnd], dst[is_bnd]
+    if bs.size == 0:
+        return ()
+    if np.unique(bs).size != bs.size:
+        v = int(np.flatnonzero(np.bincount(bs) > 1)[0])
+        raise NonManifoldError(f"vertex {v} lies on more than one boundary fan (a bow-tie vertex)")
+    succ = np.full(n_vertices, -1, dtype=np.int64)
+    succ[bs] = bd
+    seen = np.zeros(n_vertices, dtype=bool)
+    loops = []
+    for start in bs:
+        if seen[start]:
+            continue
+        loop = [start]
+        seen[start] = True
+        v = succ[start]
+        while v != start:
+            loop.append(v)
+            seen[v] = True
+            v = succ[v]
+        loops.append(np.asarray(loop, dtype=np.int64))
+    loops.sort(key=len, reverse=True)
+    return tuple(loops)
+
+
+def build_one_rings(F, n_vertices: int | None = None) -> OneRings:
+    """Counter-clockwise one-rings of all interior vertices, padded for the JAX tier.
+
+    Parameters
+    ----------
+    F : (m, 3) int array
+        Consistently oriented triangles of an edge-manifold mesh (see
+        :func:`gttjax.geometry.validate_mesh`); any genus, with or without boundary.
+    n_vertices : int, optional
+        Number of vertices (default ``F.max() + 1``).
+
+    Returns
+    -------
+    OneRings
+        Rows for every vertex whose faces close up around it, ring order consistent with
+        the face orientation, ``D`` = max valence rounded up to a multiple of 4, rows and
+        vertex count rounded up to size buckets.
+
+    Raises
+    ------
+    OrientationError
+        A directed edge appears in two faces.
+    NonManifoldError
+        A vertex whose faces form more than one fan.
+    """
+    F = np.asarray(F, dtype=np.int64)
+    nv = int(F.max()) + 1 if n_vertices is None else int(n_vertices)
+    centre, frm, to = _link_edges(F)
+    key = centre * nv + frm
+    order = np.argsort(key, kind="stable")
+    skey, sto = key[order], to[order]
+    dup = np.flatnonzero(skey[1:] == skey[:-1])
+    if dup.size:
+        k = skey[dup[0]]
+        raise OrientationError(
+            f"faces are not consistently oriented: edge ({k % nv}, {k // nv}) is traversed "
+            "twice in the same direction"
+        )
+    counts = np.bincount(centre, minlength=nv)
+    # A vertex is interior when every link edge's end is also some link edge's start.
+    end_key = centre * nv + to
+    pos = np.searchsorted(skey, end_key)
+    pos_c = np.minimum(pos, skey.size - 1)
+    closes = skey[pos_c] == end_key
+    open_vertex = np.zeros(nv, dtype=bool)
+    np.logical_or.at(open_vertex, centre, ~closes)
+    interior = np.flatnonzero((counts > 0) & ~open_vertex)
+    valence = counts[interior]
+
+    def successor(c, v):
+        p = np.searchsorted(skey, c * nv + v)
+        return sto[np.minimum(p, skey.size - 1)]
+
+    dmax = int(valence.max()) if interior.size else 0
+    first = np.searchsorted(skey, interior * nv)
+    ring = np.zeros((interior.size, max(dmax, 1)), dtype=np.int64)
+    ring[:, 0] = frm[order][first]
+    for k in range(1, dmax):
+        ring[:, k] = successor(interior, ring[:, k - 1])
+    # Walking `valence` steps must close the cycle; otherwise the faces form several fans.
+    if interior.size:
+        closes_up = successor(interior, ring[np.arange(interior.size), valence - 1]) == ring[:, 0]
+        slots = np.arange(ring.shape[1])[None, :]
+        valid = slots < valence[:, None]
+        r = np.where(valid, ring, -1 - slots)
+        srt = np.sort(r, axis=1)
+        distinct = ~np.any((srt[:, 1:] == srt[:, :-1]) & (srt[:, 1:] >= 0), axis=1)
+        bad = ~(closes_up & distinct)
+        if bad.any():
+            raise NonManifoldError(
+                f"vertex {int(interior[np.flatnonzero(bad)[0]])} is not manifold: its faces form "
+                f"more than one fan ({int(bad.sum())} such vertices)"
+            )
+    return _pad(ring, valence, interior, nv, boundary_loops(F, nv))
+
+
+def _pad(ring, valence, interior, nv, loops) -> OneRings:
+    n = interior.size
+    D = valence_bucket(int(valence.max()) if n else 1)
+    rows = size_bucket(max(n, 1))
+    slots = np.arange(D)[None, :]
+    mask = slots < valence[:, None]
+    first = ring[:, :1] if n else np.zeros((0, 1), np.int64)
+    nbr = np.where(mask, np.pad(ring, ((0, 0), (0, D - ring.shape[1]))), first)
+    cyc_next = (slots + 1) % valence[:, None]
+    cyc_prev = (slots - 1) % valence[:, None]
+    nxt = np.where(mask, np.take_along_axis(nbr, cyc_next, axis=1), first)
+    prv = np.where(mask, np.take_along_axis(nbr, cyc_prev, axis=1), first)
+
+    def pad_rows(a):
+        if n == 0:
+            return np.zeros((rows,) + a.shape[1:], a.dtype)
+        return np.concatenate([a, np.repeat(a[:1], rows - n, axis=0)])
+
+    arrays = {
+        "centers": pad_rows(interior),
+        "neighbors": pad_rows(nbr),
+        "next": pad_rows(nxt),
+        "prev": pad_rows(prv),
+        "mask": pad_rows(mask),
+        "row_mask": np.arange(rows) < n,
+    }
+    rings = Rings(**{k: jnp.asarray(v) for k, v in arrays.items()})
+    return OneRings(
+        n_vertices=nv,
+        interior=interior,
+        valence=valence,
+        boundary_loops=loops,
+        vertex_bucket=size_bucket(nv),
+        rings=rings,
+        numpy=arrays,
+    )

@@ -1,0 +1,119 @@
+"""Mesh validation: every requirement gttjax places on an input mesh, with clear errors."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import (
+    DegenerateGeometryError,
+    MeshValidationError,
+    NonManifoldError,
+    OrientationError,
+)
+
+
+def _ids(a, limit=5) -> str:
+    a = np.asarray(a).ravel()
+    head = ", ".join(str(int(x)) for x in a[:limit])
+    return head + (f", ... ({a.size} in all)" if a.size > limit else "")
+
+
+def as_mesh_arrays(V, F) -> tuple[np.ndarray, np.ndarray]:
+    """``(V, F)`` as C-contiguous float64 ``(n, 3)`` and int64 ``(m, 3)`` NumPy arrays."""
+    V = np.ascontiguousarray(np.asarray(V, dtype=np.float64))
+    F_in = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise MeshValidationError(f"vertices must have shape (n, 3), got {V.shape}")
+    if F_in.ndim != 2 or F_in.shape[1] != 3:
+        raise MeshValidationError(
+            f"faces must be triangles of shape (m, 3), got {F_in.shape}; triangulate polygons first"
+        )
+    if F_in.size and not np.issubdtype(F_in.dtype, np.integer):
+        if not np.all(F_in == np.round(F_in)):
+            raise MeshValidationError("face indices must be integers")
+    return V, np.ascontiguousarray(F_in.astype(np.int64))
+
+
+def validate_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Check that ``(V, F)`` is a mesh gttjax can work with, and return it as NumPy arrays.
+
+    Checks, in order: triangle faces, indices in range, finite coordinates, no face that
+    repeats a vertex, no zero-area face, no duplicate face, every vertex used, every edge
+    shared by at most two faces, consistent orientation, manifold vertices.
+
+    Raises
+    ------
+    MeshValidationError
+        Wrong shapes, out-of-range indices, non-finite coordinates, unreferenced vertices.
+    DegenerateGeometryError
+        A face repeats a vertex, has zero area, or duplicates another face.
+    NonManifoldError
+        An edge in three or more faces, or a vertex whose faces form several fans.
+    OrientationError
+        Two faces traverse a shared edge in the same direction.
+    """
+    V, F = as_mesh_arrays(V, F)
+    if F.shape[0] == 0:
+        raise MeshValidationError("the mesh has no faces")
+    if F.min() < 0 or F.max() >= V.shape[0]:
+        bad = np.flatnonzero((F < 0).any(1) | (F >= V.shape[0]).any(1))
+        raise MeshValidationError(
+            f"faces {_ids(bad)} index vertices outside 0..{V.shape[0] - 1}"
+        )
+    finite = np.isfinite(V).all(axis=1)
+    if not finite.all():
+        raise MeshValidationError(f"vertices {_ids(np.flatnonzero(~finite))} have NaN or inf coordinates")
+    repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
+    if repeated.any():
+        raise DegenerateGeometryError(f"faces {_ids(np.flatnonzero(repeated))} repeat a vertex")
+    e1 = V[F[:, 1]] - V[F[:, 0]]
+    e2 = V[F[:, 2]] - V[F[:, 0]]
+    double_area = np.linalg.norm(np.cross(e1, e2), axis=1)
+    scale = max(float(np.ptp(V, axis=0).max()), np.finfo(float).tiny)
+    zero = double_area <= 1e-14 * scale * scale
+    if zero.any():
+        raise DegenerateGeometryError(f"faces {_ids(np.flatnonzero(zero))} have zero area")
+    canon = np.sort(F, axis=1)
+    _, first, counts = np.unique(canon, axis=0, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        raise DegenerateGeometryError(f"faces {_ids(first[counts > 1])} appear more than once")
+    used = np.zeros(V.shape[0], dtype=bool)
+    used[F.ravel()] = True
+    if not allow_unreferenced and not used.all():
+        raise MeshValidationError(
+            f"vertices {_ids(np.flatnonzero(~used))} belong to no face; remove them "
+            "(load_mesh does so by default)"
+        )
+    _check_edges(F, V.shape[0])
+    _check_vertex_fans(F, V.shape[0], used)
+    return V, F
+
+
+def _check_edges(F: np.ndarray, nv: int) -> None:
+    src = F.ravel()
+    dst = F[:, [1, 2, 0]].ravel()
+    und = np.minimum(src, dst) * nv + np.maximum(src, dst)
+    uniq, inv, counts = np.unique(und, return_inverse=True, return_counts=True)
+    if (counts > 2).any():
+        k = uniq[counts > 2]
+        raise NonManifoldError(
+            f"edges {', '.join(f'({x // nv}, {x % nv})' for x in k[:5])} are shared by more than "
+            f"two faces ({k.size} such edges)"
+        )
+    directed = src * nv + dst
+    d_uniq, d_counts = np.unique(directed, return_counts=True)
+    if (d_counts > 1).any():
+        k = d_uniq[d_counts > 1]
+        raise OrientationError(
+            f"faces are not consistently oriented: edges {', '.join(f'({x // nv}, {x % nv})' for x in k[:5])} "
+            "are traversed twice in the same direction"
+        )
+
+
+def _check_vertex_fans(F: np.ndarray, nv: int, used: np.ndarray) -> None:
+    import igl
+
+    manifold = np.asarray(igl.is_vertex_manifold(F), dtype=bool)
+    bad = np.flatnonzero(~manifold[:nv] & used[: manifold.size])
+    if bad.size:
+        raise NonManifoldError(f"vertices {_ids(bad)} are not manifold: their faces form several fans")
