@@ -11,17 +11,19 @@ from .mve import (
     mve_reconstruction,
     mve_residual,
     ring_centroids,
+    ring_normal,
+    ring_reconstruction,
 )
 from .ncc import ncc_coordinates, ncc_weights, vertex_normals
-from .rings import OneRings, Rings, gather_ring
+from .rings import OneRings, Rings, gather_ring, local_next
 from .sparse import weight_matrix
 
 __all__ = [
-    "OneRings", "Rings", "gather_ring",
+    "OneRings", "Rings", "gather_ring", "local_next",
     "cotangent_weights", "uniform_weights", "laplacian_weights", "laplacian_coordinates",
     "vertex_normals", "ncc_weights", "ncc_coordinates",
     "mean_value_weights", "project_on_plane", "ring_difference", "weighted_ring_sum",
-    "ring_centroids", "mve_normals", "edge_normal_cosines", "mve_encoding", "mve_coordinates",
+    "ring_centroids", "ring_normal", "ring_reconstruction", "mve_normals", "edge_normal_cosines", "mve_encoding", "mve_coordinates",
     "mve_reconstruction", "mve_residual",
     "check_mve_encoding", "check_ring_normals", "check_weights",
     "weight_matrix",

@@ -19,12 +19,14 @@ are star-shaped.
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from ._safe import normalize, safe_divide, safe_norm
-from .mean_value import mean_value_weights, project_on_plane, weighted_ring_sum
+from .mean_value import mean_value_weights, project_on_plane
 from .rings import Rings, gather_ring
 
 
@@ -34,12 +36,30 @@ def ring_centroids(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows 
     return jnp.sum(V[rings.neighbors] * m, axis=1) / jnp.sum(m, axis=1)
 
 
+def ring_normal(ring: Float[Array, "D 3"], ring_next: Float[Array, "D 3"], mask: Bool[Array, " D"]):
+    """The MVE normal of eq. (10) of one ring (kernel; vmapped by :func:`mve_normals`)."""
+    m = mask[:, None].astype(ring.dtype)
+    l = jnp.sum(ring * m, axis=0) / jnp.sum(m)
+    return normalize(jnp.sum(jnp.cross(ring - l, ring_next - l) * m, axis=0))
+
+
+def ring_reconstruction(ring, ring_next, mask, w, b, freeze_normals: bool = False):
+    """``F_i`` of eq. (14) for one ring given as local ``(D, 3)`` arrays (kernel).
+
+    ``F_i = a + (Σ_j w_ij b_ij ||N_i (a - v_j)||) n_i`` with ``a = Σ_k w_ik v_k``, which is
+    eq. (14) after using ``Σ_j w_ij = 1``.
+    """
+    normal = ring_normal(ring, ring_next, mask)
+    if freeze_normals:
+        normal = jax.lax.stop_gradient(normal)
+    mean = w @ ring
+    u = project_on_plane(mean - ring, normal)
+    return mean + jnp.sum(w * b * safe_norm(u)) * normal
+
+
 def mve_normals(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows 3"]:
-    """The MVE normal of eq. (10)."""
-    _, vn, vnext, _ = gather_ring(V, rings)
-    l = ring_centroids(V, rings)[:, None, :]
-    cross = jnp.where(rings.mask[..., None], jnp.cross(vn - l, vnext - l), 0.0)
-    return normalize(jnp.sum(cross, axis=1))
+    """The MVE normal of eq. (10) at every ring centre."""
+    return jax.vmap(ring_normal)(V[rings.neighbors], V[rings.next], rings.mask)
 
 
 def edge_normal_cosines(V, rings: Rings, normals) -> Float[Array, "rows D"]:
@@ -83,14 +103,8 @@ def mve_reconstruction(V: Float[Array, "nv 3"], rings: Rings, w, b, freeze_norma
     ``jax.lax.stop_gradient``: the value is unchanged, and derivatives are those of
     Prop. 6.1, which treats ``n_i`` as a constant.
     """
-    normals = mve_normals(V, rings)
-    if freeze_normals:
-        normals = jax.lax.stop_gradient(normals)
-    vn = V[rings.neighbors]
-    mean = weighted_ring_sum(V, rings, w)
-    u = project_on_plane(mean[:, None, :] - vn, normals[:, None, :])
-    lift = jnp.sum(w * b * safe_norm(u), axis=-1)
-    return mean + lift[:, None] * normals
+    kernel = partial(ring_reconstruction, freeze_normals=freeze_normals)
+    return jax.vmap(kernel)(V[rings.neighbors], V[rings.next], rings.mask, w, b)
 
 
 def mve_residual(V: Float[Array, "nv 3"], rings: Rings, w, b, freeze_normals: bool = False):

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..descriptors.rings import OneRings, Rings
-from ..errors import NonManifoldError, OrientationError
+from ..errors import NonManifoldError, OrientationError, PatchError
 
 
 def size_bucket(n: int, minimum: int = 64) -> int:
@@ -70,7 +70,9 @@ def boundary_loops(F: np.ndarray, n_vertices: int) -> tuple[np.ndarray, ...]:
     return tuple(loops)
 
 
-def build_one_rings(F, n_vertices: int | None = None) -> OneRings:
+def build_one_rings(
+    F, n_vertices: int | None = None, *, centers=None, vertex_bucket: int | None = None
+) -> OneRings:
     """Counter-clockwise one-rings of all interior vertices, padded for the JAX tier.
 
     Parameters
@@ -80,6 +82,11 @@ def build_one_rings(F, n_vertices: int | None = None) -> OneRings:
         :func:`gttjax.geometry.validate_mesh`); any genus, with or without boundary.
     n_vertices : int, optional
         Number of vertices (default ``F.max() + 1``).
+    centers : (k,) int array, optional
+        Build rows for these vertices only, in this order (default: every interior vertex,
+        ascending). Each must be interior, else :class:`~gttjax.errors.PatchError`.
+    vertex_bucket : int, optional
+        Row count for padded vertex arrays (default: ``size_bucket(n_vertices)``).
 
     Returns
     -------
@@ -116,7 +123,17 @@ def build_one_rings(F, n_vertices: int | None = None) -> OneRings:
     closes = skey[pos_c] == end_key
     open_vertex = np.zeros(nv, dtype=bool)
     np.logical_or.at(open_vertex, centre, ~closes)
-    interior = np.flatnonzero((counts > 0) & ~open_vertex)
+    closed = (counts > 0) & ~open_vertex
+    if centers is None:
+        interior = np.flatnonzero(closed)
+    else:
+        interior = np.asarray(centers, dtype=np.int64)
+        if interior.size and not closed[interior].all():
+            bad = interior[~closed[interior]]
+            raise PatchError(
+                f"vertices {', '.join(map(str, bad[:5]))} ({bad.size} in all) need a closed one-ring "
+                "but lie on the mesh boundary or in no face"
+            )
     valence = counts[interior]
 
     def successor(c, v):
@@ -143,10 +160,11 @@ def build_one_rings(F, n_vertices: int | None = None) -> OneRings:
                 f"vertex {int(interior[np.flatnonzero(bad)[0]])} is not manifold: its faces form "
                 f"more than one fan ({int(bad.sum())} such vertices)"
             )
-    return _pad(ring, valence, interior, nv, boundary_loops(F, nv))
+    bucket = size_bucket(nv) if vertex_bucket is None else int(vertex_bucket)
+    return _pad(ring, valence, interior, nv, boundary_loops(F, nv), bucket)
 
 
-def _pad(ring, valence, interior, nv, loops) -> OneRings:
+def _pad(ring, valence, interior, nv, loops, vertex_bucket) -> OneRings:
     n = interior.size
     D = valence_bucket(int(valence.max()) if n else 1)
     rows = size_bucket(max(n, 1))
@@ -169,6 +187,7 @@ def _pad(ring, valence, interior, nv, loops) -> OneRings:
         "neighbors": pad_rows(nbr),
         "next": pad_rows(nxt),
         "prev": pad_rows(prv),
+        "next_slot": pad_rows(np.where(mask, cyc_next, 0)),
         "mask": pad_rows(mask),
         "row_mask": np.arange(rows) < n,
     }
@@ -178,7 +197,7 @@ def _pad(ring, valence, interior, nv, loops) -> OneRings:
         interior=interior,
         valence=valence,
         boundary_loops=loops,
-        vertex_bucket=size_bucket(nv),
+        vertex_bucket=vertex_bucket,
         rings=rings,
         numpy=arrays,
     )

@@ -1,0 +1,361 @@
+"""The variational GTT models (24)-(26) on a source mesh, and the inverse problems (5), (9), (15).
+
+Every model here is posed on a *source* mesh ``(V_S, F_S)`` (the geometric texture) with
+
+* Dirichlet vertices ``fixed_ids`` pinned at ``fixed_positions`` (the patch boundary);
+* handles ``handle_ids`` (unknown vertices) softly pulled to ``handle_targets`` with weight λ;
+* descriptors computed from ``V_S`` itself (so they are frozen during the solve).
+
+All three energies are written as one stacked residual (SPEC):
+
+``J(V) = ½ Σ_{i unknown} ||ρ_i(V)||² + λ Σ_h ||v_h - v̄_h||²``
+
+with ``ρ_i = (L_w V - δ_L)_i`` (GTT-LAP, eq. 24), ``ρ_i = (N_w V - δ^{(k)})_i`` (GTT-NCC,
+eq. 25, re-aimed by (34)), or ``ρ_i = v_i - F_i(V; w, b)`` (GTT-MVE, eq. 26 = (36)). Only
+unknown (non-Dirichlet) vertices carry a residual term. With no handles (or ``λ = 0``) these
+are the inverse problems (5), (9), (15) with Dirichlet boundary: :func:`decode_lap`,
+:func:`decode_ncc`, :func:`decode_mve`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._config import require_x64
+from .descriptors import (
+    check_mve_encoding,
+    check_weights,
+    laplacian_weights,
+    mve_encoding,
+    mve_normals,
+    ncc_weights,
+    vertex_normals,
+    weight_matrix,
+)
+from .errors import PatchError
+from .geometry.dirichlet import DirichletLayout, dirichlet_layout
+from .geometry.topology import size_bucket
+from .geometry.validation import validate_mesh
+from .solvers import mve_system as mv
+from .solvers._compile import CompileTimer, call
+from .solvers.gauss_newton import DirectStep, PreconditionedCG, gauss_newton
+from .solvers.linear import DirichletLeastSquares
+from .solvers.result import SolveResult
+
+MVE_SOLVERS = ("gn", "gn-direct", "optimistix-gn", "optimistix-lm")
+INITIAL_GUESSES = ("linearized", "source", "ncc", "minimal")
+
+_laplacian_weights_jit = jax.jit(laplacian_weights, static_argnames="kind")
+_ncc_weights_jit = jax.jit(ncc_weights)
+_vertex_normals_jit = jax.jit(vertex_normals)
+_mve_encoding_jit = jax.jit(mve_encoding)
+_mve_normals_jit = jax.jit(mve_normals)
+
+
+@dataclass(frozen=True, eq=False)
+class GTTProblem:
+    """A source mesh with Dirichlet data and handles, laid out for the solvers."""
+
+    layout: DirichletLayout
+    source: np.ndarray
+    faces: np.ndarray
+    fixed_positions: np.ndarray
+    handle_rows: np.ndarray
+    handle_targets: np.ndarray
+    lam: float
+
+    @property
+    def n_unknown(self) -> int:
+        return self.layout.n_unknown
+
+    def source_local(self) -> jnp.ndarray:
+        """Source vertices in the local index space (padded), for the descriptors."""
+        L = self.layout
+        return jnp.asarray(np.concatenate([
+            L.pad_unknowns(self.source[L.unknown_ids]), L.pad_fixed(self.source[L.fixed_ids])
+        ]))
+
+    def target_local(self, x_padded) -> jnp.ndarray:
+        """Local vertices with unknowns ``x`` and the Dirichlet *target* positions."""
+        return jnp.concatenate([jnp.asarray(x_padded), jnp.asarray(self.layout.pad_fixed(self.fixed_positions))])
+
+    def split_columns(self, A):
+        """``(A_u, A_f)``: unknown and fixed columns of a local weight matrix."""
+        L = self.layout
+        A = A.tocsc()
+        return A[:, : L.n_unknown], A[:, L.n_rows : L.n_rows + L.fixed_ids.size]
+
+    def full_vertices(self, x_unknown) -> np.ndarray:
+        """Mesh-order ``(n_vertices, 3)``: solved unknowns and Dirichlet positions."""
+        return self.layout.assemble(x_unknown, self.fixed_positions)
+
+
+def build_problem(
+    V_source, F_source, fixed_ids, fixed_positions=None, handle_ids=(), handle_targets=None, lam: float = 1.0,
+) -> GTTProblem:
+    """Validate a source mesh and lay out its Dirichlet problem.
+
+    Parameters
+    ----------
+    V_source : (n, 3) float
+        Source (texture) vertices; descriptors are computed from them.
+    F_source : (m, 3) int
+        Its faces, consistently oriented.
+    fixed_ids : (k,) int
+        Dirichlet vertices (typically the boundary loop).
+    fixed_positions : (k, 3) float, optional
+        Their target positions (default: where they are in ``V_source``).
+    handle_ids : (h,) int
+        Handle vertices (mesh ids, none of them fixed); repeats are allowed and add up.
+    handle_targets : (h, 3) float
+        Handle targets ``v̄``.
+    lam : float
+        λ ≥ 0, the handle weight (term ``λ Σ ||v_h - v̄_h||²``).
+    """
+    require_x64()
+    V, F = validate_mesh(V_source, F_source)
+    layout = dirichlet_layout(F, V.shape[0], fixed_ids)
+    fixed = V[layout.fixed_ids] if fixed_positions is None else np.asarray(fixed_positions, dtype=np.float64)
+    if fixed.shape != (layout.fixed_ids.size, 3) or not np.isfinite(fixed).all():
+        raise PatchError(f"fixed_positions must be a finite ({layout.fixed_ids.size}, 3) array")
+    handle_ids = np.asarray(handle_ids, dtype=np.int64).ravel()
+    targets = np.zeros((0, 3)) if handle_targets is None else np.asarray(handle_targets, dtype=np.float64)
+    if targets.shape != (handle_ids.size, 3) or not np.isfinite(targets).all():
+        raise PatchError(f"handle_targets must be a finite ({handle_ids.size}, 3) array")
+    if not (np.isfinite(lam) and lam >= 0):
+        raise PatchError(f"λ must be a finite number >= 0, got {lam}")
+    local = layout._to_local[handle_ids] if handle_ids.size else handle_ids
+    if np.any(local >= layout.n_rows):
+        bad = handle_ids[local >= layout.n_rows]
+        raise PatchError(f"handles {bad[:5].tolist()} are Dirichlet vertices; a handle must be free")
+    return GTTProblem(layout, V, F, fixed, local, targets, float(lam))
+
+
+def _linear_model(problem: GTTProblem, weights, method: str, start: float):
+    """Shared LAP/NCC set-up: weight matrix, factored normal equations, source descriptors."""
+    topo = problem.layout.topology
+    check_weights(weights, topo, method)
+    A = weight_matrix(topo, weights)
+    A_u, A_f = problem.split_columns(A)
+    delta = A @ np.asarray(problem.source_local())
+    fixed_part = A_f @ problem.fixed_positions
+    lls = DirichletLeastSquares(A_u, problem.handle_rows, problem.lam)
+    return lls, delta, fixed_part
+
+
+def _linear_result(x, method, converged, reason, hist, setup, compile_s, start):
+    total = time.perf_counter() - start
+    return SolveResult(
+        vertices=x, method=method, converged=converged, reason=reason,
+        iterations=max(len(hist["energy"]) - 1, 1), history=hist,
+        timings={"setup": setup, "compile": compile_s, "solve": total - setup - compile_s, "total": total},
+    )
+
+
+def solve_lap(problem: GTTProblem, weights: str = "cotangent") -> SolveResult:
+    """GTT-LAP (24), (31)-(32): one factorisation, three coordinate solves.
+
+    ``weights`` = ``"cotangent"`` or ``"uniform"`` (eq. 2), computed on the source.
+    """
+    start = time.perf_counter()
+    with CompileTimer() as ct:
+        w = call(_laplacian_weights_jit, problem.source_local(), problem.layout.topology.rings, kind=weights)
+        lls, delta, fixed_part = _linear_model(problem, w, "Laplacian", start)
+    setup = time.perf_counter() - start - ct.seconds
+    rhs = delta - fixed_part
+    x = lls.solve(rhs, problem.handle_targets)
+    R, G = lls.energy_terms(x, rhs, problem.handle_targets)
+    hist = {"energy": [R + G], "reconstruction": [R], "constraint": [G]}
+    return _linear_result(x, f"lap-{weights}/cholesky", True, "exact", hist, setup, ct.seconds, start)
+
+
+def solve_ncc(problem: GTTProblem, *, tol: float = 1e-4, max_iterations: int = 50) -> SolveResult:
+    """GTT-NCC (25), (33)-(34): solve, re-aim ``δ_i = (δ_N,i · n_i^S) n_i(V)``, repeat until (43).
+
+    The normal matrix does not change between re-aimings, so it is factored once.
+    """
+    start = time.perf_counter()
+    topo = problem.layout.topology
+    with CompileTimer() as ct:
+        src = problem.source_local()
+        w = call(_ncc_weights_jit, src, topo.rings)
+        lls, delta, fixed_part = _linear_model(problem, w, "NCC mean-value", start)
+        n_src = np.asarray(call(_vertex_normals_jit, src, topo.rings))[: problem.n_unknown]
+        setup = time.perf_counter() - start - ct.seconds
+        signed = np.sum(delta * n_src, axis=1, keepdims=True)
+        hist = {"energy": [], "reconstruction": [], "constraint": [], "step": []}
+        d, x_prev, E_prev = delta, None, None
+        converged, reason = False, "max_iterations"
+        for _ in range(max_iterations):
+            rhs = d - fixed_part
+            x = lls.solve(rhs, problem.handle_targets)
+            R, G = lls.energy_terms(x, rhs, problem.handle_targets)
+            E = R + G
+            hist["energy"].append(E), hist["reconstruction"].append(R), hist["constraint"].append(G)
+            if x_prev is not None:
+                step = float(np.linalg.norm(x - x_prev) / np.linalg.norm(x))
+                hist["step"].append(step)
+                if step < tol:
+                    converged, reason = True, "step"
+                    break
+                if E > 0 and abs(E - E_prev) / E < tol:
+                    converged, reason = True, "energy"
+                    break
+            x_prev, E_prev = x, E
+            normals = call(_vertex_normals_jit, problem.target_local(problem.layout.pad_unknowns(x)), topo.rings)
+            d = signed * np.asarray(normals)[: problem.n_unknown]
+    return _linear_result(x, "ncc/cholesky", converged, reason, hist, setup, ct.seconds, start)
+
+
+@dataclass(frozen=True, eq=False)
+class MVEModel:
+    """The frozen MVE encoding of a problem's source and the factored preconditioner."""
+
+    problem: GTTProblem
+    system: mv.MVESystem
+    lls: DirichletLeastSquares
+    linearized_rhs: np.ndarray
+
+
+def mve_model(problem: GTTProblem) -> MVEModel:
+    """Encode the source (eq. 11-12), check it, and factor ``(I - W)ᵀ(I - W) + 2λ SᵀS``."""
+    L = problem.layout
+    topo = L.topology
+    src = problem.source_local()
+    w, b = call(_mve_encoding_jit, src, topo.rings)
+    check_mve_encoding(src, topo, w, b, call(_mve_normals_jit, src, topo.rings))
+    A = weight_matrix(topo, w)
+    A_u, A_f = problem.split_columns(A)
+    lls = DirichletLeastSquares(A_u, problem.handle_rows, problem.lam)
+    m = problem.handle_rows.size
+    mb = size_bucket(max(m, 1), minimum=16)
+    rows = np.zeros(mb, dtype=np.int64)
+    rows[:m] = problem.handle_rows
+    targets = np.zeros((mb, 3))
+    targets[:m] = problem.handle_targets
+    system = mv.MVESystem(
+        rings=topo.rings,
+        reverse_slot=jnp.asarray(L.reverse_slot),
+        w=w,
+        b=b,
+        fixed=jnp.asarray(L.pad_fixed(problem.fixed_positions)),
+        handle_rows=jnp.asarray(rows),
+        handle_targets=jnp.asarray(targets),
+        handle_mask=jnp.asarray(np.arange(mb) < m),
+        lam=jnp.asarray(problem.lam, dtype=jnp.float64),
+    )
+    rhs = A @ np.asarray(src) - A_f @ problem.fixed_positions
+    return MVEModel(problem, system, lls, rhs)
+
+
+def initial_guess(model: MVEModel, init) -> np.ndarray:
+    """Unknown positions ``(n, 3)`` to start Gauss-Newton from.
+
+    ``"linearized"``: the LAP-type solve ``min ||(I - W)x - (I - W)V_S||² + 2λ||Sx - t||²`` with
+    the MVE weights ``W`` (reuses the preconditioner's factor: nearly free);
+    ``"source"``: ``V_S`` where it is; ``"ncc"``: the GTT-NCC solution; ``"minimal"``: the
+    cotangent-Laplacian minimal-surface fit to the boundary and handles; or an array.
+    """
+    problem = model.problem
+    if isinstance(init, str):
+        if init == "linearized":
+            return model.lls.solve(model.linearized_rhs, problem.handle_targets)
+        if init == "source":
+            return problem.source[problem.layout.unknown_ids]
+        if init == "ncc":
+            return solve_ncc(problem).vertices
+        if init == "minimal":
+            return _minimal_surface(problem)
+        raise ValueError(f"unknown initial guess {init!r}; use one of {INITIAL_GUESSES} or an array")
+    x0 = np.asarray(init, dtype=np.float64)
+    if x0.shape != (problem.n_unknown, 3) or not np.isfinite(x0).all():
+        raise ValueError(f"an initial guess must be a finite ({problem.n_unknown}, 3) array")
+    return x0
+
+
+def _minimal_surface(problem: GTTProblem) -> np.ndarray:
+    topo = problem.layout.topology
+    w = call(_laplacian_weights_jit, problem.source_local(), topo.rings, kind="cotangent")
+    A_u, A_f = problem.split_columns(weight_matrix(topo, w))
+    lls = DirichletLeastSquares(A_u, problem.handle_rows, problem.lam)
+    return lls.solve(-(A_f @ problem.fixed_positions), problem.handle_targets)
+
+
+def solve_mve(
+    problem: GTTProblem,
+    *,
+    init="linearized",
+    solver: str = "gn",
+    jacobian: str = "full",
+    assembly: str = "analytic",
+    tol: float = 1e-4,
+    max_iterations: int = 50,
+) -> SolveResult:
+    """GTT-MVE (26)/(36) by Gauss-Newton.
+
+    Parameters
+    ----------
+    problem : GTTProblem
+    init : str or (n, 3) array
+        Initial guess, see :func:`initial_guess`.
+    solver : str
+        ``"gn"`` (our Gauss-Newton, preconditioned CG steps), ``"gn-direct"`` (the same with
+        exact sparse-Cholesky steps: the reference), ``"optimistix-gn"`` or
+        ``"optimistix-lm"`` (optimistix with a matrix-free preconditioned lineax CG).
+    jacobian : str
+        ``"full"`` (the exact Jacobian, with the normals' derivative), ``"frozen"``
+        (Prop. 6.1) or ``"block-diagonal"`` (§6.3).
+    assembly : str
+        ``"analytic"`` (closed forms) or ``"autodiff"`` (vmapped ``jacrev`` of the ring kernel).
+    tol : float
+        Tolerance of the stopping rule (43) (the paper uses 1e-4).
+    """
+    start = time.perf_counter()
+    with CompileTimer() as ct:
+        model = mve_model(problem)
+        x0 = problem.layout.pad_unknowns(initial_guess(model, init))
+    setup = time.perf_counter() - start - ct.seconds
+    n = problem.n_unknown
+    if solver in ("gn", "gn-direct"):
+        step = PreconditionedCG(model.lls.factor.solve, n) if solver == "gn" else DirectStep(n)
+        result = gauss_newton(
+            model.system, x0, step, jacobian=jacobian, assembly=assembly, tol=tol, max_iterations=max_iterations,
+            n_unknown=n, method=f"mve/{solver}/{jacobian}-{assembly}", setup_seconds=setup,
+        )
+    elif solver in ("optimistix-gn", "optimistix-lm"):
+        from .solvers.optimistix_adapter import optimistix_solve
+
+        result = optimistix_solve(
+            model, x0, solver=solver, jacobian=jacobian, assembly=assembly, tol=tol, max_iterations=max_iterations,
+            setup_seconds=setup,
+        )
+    else:
+        raise ValueError(f"unknown MVE solver {solver!r}; use one of {MVE_SOLVERS}")
+    result.timings["compile"] += ct.seconds
+    result.timings["total"] = time.perf_counter() - start
+    return result
+
+
+def _decode_problem(V_source, F_source, fixed_ids, fixed_positions):
+    return build_problem(V_source, F_source, fixed_ids, fixed_positions, lam=0.0)
+
+
+def decode_lap(V_source, F_source, fixed_ids, fixed_positions=None, weights="cotangent") -> SolveResult:
+    """Inverse problem (5): recover the interior from LAP coordinates, boundary fixed."""
+    return solve_lap(_decode_problem(V_source, F_source, fixed_ids, fixed_positions), weights)
+
+
+def decode_ncc(V_source, F_source, fixed_ids, fixed_positions=None) -> SolveResult:
+    """Inverse problem (9): recover the interior from NCC coordinates (one solve, no re-aiming)."""
+    return solve_ncc(_decode_problem(V_source, F_source, fixed_ids, fixed_positions), max_iterations=1)
+
+
+def decode_mve(V_source, F_source, fixed_ids, fixed_positions=None, *, init="minimal", tol=1e-10, **kw) -> SolveResult:
+    """Inverse problem (15): recover the interior from the MVE encoding by Gauss-Newton."""
+    problem = _decode_problem(V_source, F_source, fixed_ids, fixed_positions)
+    return solve_mve(problem, init=init, tol=tol, **kw)

@@ -1,0 +1,68 @@
+"""The result object every gttjax solve returns."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ConvergenceError
+
+
+class ConvergenceWarning(UserWarning):
+    """A solver stopped without meeting its stopping rule."""
+
+
+@dataclass
+class SolveResult:
+    """Vertices and a report of one solve.
+
+    Attributes
+    ----------
+    vertices : (n, 3) float64
+        The solved unknown vertices (mesh order of the unknowns).
+    method : str
+        Which model and solver produced them (e.g. ``"mve/gauss-newton"``).
+    converged : bool
+        Whether the stopping rule was met.
+    reason : str
+        Why the solver stopped (``"step"``, ``"energy"``, ``"gradient"``, ``"exact"``,
+        ``"max_iterations"``, ``"line_search"``, ...).
+    iterations : int
+        Outer iterations (Gauss-Newton steps, NCC re-aimings; 1 for a linear solve).
+    history : dict of lists
+        Per iterate (the initial guess first): ``energy`` (J), ``reconstruction`` (R(V)),
+        ``constraint`` (λ g(V)), and where defined ``step`` (relative step), ``cg_iterations``
+        and ``alpha`` (line-search step).
+    timings : dict
+        Seconds: ``setup`` (preprocessing, factorisations), ``compile`` (XLA compilation),
+        ``solve`` (the iterations), ``total``.
+    """
+
+    vertices: np.ndarray
+    method: str
+    converged: bool
+    reason: str
+    iterations: int
+    history: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def energy(self) -> float:
+        return float(self.history["energy"][-1])
+
+    def raise_if_not_converged(self) -> "SolveResult":
+        if not self.converged:
+            raise ConvergenceError(f"{self.method} did not converge: {self.reason}")
+        return self
+
+    def warn_if_not_converged(self) -> "SolveResult":
+        if not self.converged:
+            warnings.warn(
+                f"{self.method} stopped without converging ({self.reason}) after "
+                f"{self.iterations} iterations",
+                ConvergenceWarning,
+                stacklevel=3,
+            )
+        return self
