@@ -2,7 +2,8 @@
 
 For each ring centre ``v_i`` with neighbours ``v_j`` (counter-clockwise):
 
-* ``l = (1/d_i) Σ_j v_j`` and ``n_i = normalise(Σ_j (v_j - l) × (v_{j+1} - l))`` (eq. 10);
+* ``l = (1/d_i) Σ_j v_j`` and ``n_i = normalise(Σ_j (v_j - l) × (v_{j+1} - l))`` (eq. 10,
+  evaluated with the first neighbour as origin, see :func:`ring_normal`);
 * the projection plane passes through ``l`` with normal ``n_i``: ``v' = v - ((v - l)·n_i) n_i``;
 * ``w_ij`` are the mean-value weights of ``v'_i`` in the projected ring (eq. 11);
 * ``b_ij = c_ij / sqrt(1 - c_ij²)``, ``c_ij = (v_i - v_j)·n_i / ||v_i - v_j||`` (eq. 12), the
@@ -37,10 +38,15 @@ def ring_centroids(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows 
 
 
 def ring_normal(ring: Float[Array, "D 3"], ring_next: Float[Array, "D 3"], mask: Bool[Array, " D"]):
-    """The MVE normal of eq. (10) of one ring (kernel; vmapped by :func:`mve_normals`)."""
-    m = mask[:, None].astype(ring.dtype)
-    l = jnp.sum(ring * m, axis=0) / jnp.sum(m)
-    return normalize(jnp.sum(jnp.cross(ring - l, ring_next - l) * m, axis=0))
+    """The MVE normal of eq. (10) of one ring (kernel; vmapped by :func:`mve_normals`).
+
+    The cyclic sum ``Σ_j (v_j - o) × (v_{j+1} - o)`` is the same for every origin ``o`` (the
+    terms in ``o`` telescope away), so eq. (10)'s centroid ``l`` may be replaced by the first
+    neighbour: same value, a cheaper kernel, and still translation-invariant in floating point.
+    """
+    o = ring[0]
+    cross = jnp.where(mask[:, None], jnp.cross(ring - o, ring_next - o), 0.0)
+    return normalize(jnp.sum(cross, axis=0))
 
 
 def ring_reconstruction(ring, ring_next, mask, w, b, freeze_normals: bool = False):

@@ -95,8 +95,8 @@ def _cross_matrix(a):
 def full_analytic_blocks(V: Float[Array, "nv 3"], rings: Rings, w, b) -> Float[Array, "rows D 3 3"]:
     """Closed form of the full Jacobian: Prop. 6.1 plus the derivative of the normal (10).
 
-    ``F_i = a + S n`` with ``S = Σ_j w_ij b_ij ||u_j||``. The centroid cancels from the cyclic
-    sum in (10), so ``ñ = Σ_k v_k × v_{k+1}``, ``n = ñ/||ñ||`` and
+    ``F_i = a + S n`` with ``S = Σ_j w_ij b_ij ||u_j||``. The origin cancels from the cyclic
+    sum in (10), so ``ñ = Σ_k (v_k - o) × (v_{k+1} - o)`` for any fixed ``o``, ``n = ñ/||ñ||`` and
     ``∂ñ/∂v_m = [v_{m-1} - v_{m+1}]_×``. With ``∂F/∂n = S I - n Σ_j w_ij b_ij (n·e_j) û_jᵀ``
     (``e_j = a - v_j``) the extra term of block ``m`` is
     ``(∂F/∂n) (I - n nᵀ)/||ñ|| [v_{m-1} - v_{m+1}]_×``.
@@ -110,7 +110,8 @@ def full_analytic_blocks(V: Float[Array, "nv 3"], rings: Rings, w, b) -> Float[A
     eye = jnp.eye(3, dtype=V.dtype)
     dF_dn = S[:, None, None] * eye + normals[:, :, None] * dS_dn[:, None, :]
     vn, vnext, vprev = V[rings.neighbors], V[rings.next], V[rings.prev]
-    n_raw = jnp.sum(jnp.where(rings.mask[..., None], jnp.cross(vn, vnext), 0.0), axis=1)
+    origin = vn[:, :1]
+    n_raw = jnp.sum(jnp.where(rings.mask[..., None], jnp.cross(vn - origin, vnext - origin), 0.0), axis=1)
     projector = (eye - normals[:, :, None] * normals[:, None, :]) * safe_divide(1.0, safe_norm(n_raw))[:, None, None]
     dn = jnp.einsum("rij,rjk,rdkl->rdil", dF_dn, projector, _cross_matrix(vprev - vnext))
     return -jnp.where(rings.mask[..., None, None], frozen + dn, 0.0)

@@ -1,0 +1,215 @@
+"""GTT-MVE with ``optimistix.GaussNewton`` / ``optimistix.LevenbergMarquardt``, matrix-free.
+
+Two pieces make optimistix usable at real sizes:
+
+* the residual is wrapped in ``jax.custom_jvp`` whose JVP is the block-sparse one-ring
+  product, so optimistix's linearisation never traces the descriptor kernels twice and
+  never builds a dense Jacobian;
+* :class:`NormalPCG`, a lineax solver: conjugate gradients on ``AᵀA`` (never formed) with a
+  2-norm relative stopping test and a preconditioner — the same fixed CHOLMOD factor of
+  ``(I - W)ᵀ(I - W) + 2λSᵀS`` our own Gauss-Newton uses, reached through
+  ``jax.pure_callback`` (so this path runs on any JAX backend; the factor lives on the host).
+
+The solve runs optimistix's ``init`` / ``step`` / ``terminate`` in a Python loop around one
+compiled step, which is what lets it report the energy history per iteration.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from typing import Any, Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+
+from ..jacobians.blocks import jacobian_blocks
+from ..jacobians.operator import BlockSparseJacobian
+from . import mve_system as mv
+from ._compile import CompileTimer, call
+from .result import SolveResult
+
+# The host-side preconditioner of the solve in progress. A compiled step refers to the fixed
+# function `_host_precondition`, which reads the factor from here, so one compilation serves
+# every problem of a size bucket. Not thread-safe: one optimistix solve at a time.
+_ACTIVE: dict[str, Any] = {"solve": None, "n": 0}
+
+
+def _host_precondition(r):
+    r = np.asarray(r)
+    out = r.copy()
+    n = _ACTIVE["n"]
+    out[:n] = _ACTIVE["solve"](r[:n])
+    return out
+
+
+def precondition(r):
+    """``M⁻¹ r`` with the active factor (identity on padding rows)."""
+    return jax.pure_callback(_host_precondition, jax.ShapeDtypeStruct(r.shape, r.dtype), r)
+
+
+def _tree_dot(a, b):
+    return sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+class NormalPCG(lx.AbstractLinearSolver):
+    """Preconditioned CG on the normal equations ``AᵀA x = Aᵀb`` of a tall operator.
+
+    Stops when ``||AᵀA x - Aᵀb||₂ ≤ rtol ||Aᵀb||₂`` or after ``max_steps``. ``preconditioner``
+    maps a vector in the operator's input structure to an SPD approximation of
+    ``(AᵀA)⁻¹`` applied to it.
+    """
+
+    rtol: float
+    max_steps: int
+    preconditioner: Callable = eqx.field(static=True)
+
+    def init(self, operator, options):
+        lin = lx.linearise(operator)
+        return lin, lin.transpose()
+
+    def compute(self, state, vector, options):
+        lin, lin_t = state
+        b = lin_t.mv(vector)
+        bnorm = jnp.sqrt(_tree_dot(b, b))
+
+        def normal(v):
+            return lin_t.mv(lin.mv(v))
+
+        x = jax.tree.map(jnp.zeros_like, b)
+        z = self.preconditioner(b)
+        init = (x, b, z, z, _tree_dot(b, z), jnp.asarray(0))
+
+        def cond(carry):
+            _, r, _, _, _, k = carry
+            return (jnp.sqrt(_tree_dot(r, r)) > self.rtol * bnorm) & (k < self.max_steps)
+
+        def body(carry):
+            x, r, z, p, rz, k = carry
+            Ap = normal(p)
+            alpha = rz / _tree_dot(p, Ap)
+            x = jax.tree.map(lambda a, c: a + alpha * c, x, p)
+            r = jax.tree.map(lambda a, c: a - alpha * c, r, Ap)
+            z = self.preconditioner(r)
+            rz_new = _tree_dot(r, z)
+            p = jax.tree.map(lambda a, c: a + (rz_new / rz) * c, z, p)
+            return x, r, z, p, rz_new, k + 1
+
+        x, r, _, _, _, k = jax.lax.while_loop(cond, body, init)
+        ok = jnp.sqrt(_tree_dot(r, r)) <= self.rtol * bnorm
+        result = lx.RESULTS.where(ok | (bnorm == 0), lx.RESULTS.successful, lx.RESULTS.max_steps_reached)
+        return x, result, {"num_steps": k}
+
+    def transpose(self, state, options):
+        raise NotImplementedError("NormalPCG does not support differentiating through the linear solve")
+
+    def conj(self, state, options):
+        raise NotImplementedError("NormalPCG does not support complex operators")
+
+    def assume_full_rank(self):
+        return True
+
+
+@functools.lru_cache(maxsize=None)
+def residual_with_block_jvp(jacobian: str, assembly: str):
+    """The stacked MVE residual ``(r, c)`` whose JVP is the block-sparse Jacobian model.
+
+    One function object per Jacobian model (cached), so compiled steps are reused. The
+    tangent of ``system`` is ignored: this residual is for solving, not for differentiating
+    the solution with respect to the problem data.
+    """
+
+    @jax.custom_jvp
+    def residual(x, system):
+        return mv.residuals(x, system)
+
+    @residual.defjvp
+    def _jvp(primals, tangents):
+        x, system = primals
+        dx = tangents[0]
+        V = mv.full_vertices(x, system)
+        blocks = jacobian_blocks(V, system.rings, system.w, system.b, jacobian, assembly)
+        J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
+        r, c = mv.residuals(x, system)
+        dc = jnp.sqrt(2.0 * system.lam) * jnp.where(system.handle_mask[:, None], dx[system.handle_rows], 0.0)
+        return (r, c), (J.mv(dx), dc)
+
+    def with_aux(x, system):
+        return residual(x, system), None
+
+    return with_aux
+
+
+@eqx.filter_jit
+def _init(fn, solver, y, system):
+    f_struct, aux_struct = jax.eval_shape(fn, y, system)
+    return solver.init(fn, y, system, {}, f_struct, aux_struct, frozenset())
+
+
+@eqx.filter_jit
+def _step(fn, solver, y, system, state):
+    y, state, _ = solver.step(fn, y, system, {}, state, frozenset())
+    done, result = solver.terminate(fn, y, system, {}, state, frozenset())
+    return y, state, done, result
+
+
+def make_solver(name: str, tol: float, cg_rtol: float, cg_max_steps: int):
+    linear_solver = NormalPCG(rtol=cg_rtol, max_steps=cg_max_steps, preconditioner=precondition)
+    if name == "optimistix-gn":
+        return optx.GaussNewton(rtol=tol, atol=tol * 1e-3, linear_solver=linear_solver)
+    if name == "optimistix-lm":
+        return optx.LevenbergMarquardt(rtol=tol, atol=tol * 1e-3, linear_solver=linear_solver)
+    raise ValueError(f"unknown optimistix solver {name!r}")
+
+
+def optimistix_solve(model, x0, *, solver: str, jacobian: str = "full", assembly: str = "analytic",
+                     tol: float = 1e-4, max_iterations: int = 50, cg_rtol: float = 1e-6,
+                     cg_max_steps: int = 200, setup_seconds: float = 0.0) -> SolveResult:
+    """Minimise the MVE energy of ``model`` with optimistix from padded ``x0``.
+
+    ``tol`` is optimistix's ``rtol`` (its Cauchy test on steps and residuals), ``atol`` is
+    ``1e-3·tol``. Each step's linear solve is :class:`NormalPCG` to ``cg_rtol``.
+    """
+    start = time.perf_counter()
+    fn = residual_with_block_jvp(jacobian, assembly)
+    opt = make_solver(solver, tol, cg_rtol, cg_max_steps)
+    system = model.system
+    y = jnp.asarray(x0)
+    _ACTIVE.update(solve=model.lls.factor.solve, n=model.problem.n_unknown)
+    hist = {"energy": [], "reconstruction": [], "constraint": []}
+
+    def record(y):
+        R, G = (float(v) for v in call(mv.energy_terms_jit, y, system))
+        hist["energy"].append(R + G), hist["reconstruction"].append(R), hist["constraint"].append(G)
+
+    try:
+        with CompileTimer() as ct:
+            record(y)
+            state = _init(fn, opt, y, system)
+            converged, reason, steps = False, "max_iterations", 0
+            for steps in range(1, max_iterations + 1):
+                y, state, done, result = _step(fn, opt, y, system, state)
+                record(y)
+                if bool(done):
+                    converged = result == optx.RESULTS.successful
+                    reason = "optimistix" if converged else optx.RESULTS[result]
+                    break
+    finally:
+        _ACTIVE.update(solve=None, n=0)
+    elapsed = time.perf_counter() - start
+    # filter_jit compiles inside the first calls; CompileTimer only sees our own AOT cache,
+    # so the first-call overhead of _init/_step shows up in "solve" on a cold run.
+    return SolveResult(
+        vertices=np.asarray(y)[: model.problem.n_unknown],
+        method=f"mve/{solver}/{jacobian}-{assembly}",
+        converged=bool(converged),
+        reason=reason,
+        iterations=steps,
+        history=hist,
+        timings={"setup": setup_seconds, "compile": ct.seconds, "solve": elapsed - ct.seconds,
+                 "total": setup_seconds + elapsed},
+    )
