@@ -52,7 +52,6 @@ def check_mve_encoding(V, topo: OneRings, w, b, normals) -> None:
     from .mve import edge_normal_cosines  # local: keeps this module import-light
 
     check_ring_normals(normals, topo, "MVE")
-    check_weights(w, topo, "MVE mean-value")
     c = topo.unpad_rows(np.asarray(edge_normal_cosines(V, topo.rings, normals)))
     mask = topo.unpad_rows(topo.numpy["mask"])
     parallel = mask & (1.0 - c * c < _PARALLEL_TOL)
@@ -62,3 +61,4 @@ def check_mve_encoding(V, topo: OneRings, w, b, normals) -> None:
             f"edge ({int(topo.interior[r])}, {int(topo.numpy['neighbors'][r, k])}) is parallel "
             "to the MVE normal of its first vertex, so b = c/sqrt(1-c²) is infinite (eq. 12)"
         )
+    check_weights(w, topo, "MVE mean-value")

@@ -4,7 +4,7 @@ Sign convention: ``L_w`` has unit diagonal and ``-w_ij`` off the diagonal, with 
 weights summing to 1, so ``δ_L = L_w V = v_i - Σ_j w_ij v_j`` points roughly along the outward
 normal times twice the mean curvature on a convex surface. In libigl's terms, for an interior
 vertex, ``w_ij = C_ij / Σ_k C_ik`` where ``C = igl.cotmatrix`` (negative semi-definite, with
-``C_ij = ½(cot α_ij + cot β_ij)``); that is, ``L_w = -diag(C)⁻¹ C`` on interior rows.
+``C_ij = ½(cot α_ij + cot β_ij)``); that is, ``L_w = diag(C)⁻¹ C`` on interior rows.
 """
 
 from __future__ import annotations

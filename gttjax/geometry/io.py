@@ -79,5 +79,5 @@ def save_mesh(path, V, F) -> None:
     if suffix not in MESH_SUFFIXES:
         raise MeshIOError(f"unsupported mesh format {suffix!r} for {path}; use one of {MESH_SUFFIXES}")
     mesh = trimesh.Trimesh(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64), process=False)
-    data = trimesh.exchange.export.export_mesh(mesh, file_type=suffix[1:])
+    data = mesh.export(file_type=suffix[1:])
     atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())

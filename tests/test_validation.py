@@ -1,0 +1,135 @@
+"""Bad input gets a clear exception naming the problem (one test per validation error)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gttjax
+from gttjax.errors import (
+    DegenerateGeometryError,
+    GTTError,
+    MeshIOError,
+    MeshValidationError,
+    NonManifoldError,
+    OrientationError,
+)
+from gttjax.geometry import build_one_rings, validate_mesh
+
+# Two triangles forming a square, consistently oriented.
+SQUARE_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)
+SQUARE_F = np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def test_valid_square_passes():
+    V, F = validate_mesh(SQUARE_V, SQUARE_F)
+    assert V.dtype == np.float64 and F.dtype == np.int64 and F.shape == (2, 3)
+
+
+def test_quads_rejected():
+    with pytest.raises(MeshValidationError, match="triangles"):
+        validate_mesh(SQUARE_V, np.array([[0, 1, 2, 3]]))
+
+
+def test_index_out_of_range():
+    with pytest.raises(MeshValidationError, match=r"faces 1 index vertices outside 0..3"):
+        validate_mesh(SQUARE_V, np.array([[0, 1, 2], [0, 2, 7]]))
+
+
+def test_nan_coordinates():
+    V = SQUARE_V.copy()
+    V[2, 1] = np.nan
+    with pytest.raises(MeshValidationError, match=r"vertices 2 have NaN"):
+        validate_mesh(V, SQUARE_F)
+
+
+def test_repeated_vertex_in_face():
+    with pytest.raises(DegenerateGeometryError, match=r"faces 1 repeat a vertex"):
+        validate_mesh(SQUARE_V, np.array([[0, 1, 2], [0, 2, 2]]))
+
+
+def test_zero_area_face():
+    V = np.vstack([SQUARE_V, [[2, 0, 0]]])  # vertex 4 collinear with 0 and 1
+    with pytest.raises(DegenerateGeometryError, match=r"faces 2 have zero area"):
+        validate_mesh(V, np.array([[0, 1, 2], [0, 2, 3], [1, 0, 4]]))
+
+
+def test_duplicate_face():
+    with pytest.raises(DegenerateGeometryError, match="appear more than once"):
+        validate_mesh(SQUARE_V, np.array([[0, 1, 2], [0, 2, 3], [1, 2, 0]]))
+
+
+def test_unreferenced_vertex():
+    V = np.vstack([SQUARE_V, [[5, 5, 5]]])
+    with pytest.raises(MeshValidationError, match=r"vertices 4 belong to no face"):
+        validate_mesh(V, SQUARE_F)
+
+
+def test_non_manifold_edge():
+    V = np.vstack([SQUARE_V, [[0.5, 0.5, 1.0], [0.5, 0.5, -1.0]]])
+    F = np.array([[0, 1, 2], [0, 2, 3], [0, 4, 2], [2, 5, 0]])  # edge (0, 2) in four faces
+    with pytest.raises(NonManifoldError, match=r"edges \(0, 2\) are shared by more than two faces"):
+        validate_mesh(V, F)
+
+
+def test_inconsistent_orientation():
+    with pytest.raises(OrientationError, match=r"edges \(2, 0\) are traversed twice"):
+        validate_mesh(SQUARE_V, np.array([[0, 1, 2], [0, 3, 2]]))
+
+
+def test_non_manifold_vertex_bowtie():
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [-1, 0, 0], [-1, -1, 0]], dtype=float)
+    F = np.array([[0, 1, 2], [0, 3, 4]])  # two triangles touching at vertex 0 only
+    with pytest.raises(NonManifoldError, match=r"vertices 0 are not manifold"):
+        validate_mesh(V, F)
+
+
+def test_topology_rejects_two_fans():
+    # Two closed cones sharing their apex 0: each fan is closed, but they are two fans.
+    ring1 = [[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]]
+    ring2 = [[2, 0, 1], [0, 2, 1], [-2, 0, 1], [0, -2, 1]]
+    V = np.array([[0, 0, 0]] + ring1 + ring2, dtype=float)
+    F = [[0, 1 + k, 1 + (k + 1) % 4] for k in range(4)] + [[0, 5 + k, 5 + (k + 1) % 4] for k in range(4)]
+    with pytest.raises(NonManifoldError, match="vertex 0"):
+        build_one_rings(np.array(F), 9)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(MeshIOError, match="not found"):
+        gttjax.load_mesh(tmp_path / "nope.obj")
+
+
+def test_unsupported_suffix(tmp_path):
+    p = tmp_path / "mesh.xyz"
+    p.write_text("0 0 0\n")
+    with pytest.raises(MeshIOError, match="unsupported mesh format"):
+        gttjax.load_mesh(p)
+
+
+def test_garbage_file(tmp_path):
+    p = tmp_path / "mesh.off"
+    p.write_text("this is not an OFF file\n")
+    with pytest.raises(MeshIOError):
+        gttjax.load_mesh(p)
+
+
+def test_errors_share_a_base_class():
+    for exc in (MeshIOError, MeshValidationError, NonManifoldError, OrientationError, DegenerateGeometryError):
+        assert issubclass(exc, GTTError)
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".ply", ".off", ".stl"])
+def test_round_trip_formats(tmp_path, suffix):
+    V, F = gttjax.heightmap_mesh(np.zeros((4, 5)))
+    path = tmp_path / f"grid{suffix}"
+    gttjax.save_mesh(path, V, F)
+    V2, F2 = gttjax.load_mesh(path)
+    assert V2.shape == V.shape and F2.shape == F.shape
+    # STL stores float32 and merges by position; compare geometry, not indices.
+    np.testing.assert_allclose(np.sort(V2, axis=0), np.sort(V, axis=0), atol=1e-6)
+
+
+def test_spot_seams_are_merged(meshes):
+    V, F = meshes["spot.obj"]
+    assert V.shape[0] == 2930 and F.shape[0] == 5856  # the data README's counts
+    assert build_one_rings(F, len(V)).boundary_loops == ()  # watertight after merging
