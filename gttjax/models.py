@@ -136,7 +136,7 @@ def build_problem(
     return GTTProblem(layout, V, F, fixed, local, targets, float(lam))
 
 
-def _linear_model(problem: GTTProblem, weights, method: str, start: float):
+def _linear_model(problem: GTTProblem, weights, method: str):
     """Shared LAP/NCC set-up: weight matrix, factored normal equations, source descriptors."""
     topo = problem.layout.topology
     check_weights(weights, topo, method)
@@ -165,7 +165,7 @@ def solve_lap(problem: GTTProblem, weights: str = "cotangent") -> SolveResult:
     start = time.perf_counter()
     with CompileTimer() as ct:
         w = call(_laplacian_weights_jit, problem.source_local(), problem.layout.topology.rings, kind=weights)
-        lls, delta, fixed_part = _linear_model(problem, w, "Laplacian", start)
+        lls, delta, fixed_part = _linear_model(problem, w, "Laplacian")
     setup = time.perf_counter() - start - ct.seconds
     rhs = delta - fixed_part
     x = lls.solve(rhs, problem.handle_targets)
@@ -174,19 +174,20 @@ def solve_lap(problem: GTTProblem, weights: str = "cotangent") -> SolveResult:
     return _linear_result(x, f"lap-{weights}/cholesky", True, "exact", hist, setup, ct.seconds, start)
 
 
-def solve_ncc(problem: GTTProblem, *, tol: float = 1e-4, max_iterations: int = 50) -> SolveResult:
+def solve_ncc(problem: GTTProblem, *, reaim: bool = True, tol: float = 1e-4, max_iterations: int = 50) -> SolveResult:
     """GTT-NCC (25), (33)-(34): solve, re-aim ``δ_i = (δ_N,i · n_i^S) n_i(V)``, repeat until (43).
 
-    The normal matrix does not change between re-aimings, so it is factored once.
+    The normal matrix does not change between re-aimings, so it is factored once. With
+    ``reaim=False`` it is the single linear solve of (33) (and of the inverse problem (9)).
     """
     start = time.perf_counter()
     topo = problem.layout.topology
     with CompileTimer() as ct:
         src = problem.source_local()
         w = call(_ncc_weights_jit, src, topo.rings)
-        lls, delta, fixed_part = _linear_model(problem, w, "NCC mean-value", start)
+        lls, delta, fixed_part = _linear_model(problem, w, "NCC mean-value")
         n_src = np.asarray(call(_vertex_normals_jit, src, topo.rings))[: problem.n_unknown]
-        setup = time.perf_counter() - start - ct.seconds
+        setup = time.perf_counter() - start - ct.so_far()
         signed = np.sum(delta * n_src, axis=1, keepdims=True)
         hist = {"energy": [], "reconstruction": [], "constraint": [], "step": []}
         d, x_prev, E_prev = delta, None, None
@@ -197,6 +198,9 @@ def solve_ncc(problem: GTTProblem, *, tol: float = 1e-4, max_iterations: int = 5
             R, G = lls.energy_terms(x, rhs, problem.handle_targets)
             E = R + G
             hist["energy"].append(E), hist["reconstruction"].append(R), hist["constraint"].append(G)
+            if not reaim:
+                converged, reason = True, "exact"
+                break
             if x_prev is not None:
                 step = float(np.linalg.norm(x - x_prev) / np.linalg.norm(x))
                 hist["step"].append(step)
@@ -352,7 +356,7 @@ def decode_lap(V_source, F_source, fixed_ids, fixed_positions=None, weights="cot
 
 def decode_ncc(V_source, F_source, fixed_ids, fixed_positions=None) -> SolveResult:
     """Inverse problem (9): recover the interior from NCC coordinates (one solve, no re-aiming)."""
-    return solve_ncc(_decode_problem(V_source, F_source, fixed_ids, fixed_positions), max_iterations=1)
+    return solve_ncc(_decode_problem(V_source, F_source, fixed_ids, fixed_positions), reaim=False)
 
 
 def decode_mve(V_source, F_source, fixed_ids, fixed_positions=None, *, init="minimal", tol=1e-10, **kw) -> SolveResult:

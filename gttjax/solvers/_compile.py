@@ -48,6 +48,10 @@ class CompileTimer:
         self.seconds = 0.0
         return self
 
+    def so_far(self) -> float:
+        """Compile seconds since the block was entered (usable inside it)."""
+        return COMPILE_STATS["seconds"] - self._start
+
     def __exit__(self, *exc):
-        self.seconds = COMPILE_STATS["seconds"] - self._start
+        self.seconds = self.so_far()
         return False

@@ -1,0 +1,154 @@
+"""GTT solvers: every path reaches the same minimiser; reports are complete and honest."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from gttjax.descriptors import laplacian_weights, weight_matrix
+from gttjax.errors import ConvergenceError
+from gttjax.examples import cylinder_problem
+from gttjax.models import MVE_SOLVERS, build_problem, solve_lap, solve_mve, solve_ncc
+from gttjax.solvers._compile import COMPILE_STATS
+from gttjax.solvers.result import ConvergenceWarning
+
+
+def _problem(n=20, seed=0, lam=1.0, angle=np.pi / 2, rate=20.0):
+    P = cylinder_problem(n, rate=rate, seed=seed, angle=angle)
+    return P, build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions,
+                            P.handle_ids, P.handle_targets, lam=lam)
+
+
+@pytest.fixture(scope="module")
+def small():
+    return _problem()
+
+
+@pytest.fixture(scope="module")
+def reference(small):
+    _, prob = small
+    return solve_mve(prob, solver="gn-direct", tol=1e-12, max_iterations=100)
+
+
+@pytest.mark.parametrize("solver", MVE_SOLVERS)
+def test_every_mve_solver_reaches_the_same_minimiser(small, reference, solver):
+    _, prob = small
+    res = solve_mve(prob, solver=solver, tol=1e-10, max_iterations=100)
+    assert res.converged, res.reason
+    scale = np.abs(reference.vertices).max()
+    # All minimise the same smooth energy from the same start; 1e-6 of the patch size is far
+    # below the texture's relief (2% of it) and well above the solvers' tolerances.
+    assert np.abs(res.vertices - reference.vertices).max() < 1e-6 * scale
+    assert abs(res.energy - reference.energy) <= 1e-8 * reference.energy
+
+
+@pytest.mark.parametrize("jacobian", ["full", "frozen", "block-diagonal"])
+@pytest.mark.parametrize("assembly", ["analytic", "autodiff"])
+def test_every_jacobian_model_reaches_the_same_minimiser(small, reference, jacobian, assembly):
+    _, prob = small
+    res = solve_mve(prob, jacobian=jacobian, assembly=assembly, tol=1e-10, max_iterations=200)
+    assert res.converged, res.reason
+    assert np.abs(res.vertices - reference.vertices).max() < 1e-6 * np.abs(reference.vertices).max()
+
+
+@pytest.mark.parametrize("init", ["linearized", "source", "ncc", "minimal", "array"])
+def test_every_initial_guess_reaches_the_same_minimiser(small, reference, init):
+    P, prob = small
+    start = P.exact[prob.layout.unknown_ids] if init == "array" else init
+    res = solve_mve(prob, init=start, tol=1e-10, max_iterations=100)
+    assert res.converged, res.reason
+    assert np.abs(res.vertices - reference.vertices).max() < 1e-6 * np.abs(reference.vertices).max()
+
+
+@pytest.mark.parametrize("jacobian", ["full", "frozen", "block-diagonal"])
+def test_gauss_newton_energy_decreases_monotonically(jacobian):
+    _, prob = _problem(n=24, seed=2)
+    res = solve_mve(prob, init="source", jacobian=jacobian, tol=1e-10, max_iterations=100)
+    E = np.asarray(res.history["energy"])
+    assert E[0] > 100 * E[-1]  # it had work to do
+    assert np.all(np.diff(E) <= 1e-15 * E[0])  # Armijo: never up
+    np.testing.assert_allclose(E, np.add(res.history["reconstruction"], res.history["constraint"]), rtol=1e-12)
+
+
+def test_mve_solution_satisfies_first_order_optimality(reference, small):
+    """∇J = Jᵀr + 2λSᵀ(Sx - t) vanishes at the minimiser (40), checked by finite differences of J."""
+    import jax.numpy as jnp
+
+    from gttjax.models import mve_model
+    from gttjax.solvers import mve_system as mv
+
+    _, prob = small
+    model = mve_model(prob)
+    x = jnp.asarray(prob.layout.pad_unknowns(reference.vertices))
+    _, _, g, R, G = mv.linearize(x, model.system, "full")
+    g0 = jnp.asarray(prob.layout.pad_unknowns(prob.source[prob.layout.unknown_ids]))
+    _, _, g_start, _, _ = mv.linearize(g0, model.system, "full")
+    assert float(jnp.linalg.norm(g)) < 1e-7 * float(jnp.linalg.norm(g_start))
+
+
+def _stacked_lsqr(prob, A_u, rhs):
+    """Independent oracle: sparse LSQR on the stacked system [A_u; sqrt(2λ) S] x = [rhs; sqrt(2λ) t]."""
+    m = prob.handle_rows.size
+    S = sp.csr_matrix((np.ones(m), (np.arange(m), prob.handle_rows)), shape=(m, prob.n_unknown))
+    A = sp.vstack([A_u, np.sqrt(2 * prob.lam) * S]).tocsr()
+    out = np.zeros((prob.n_unknown, 3))
+    for c in range(3):
+        b = np.concatenate([rhs[:, c], np.sqrt(2 * prob.lam) * prob.handle_targets[:, c]])
+        out[:, c] = spla.lsqr(A, b, atol=1e-15, btol=1e-15, iter_lim=50000)[0]
+    return out
+
+
+def test_lap_solution_matches_an_independent_least_squares_solver(small):
+    _, prob = _problem(n=16, lam=10.0)
+    res = solve_lap(prob)
+    topo = prob.layout.topology
+    w = laplacian_weights(prob.source_local(), topo.rings, "cotangent")
+    A_u, A_f = prob.split_columns(weight_matrix(topo, w))
+    rhs = weight_matrix(topo, w) @ np.asarray(prob.source_local()) - A_f @ prob.fixed_positions
+    ref = _stacked_lsqr(prob, A_u, rhs)
+    assert np.abs(res.vertices - ref).max() < 1e-8 * np.abs(ref).max()
+
+
+def test_ncc_reaiming_converges_and_improves_on_one_solve():
+    P, prob = _problem(n=24, lam=10.0, angle=np.pi)
+    one = solve_ncc(prob, reaim=False)
+    res = solve_ncc(prob)
+    assert res.converged and res.iterations > 1
+    err_one = np.abs(one.vertices - P.exact[prob.layout.unknown_ids]).max()
+    err = np.abs(res.vertices - P.exact[prob.layout.unknown_ids]).max()
+    # Re-aiming δ along the current normals (34) undoes the texture's rotation on the
+    # half-cylinder, so it must get closer to the displaced surface than one solve.
+    assert err < 0.8 * err_one
+
+
+def test_non_convergence_is_reported_not_silent(small):
+    _, prob = small
+    res = solve_mve(prob, init="source", tol=1e-14, max_iterations=1)
+    assert not res.converged and res.reason == "max_iterations"
+    with pytest.warns(ConvergenceWarning, match="max_iterations"):
+        res.warn_if_not_converged()
+    with pytest.raises(ConvergenceError, match="did not converge"):
+        res.raise_if_not_converged()
+
+
+def test_result_reports_history_and_timings(reference):
+    res = reference
+    assert set(res.timings) == {"setup", "compile", "solve", "total"}
+    assert all(v >= 0 for v in res.timings.values())
+    n = res.iterations + 1  # the initial guess first
+    assert all(len(res.history[k]) == n for k in ("energy", "reconstruction", "constraint"))
+    assert len(res.history["cg_iterations"]) == res.iterations
+
+
+def test_second_solve_in_the_same_bucket_does_not_recompile():
+    _, a = _problem(n=30, seed=4)
+    _, b = _problem(n=31, seed=5, rate=18.6)  # 841 vs 784 unknowns, 156 handles each: same buckets
+    assert a.layout.n_rows == b.layout.n_rows and a.layout.n_fixed_bucket == b.layout.n_fixed_bucket
+    assert a.handle_rows.size == b.handle_rows.size
+    solve_mve(a)
+    before = COMPILE_STATS["count"]
+    res = solve_mve(b)
+    assert COMPILE_STATS["count"] == before
+    assert res.timings["compile"] == 0.0
