@@ -299,6 +299,7 @@ def solve_mve(
     assembly: str = "analytic",
     tol: float = 1e-4,
     max_iterations: int = 50,
+    progress=None,
 ) -> SolveResult:
     """GTT-MVE (26)/(36) by Gauss-Newton.
 
@@ -318,6 +319,8 @@ def solve_mve(
         ``"analytic"`` (closed forms) or ``"autodiff"`` (vmapped ``jacrev`` of the ring kernel).
     tol : float
         Tolerance of the stopping rule (43) (the paper uses 1e-4).
+    progress : callable, optional
+        Called with a one-line message after each Gauss-Newton iteration.
     """
     start = time.perf_counter()
     with CompileTimer() as ct:
@@ -330,6 +333,7 @@ def solve_mve(
         result = gauss_newton(
             model.system, x0, step, jacobian=jacobian, assembly=assembly, tol=tol, max_iterations=max_iterations,
             n_unknown=n, method=f"mve/{solver}/{jacobian}-{assembly}", setup_seconds=setup,
+            progress=progress,
         )
     elif solver in ("optimistix-gn", "optimistix-lm"):
         from .solvers.optimistix_adapter import optimistix_solve

@@ -124,6 +124,7 @@ def gauss_newton(
     n_unknown: int | None = None,
     method: str = "mve/gauss-newton",
     setup_seconds: float = 0.0,
+    progress=None,
 ) -> SolveResult:
     """Minimise the MVE energy from ``x0`` (padded unknowns) with Gauss-Newton.
 
@@ -176,6 +177,8 @@ def gauss_newton(
             for key, val in (("energy", E), ("reconstruction", R_new), ("constraint", G_new),
                              ("step", rel_step), ("alpha", alpha), ("cg_iterations", cg_its)):
                 hist[key].append(val)
+            if progress is not None:
+                progress(f"Gauss-Newton {it}: J = {E:.6e}, step {rel_step:.2e}, CG {cg_its}, alpha {alpha:g}")
             if E == 0.0:
                 converged, reason = True, "exact"
             elif rel_step < tol:

@@ -1,0 +1,288 @@
+"""Algorithm 1 end to end: ``transfer(base, patch, texture) -> TransferResult``."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import GTTError, PatchError, TextureError
+from ..geometry.io import load_mesh
+from ..geometry.patch import Patch, patch_from_faces
+from ..geometry.validation import validate_mesh
+from ..models import build_problem, solve_lap, solve_mve, solve_ncc
+from ..solvers.result import SolveResult
+from .boundary import best_start_offset, distribute_by_length, loop_edge_lengths, rigid_fit, split_loop_edges
+from .constraints import choose_patch_vertices, match_in_disk, tangent_frames
+from .parameterization import boundary_angles, harmonic_disk_map
+from .stitch import stitch
+from .texture import Texture, heightmap_texture, load_texture, mesh_texture
+
+METHODS = ("mve", "ncc", "lap")
+DEFAULT_LAMBDA = {"mve": 1.0, "ncc": 10.0, "lap": 10.0}
+
+
+@dataclass
+class TransferResult:
+    """The textured mesh ``M_T`` and a report.
+
+    Attributes
+    ----------
+    mesh : trimesh.Trimesh
+        The output mesh (``process=False``: vertex and face order as built).
+    solve : SolveResult
+        The solver's result (texture vertices, iterations, energies, timings).
+    report : dict
+        JSON-serialisable summary: method, sizes, parameters, iterations, energies,
+        convergence, timings per stage (seconds).
+    base_index : (n,) int64
+        For each output vertex, its id in the (refined) base mesh, or -1 for texture vertices.
+    """
+
+    mesh: object
+    solve: SolveResult
+    report: dict = field(default_factory=dict)
+    base_index: np.ndarray | None = None
+
+    @property
+    def vertices(self) -> np.ndarray:
+        return np.asarray(self.mesh.vertices)
+
+    @property
+    def faces(self) -> np.ndarray:
+        return np.asarray(self.mesh.faces)
+
+
+def _as_base(base):
+    if isinstance(base, (str, bytes)) or hasattr(base, "__fspath__"):
+        return load_mesh(base)
+    if hasattr(base, "vertices") and hasattr(base, "faces"):
+        return validate_mesh(np.asarray(base.vertices), np.asarray(base.faces))
+    V, F = base
+    return validate_mesh(V, F)
+
+
+def _as_texture(texture, height, resolution) -> Texture:
+    if isinstance(texture, Texture):
+        return texture
+    if isinstance(texture, (str, bytes)) or hasattr(texture, "__fspath__"):
+        return load_texture(texture, height=height, resolution=resolution)
+    if isinstance(texture, np.ndarray) and texture.ndim == 2:
+        return heightmap_texture(texture, height=height, resolution=resolution)
+    if isinstance(texture, tuple) and len(texture) == 2:
+        return mesh_texture(*texture)
+    raise TextureError("texture must be a Texture, a file path, a 2D height array or a (V, F) pair")
+
+
+def _as_patch(F, patch) -> Patch:
+    return patch if isinstance(patch, Patch) else patch_from_faces(F, patch)
+
+
+def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
+             seed: int = 0, start="auto", height: float = 0.05, resolution: int | None = None,
+             solver: str = "gn", jacobian: str = "full", init="linearized", tol: float = 1e-4,
+             max_iterations: int = 50, progress=None) -> TransferResult:
+    """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
+
+    Parameters
+    ----------
+    base : path, trimesh.Trimesh or (V, F)
+        The base mesh ``M_I`` (any genus, with or without boundary).
+    patch : Patch or (k,) int array of face ids
+        The patch ``P``; see :func:`gttjax.geometry.geodesic_disk_patch` to make one.
+    texture : Texture, path, 2D height array, or (V, F) detail mesh
+        The geometric texture ``M_S``.
+    method : ``"mve"`` | ``"ncc"`` | ``"lap"``
+        GTT-MVE (26), GTT-NCC (25) or GTT-LAP (24).
+    rate : float
+        ``r``: percent of patch vertices used as handles, ``m = floor(n_P r / 100)``.
+    lam : float, optional
+        λ (default 1 for MVE, 10 for NCC and LAP, §6.4).
+    seed : int
+        Seeds the choice of handles (and of the start vertex when ``start="random"``).
+    start : ``"auto"`` | ``"random"`` | int
+        Start-vertex correspondence: base vertex id on the patch boundary that the texture's
+        first boundary vertex is glued to; ``"auto"`` picks the cyclic offset whose rigid fit
+        of the (scaled) texture boundary onto the patch boundary is best (deterministic);
+        ``"random"`` draws it with ``seed`` as the paper does.
+    height, resolution : float, int
+        Passed to :func:`~gttjax.pipeline.texture.heightmap_texture` for image textures.
+    solver, jacobian, init, tol, max_iterations
+        Passed to :func:`gttjax.models.solve_mve` (``tol`` also to NCC's re-aiming).
+    progress : callable, optional
+        Called with a short message at each stage.
+
+    Returns
+    -------
+    TransferResult
+    """
+    say = progress or (lambda msg: None)
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; use one of {METHODS}")
+    if not 0 < rate < 100:
+        raise PatchError(f"rate must lie in (0, 100), got {rate}")
+    lam = DEFAULT_LAMBDA[method] if lam is None else float(lam)
+    times = {}
+    t0 = time.perf_counter()
+
+    say("patch")
+    V_I, F_I = _as_base(base)
+    P = _as_patch(F_I, patch)
+    tex = _as_texture(texture, height, resolution)
+    was_watertight = _is_watertight(F_I)
+    times["patch"] = time.perf_counter() - t0
+
+    say("boundary")
+    t = time.perf_counter()
+    b_P = P.vertex_ids[P.boundary]
+    V_S, F_S, b_S = tex.V, tex.F, tex.boundary
+    n_extra = b_S.size - b_P.size
+    in_patch = np.zeros(F_I.shape[0], dtype=bool)
+    in_patch[P.face_ids] = True
+    if n_extra > 0:
+        counts = distribute_by_length(loop_edge_lengths(V_I, b_P), n_extra)
+        V_I, F_I, b_P_ref, origin = split_loop_edges(V_I, F_I, b_P, counts, splittable=~in_patch)
+        in_patch = in_patch[origin]
+    else:
+        b_P_ref = b_P
+        if n_extra < 0:
+            counts = distribute_by_length(loop_edge_lengths(V_S, b_S), -n_extra)
+            V_S, F_S, b_S, _ = split_loop_edges(V_S, F_S, b_S, counts)
+    scale = loop_edge_lengths(V_I, b_P_ref).sum() / loop_edge_lengths(V_S, b_S).sum()
+    heights = V_S[:, 2] * scale  # ε of eq. (27) for height maps, after the uniform scaling
+    V_S = V_S * scale
+    target_bnd = V_I[b_P_ref]
+    if start == "auto":
+        offset = best_start_offset(V_S[b_S], target_bnd)
+    elif start == "random":
+        offset = int(np.random.default_rng(seed).integers(b_S.size))
+    else:
+        hits = np.flatnonzero(b_P_ref == int(start))
+        if hits.size == 0:
+            raise PatchError(f"start vertex {start} is not on the patch boundary")
+        offset = int(hits[0])
+    glued = np.roll(b_P_ref, -offset)  # texture boundary b_S[i] <-> base vertex glued[i]
+    R, tr = rigid_fit(V_S[b_S], V_I[glued])
+    V_S = V_S @ R.T + tr  # place the texture on the patch (a rigid motion: MVE is unaffected)
+    times["boundary"] = time.perf_counter() - t
+
+    say("constraints")
+    t = time.perf_counter()
+    theta = boundary_angles(V_S, b_S)
+    tex_uv = harmonic_disk_map(V_S, F_S, b_S, theta)
+    angle_of = dict(zip(glued.tolist(), theta.tolist()))
+    patch_bnd_angles = np.array([angle_of[v] for v in b_P])
+    patch_uv = harmonic_disk_map(V_I[P.vertex_ids], P.faces, P.boundary, patch_bnd_angles)
+    chosen = choose_patch_vertices(P.interior, P.n_vertices, rate, seed)
+    tex_interior = np.setdiff1d(np.arange(V_S.shape[0]), b_S)
+    matched = match_in_disk(patch_uv[chosen], tex_uv, tex_interior)
+    matched, first = np.unique(matched, return_index=True)
+    chosen = chosen[first]
+    import igl
+
+    base_normals = igl.per_vertex_normals(V_I, F_I, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_AREA)
+    p_k = V_I[P.vertex_ids[chosen]]
+    n_k = base_normals[P.vertex_ids[chosen]]
+    if tex.kind == "heightmap":
+        targets = p_k + heights[matched, None] * n_k
+    else:
+        targets = _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, chosen, base_normals)
+    times["constraints"] = time.perf_counter() - t
+
+    say(f"solve ({method})")
+    t = time.perf_counter()
+    problem = build_problem(V_S, F_S, b_S, V_I[glued], matched, targets, lam)
+    if method == "mve":
+        result = solve_mve(problem, init=init, solver=solver, jacobian=jacobian, tol=tol,
+                           max_iterations=max_iterations, progress=progress)
+    elif method == "ncc":
+        result = solve_ncc(problem, tol=tol, max_iterations=max_iterations)
+    else:
+        result = solve_lap(problem)
+    times["solve"] = time.perf_counter() - t
+
+    say("stitch")
+    t = time.perf_counter()
+    V_tex = problem.full_vertices(result.vertices)
+    patch_faces = np.flatnonzero(in_patch)
+    V_T, F_T, base_index = stitch(V_I, F_I, patch_faces, P.vertex_ids[P.interior], F_S, b_S, glued, V_tex)
+    import trimesh
+
+    mesh = trimesh.Trimesh(V_T, F_T, process=False)
+    _check_output(F_T, V_T.shape[0], was_watertight)
+    times["stitch"] = time.perf_counter() - t
+    times["total"] = time.perf_counter() - t0
+    report = {
+        "method": method,
+        "solver": result.method,
+        "lambda": lam,
+        "rate": rate,
+        "seed": seed,
+        "start_offset": offset,
+        "texture_kind": tex.kind,
+        "texture_vertices": int(V_S.shape[0]),
+        "patch_vertices": int(P.n_vertices),
+        "patch_boundary": int(b_P.size),
+        "refined_boundary": int(b_S.size),
+        "handles": int(matched.size),
+        "scale": float(scale),
+        "output_vertices": int(V_T.shape[0]),
+        "output_faces": int(F_T.shape[0]),
+        "watertight": bool(mesh.is_watertight),
+        "iterations": int(result.iterations),
+        "converged": bool(result.converged),
+        "reason": result.reason,
+        "energy": [float(e) for e in result.history["energy"]],
+        "reconstruction": [float(e) for e in result.history["reconstruction"]],
+        "constraint": [float(e) for e in result.history["constraint"]],
+        "solver_timings": {k: float(v) for k, v in result.timings.items()},
+        "timings": {k: float(v) for k, v in times.items()},
+    }
+    return TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index)
+
+
+def _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, chosen, base_normals):
+    """Handles of a 3D detail mesh by eq. (30): ``v̄_j = p_k + d_x t_k + d_y b_k + d_z ñ_k``.
+
+    ``d_j`` is the displacement of texture vertex ``j`` from its parametric base position on
+    the plane of the texture's boundary (the disk map scaled to the boundary's length), in
+    that plane's frame ``(t_S, b_S, n_S)`` with ``t_S`` along the disk map's ``u`` axis;
+    ``(t_k, b_k, ñ_k)`` is the same frame on the patch, from the patch's disk map.
+    """
+    Vb = V_S[b_S]
+    c = Vb.mean(axis=0)
+    n_S = np.sum(np.cross(Vb - c, np.roll(Vb, -1, axis=0) - c), axis=0)
+    n_S /= np.linalg.norm(n_S)
+    radius = loop_edge_lengths(V_S, b_S).sum() / (2 * np.pi)
+    grad = tangent_frames(V_S, F_S, tex_uv, np.broadcast_to(n_S, V_S.shape).copy())[0].mean(axis=0)
+    t_S = grad - (grad @ n_S) * n_S
+    t_S /= np.linalg.norm(t_S)
+    b_Sf = np.cross(n_S, t_S)
+    base_pos = c + radius * (tex_uv[matched, :1] * t_S + tex_uv[matched, 1:] * b_Sf)
+    off = V_S[matched] - base_pos
+    off_c = V_S[matched] - c
+    d = np.stack([off @ t_S, off @ b_Sf, off_c @ n_S], axis=1)
+    t_all, b_all = tangent_frames(V_I[P.vertex_ids], P.faces, patch_uv, base_normals[P.vertex_ids])
+    return p_k + d[:, :1] * t_all[chosen] + d[:, 1:2] * b_all[chosen] + d[:, 2:] * n_k
+
+
+def _is_watertight(F) -> bool:
+    src = F.ravel()
+    dst = F[:, [1, 2, 0]].ravel()
+    n = int(F.max()) + 1
+    key = src * n + dst
+    return bool(np.isin(dst * n + src, key).all())
+
+
+def _check_output(F, n_vertices, was_watertight) -> None:
+    """The stitched mesh must be conforming; anything else is a bug, not bad input."""
+    from ..geometry.validation import _check_edges
+
+    used = np.zeros(n_vertices, dtype=bool)
+    used[F.ravel()] = True
+    if not used.all():
+        raise GTTError(f"internal error: stitched mesh has {int((~used).sum())} unreferenced vertices")
+    _check_edges(F, n_vertices)
+    if was_watertight and not _is_watertight(F):
+        raise GTTError("internal error: the base was watertight but the stitched mesh is not")
