@@ -38,12 +38,16 @@ class TransferResult:
         convergence, timings per stage (seconds).
     base_index : (n,) int64
         For each output vertex, its id in the (refined) base mesh, or -1 for texture vertices.
+    problem : GTTProblem
+        The low-level problem that was solved (texture placed on the patch, Dirichlet
+        boundary, handles), for re-solving with other solvers or settings.
     """
 
     mesh: object
     solve: SolveResult
     report: dict = field(default_factory=dict)
     base_index: np.ndarray | None = None
+    problem: object = None
 
     @property
     def vertices(self) -> np.ndarray:
@@ -239,7 +243,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "solver_timings": {k: float(v) for k, v in result.timings.items()},
         "timings": {k: float(v) for k, v in times.items()},
     }
-    return TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index)
+    return TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index, problem=problem)
 
 
 def _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, chosen, base_normals):

@@ -33,6 +33,13 @@ from .cholesky import SparseCholesky
 from .result import SolveResult
 
 
+def gauss_newton_matrix(J, cdiag, n_unknown: int) -> sp.csc_matrix:
+    """``JᵀJ + 2λ SᵀS`` as a sparse ``3n x 3n`` matrix (coordinate-major unknowns)."""
+    Js = J.to_scipy(n_unknown)
+    d = np.tile(np.asarray(cdiag)[:n_unknown], 3)
+    return (Js.T @ Js + sp.diags(d)).tocsc()
+
+
 @dataclass
 class PreconditionedCG:
     """CG on the normal equations with a fixed scalar preconditioner ``M⁻¹ ⊗ I₃``.
@@ -100,11 +107,8 @@ class DirectStep:
 
     def __call__(self, J, Jt, cdiag, g) -> tuple[np.ndarray, int]:
         n = self.n_unknown
-        Js = J.to_scipy(n)
-        d = np.tile(np.asarray(cdiag)[:n], 3)
-        H = (Js.T @ Js + sp.diags(d)).tocsc()
         rhs = -np.asarray(g)[:n].T.ravel()
-        step = SparseCholesky(H).solve(rhs).reshape(3, n).T
+        step = SparseCholesky(gauss_newton_matrix(J, cdiag, n)).solve(rhs).reshape(3, n).T
         out = np.zeros_like(np.asarray(g))
         out[:n] = step
         return out, 0

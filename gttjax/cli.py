@@ -1,0 +1,194 @@
+"""The ``gttjax`` command: ``gttjax demo`` and ``gttjax transfer``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+DEMO_CENTER = (0.37, -0.15, 0.30)  # on Spot's flank
+DEMO_RADIUS = 0.35
+
+EXAMPLES = {
+    "demo": "example:\n  gttjax demo -o out/\n",
+    "transfer": (
+        "examples:\n"
+        "  gttjax transfer bunny.off --texture gravel.png --patch-center 0.0 0.1 0.05 --patch-radius 0.04 -o bunny_gravel.ply\n"
+        "  gttjax transfer spot.obj --texture peaks.off --patch-faces faces.txt --method ncc -o spot_peaks.obj --report r.json\n"
+    ),
+}
+
+
+class CLIError(Exception):
+    """A one-line problem with the command line itself."""
+
+
+def data_path(name: str) -> Path:
+    """Path of a file bundled in ``gttjax/data``."""
+    return Path(str(resources.files("gttjax") / "data" / name))
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gttjax",
+        description="Geometric texture transfer (LAP, NCC, MVE descriptors) in JAX.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="run 'gttjax demo -o out/' to texture the bundled Spot mesh with the bundled gravel map",
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("demo", help="texture the bundled base mesh with the bundled height map",
+                       description="Transfer the bundled gravel height map onto a patch of the bundled "
+                                   "Spot mesh with GTT-MVE; write the mesh, a JSON report and (with the "
+                                   "viz extra) a PNG render.",
+                       epilog=EXAMPLES["demo"], formatter_class=argparse.RawDescriptionHelpFormatter)
+    d.add_argument("-o", "--output", default="gttjax-demo", help="output folder (default: gttjax-demo)")
+    d.add_argument("--method", choices=("mve", "ncc", "lap"), default="mve")
+    d.add_argument("--resolution", type=int, default=128, help="texture resolution (default 128)")
+    d.add_argument("--no-render", action="store_true", help="skip the PNG render")
+    d.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+
+    t = sub.add_parser("transfer", help="transfer a texture onto a patch of a base mesh",
+                       description="Transfer a height map (PNG/JPEG/TIFF/.npy) or a detail mesh "
+                                   "(OBJ/PLY/OFF/STL) onto a patch of BASE.",
+                       epilog=EXAMPLES["transfer"], formatter_class=argparse.RawDescriptionHelpFormatter)
+    t.add_argument("base", help="base mesh (OBJ, PLY, OFF, STL)")
+    t.add_argument("--texture", required=True, help="height-map image or .npy, or a detail mesh")
+    g = t.add_mutually_exclusive_group(required=True)
+    g.add_argument("--patch-center", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="centre of a geodesic-disk patch (with --patch-radius)")
+    g.add_argument("--patch-faces", help="text file of face ids (whitespace separated) forming the patch")
+    t.add_argument("--patch-radius", type=float, help="geodesic radius of the patch (mesh units)")
+    t.add_argument("--method", choices=("mve", "ncc", "lap"), default="mve")
+    t.add_argument("--rate", type=float, default=20.0, help="percent of patch vertices used as handles (default 20)")
+    t.add_argument("--lam", type=float, default=None, help="soft-constraint weight λ (default: 1 MVE, 10 NCC/LAP)")
+    t.add_argument("--height", type=float, default=0.05, help="relief as a fraction of the texture size (default 0.05)")
+    t.add_argument("--resolution", type=int, default=None, help="resample the height map to this many pixels")
+    t.add_argument("--seed", type=int, default=0, help="seed for the handle choice (default 0)")
+    t.add_argument("-o", "--output", required=True, help="output mesh (OBJ, PLY, OFF, STL)")
+    t.add_argument("--report", help="write a JSON report here")
+    t.add_argument("--render", help="write a PNG render here (viz extra)")
+    t.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    return p
+
+
+def _say(quiet):
+    start = time.perf_counter()
+
+    def say(msg):
+        if not quiet:
+            print(f"[{time.perf_counter() - start:6.2f}s] {msg}", file=sys.stderr, flush=True)
+
+    return say
+
+
+def _refuse_overwrite(outputs, inputs):
+    ins = {Path(p).resolve() for p in inputs if p}
+    for out in outputs:
+        if out and Path(out).resolve() in ins:
+            raise CLIError(f"refusing to overwrite the input file {out}")
+
+
+def _write_outputs(result, mesh_path, report_path, render_path, say):
+    from .geometry.io import atomic_write_bytes, save_mesh
+
+    save_mesh(mesh_path, result.vertices, result.faces)
+    say(f"wrote {mesh_path}")
+    if report_path:
+        atomic_write_bytes(report_path, (json.dumps(result.report, indent=2) + "\n").encode())
+        say(f"wrote {report_path}")
+    if render_path:
+        try:
+            from .render import render_mesh, focus_camera
+        except ImportError:
+            say("pyvista not installed: skipping the render (pip install 'gttjax[viz]')")
+            return
+        try:
+            import pyvista  # noqa: F401
+        except ImportError:
+            say("pyvista not installed: skipping the render (pip install 'gttjax[viz]')")
+            return
+        tex = np.flatnonzero(result.base_index < 0)
+        V = result.vertices
+        centre = V[tex].mean(axis=0)
+        normal = centre - V.mean(axis=0)
+        camera = focus_camera(V, centre, normal, 2.2 * np.ptp(V[tex], axis=0).max() + 1e-12)
+        render_mesh(render_path, V, result.faces, highlight=tex, camera=camera)
+        say(f"wrote {render_path}")
+
+
+def _run_transfer(base, patch, texture, method, args, say):
+    from .pipeline import transfer
+
+    result = transfer(base, patch, texture, method=method, rate=getattr(args, "rate", 20.0),
+                      lam=getattr(args, "lam", None), seed=getattr(args, "seed", 0),
+                      height=getattr(args, "height", 0.05), resolution=args.resolution, progress=say)
+    r = result.report
+    say(f"{r['method']}: {r['texture_vertices']} texture vertices, {r['iterations']} iterations, "
+        f"J = {r['energy'][-1]:.4e}, converged: {r['converged']} ({r['reason']})")
+    if not r["converged"]:
+        raise CLIError(f"the {method} solve did not converge ({r['reason']}); no output written")
+    return result
+
+
+def _demo(args) -> int:
+    import gttjax
+    from .geometry.patch import geodesic_disk_patch
+
+    say = _say(args.quiet)
+    out = Path(args.output)
+    say("loading the bundled Spot mesh and gravel height map")
+    V, F = gttjax.load_mesh(data_path("spot.obj"))
+    patch = geodesic_disk_patch(V, F, np.array(DEMO_CENTER), DEMO_RADIUS)
+    from .pipeline.texture import read_heightmap
+
+    heights = read_heightmap(data_path("gravel_160.png"))
+    args.height = 0.025
+    result = _run_transfer((V, F), patch, heights, args.method, args, say)
+    out.mkdir(parents=True, exist_ok=True)
+    render = None if args.no_render else out / "demo.png"
+    _write_outputs(result, out / "spot_gravel.ply", out / "report.json", render, say)
+    return 0
+
+
+def _transfer(args) -> int:
+    import gttjax
+    from .geometry.patch import geodesic_disk_patch, patch_from_faces
+
+    say = _say(args.quiet)
+    _refuse_overwrite([args.output, args.report, args.render], [args.base, args.texture, args.patch_faces])
+    V, F = gttjax.load_mesh(args.base)
+    if args.patch_center is not None:
+        if args.patch_radius is None:
+            raise CLIError("--patch-center needs --patch-radius")
+        patch = geodesic_disk_patch(V, F, np.array(args.patch_center), args.patch_radius)
+    else:
+        try:
+            ids = np.loadtxt(args.patch_faces, dtype=np.int64, ndmin=1)
+        except (OSError, ValueError) as exc:
+            raise CLIError(f"cannot read patch face ids from {args.patch_faces}: {exc}") from exc
+        patch = patch_from_faces(F, ids)
+    say(f"patch: {patch.n_vertices} vertices, {patch.boundary.size} on its boundary")
+    result = _run_transfer((V, F), patch, args.texture, args.method, args, say)
+    _write_outputs(result, args.output, args.report, args.render, say)
+    return 0
+
+
+def main(argv=None) -> int:
+    from .errors import GTTError
+
+    args = _parser().parse_args(argv)
+    try:
+        return _demo(args) if args.command == "demo" else _transfer(args)
+    except (GTTError, CLIError, ValueError) as exc:
+        print(f"gttjax: error: {exc}", file=sys.stderr)
+        return 3 if "did not converge" in str(exc) else 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
