@@ -139,3 +139,48 @@ def best_start_offset(source_loop_points, target_loop_points) -> int:
     dets = np.sign(np.linalg.det(H))
     score = sv[:, 0] + sv[:, 1] + dets * sv[:, 2]  # proper rotations only
     return int(np.argmax(score))
+
+
+def flip_boundary_ears(F, loop) -> np.ndarray:
+    """Flip away faces whose three vertices all lie on the boundary loop ("ears").
+
+    Once the texture boundary is glued to the patch boundary, three consecutive boundary
+    vertices can land on one straight (split) edge of the patch, and an ear on them would
+    have zero area. Each ear ``(u, v, t)`` whose edge ``u → v`` is interior is flipped with the
+    face across that edge, so every face keeps at least one interior vertex (orientation is
+    preserved).
+
+    Raises
+    ------
+    PatchError
+        An ear whose three edges are all on the boundary (the mesh is a single triangle), or
+        ears that flipping cannot remove.
+    """
+    F = np.array(F, dtype=np.int64)
+    loop = np.asarray(loop, dtype=np.int64)
+    on_bnd = np.zeros(int(max(F.max(), loop.max())) + 1, dtype=bool)
+    on_bnd[loop] = True
+    bnd_edges = set(zip(loop.tolist(), np.roll(loop, -1).tolist()))
+    for _ in range(4 * F.shape[0]):
+        ears = np.flatnonzero(on_bnd[F].all(axis=1))
+        if ears.size == 0:
+            return F
+        f = int(ears[0])
+        a, b, c = F[f].tolist()
+        inner = [(u, v, t) for u, v, t in ((a, b, c), (b, c, a), (c, a, b)) if (u, v) not in bnd_edges]
+        if not inner:
+            raise PatchError("the texture is a single triangle: it has no interior vertex")
+        u, v, t = inner[0]
+        g = np.flatnonzero(((F == v) | (F == u)).sum(axis=1) == 2)
+        g = [int(k) for k in g if k != f and _has_directed_edge(F[k], v, u)]
+        if not g:
+            raise PatchError(f"texture face {f} has an interior edge with no face across it")
+        w = int(({*F[g[0]].tolist()} - {u, v}).pop())
+        F[f] = (t, u, w)
+        F[g[0]] = (t, w, v)
+    raise PatchError("could not remove boundary ears from the texture by edge flips")
+
+
+def _has_directed_edge(face, a, b) -> bool:
+    x, y, z = face.tolist()
+    return (x, y) == (a, b) or (y, z) == (a, b) or (z, x) == (a, b)

@@ -13,7 +13,14 @@ from ..geometry.patch import Patch, patch_from_faces
 from ..geometry.validation import validate_mesh
 from ..models import build_problem, solve_lap, solve_mve, solve_ncc
 from ..solvers.result import SolveResult
-from .boundary import best_start_offset, distribute_by_length, loop_edge_lengths, rigid_fit, split_loop_edges
+from .boundary import (
+    best_start_offset,
+    distribute_by_length,
+    flip_boundary_ears,
+    loop_edge_lengths,
+    rigid_fit,
+    split_loop_edges,
+)
 from .constraints import choose_patch_vertices, match_in_disk, tangent_frames
 from .parameterization import boundary_angles, harmonic_disk_map
 from .stitch import stitch
@@ -153,6 +160,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         if n_extra < 0:
             counts = distribute_by_length(loop_edge_lengths(V_S, b_S), -n_extra)
             V_S, F_S, b_S, _ = split_loop_edges(V_S, F_S, b_S, counts)
+    F_S = flip_boundary_ears(F_S, b_S)
     scale = loop_edge_lengths(V_I, b_P_ref).sum() / loop_edge_lengths(V_S, b_S).sum()
     heights = V_S[:, 2] * scale  # ε of eq. (27) for height maps, after the uniform scaling
     V_S = V_S * scale

@@ -1,0 +1,238 @@
+"""Algorithm 1 end to end on real meshes and primitives (issue: the GTT pipeline)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+import trimesh
+
+import gttjax
+from gttjax.errors import PatchError, TextureError
+from gttjax.examples import bumpy_heights
+from gttjax.geometry import geodesic_disk_patch, patch_from_faces
+from gttjax.metrics import hausdorff_surfaces, point_to_surface
+from gttjax.pipeline import heightmap_texture, mesh_texture, transfer
+
+from .conftest import load
+
+
+def _tube():
+    cyl = trimesh.creation.cylinder(radius=1.0, height=3.0, sections=48)
+    V, F = trimesh.remesh.subdivide_to_size(cyl.vertices, cyl.faces, max_edge=0.15)
+    m = trimesh.Trimesh(V, F)
+    m.merge_vertices()
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+def _primitive(name):
+    if name == "sphere":
+        m = trimesh.creation.icosphere(subdivisions=4)
+    elif name == "torus":
+        m = trimesh.creation.torus(major_radius=2.0, minor_radius=0.7, major_sections=64, minor_sections=32)
+    else:
+        return _tube()
+    return np.asarray(m.vertices), np.asarray(m.faces)
+
+
+# (mesh, patch centre: a point, or a direction whose extreme vertex is the centre, or None for
+# the vertex farthest from the mesh's own boundary; geodesic radius as a fraction of the size)
+CASES = {
+    "spot": ("spot.obj", (0.37, -0.15, 0.30), 0.2),
+    "bunny": ("bunny.off", ("extreme", (0.0, 0.0, 1.0)), 0.2),
+    "teddy": ("teddy.obj", ("extreme", (0.0, 0.0, 1.0)), 0.2),
+    "fertility": ("fertility.off", ("extreme", (0.0, 0.0, 1.0)), 0.08),
+    "camelhead": ("camelhead.off", None, 0.15),
+    "sphere": ("sphere", (0.0, 0.0, 1.0), 0.3),
+    "cylinder": ("cylinder", (1.0, 0.0, 0.0), 0.2),
+    "torus": ("torus", (2.7, 0.0, 0.0), 0.2),
+}
+
+
+@functools.lru_cache(maxsize=None)
+def _case(key):
+    name, centre, frac = CASES[key]
+    V, F = load(name) if "." in name else gttjax.validate_mesh(*_primitive(name))
+    size = float(np.ptp(V, axis=0).max())
+    if centre is None:
+        (loop,) = gttjax.build_one_rings(F, len(V)).boundary_loops
+        centre = V[np.argmax(np.min(np.linalg.norm(V[:, None] - V[loop][None], axis=2), axis=1))]
+    elif centre[0] == "extreme":
+        centre = V[np.argmax(V @ np.asarray(centre[1]))]
+    patch = geodesic_disk_patch(V, F, np.asarray(centre, dtype=float), frac * size)
+    return V, F, patch
+
+
+@functools.lru_cache(maxsize=None)
+def _flat(key, method):
+    V, F, patch = _case(key)
+    return transfer((V, F), patch, np.zeros((32, 32)), method=method)
+
+
+def _assert_output_properties(V, F, patch, result):
+    out_V, out_F = result.vertices, result.faces
+    base_ids = result.base_index
+    # Base vertices outside the patch: present and unchanged bit for bit.
+    outside = np.setdiff1d(np.arange(len(V)), patch.vertex_ids[patch.interior])
+    kept = base_ids[base_ids >= 0]
+    assert np.isin(outside, kept).all()
+    pos = {int(b): i for i, b in enumerate(base_ids) if b >= 0}
+    rows = np.array([pos[int(b)] for b in outside])
+    assert np.array_equal(out_V[rows], V[outside])
+    # A valid mesh: triangles, every vertex used, no duplicate vertex positions, manifold and
+    # consistently oriented (validate_mesh checks all of that and raises otherwise).
+    gttjax.validate_mesh(out_V, out_F)
+    assert np.unique(out_V, axis=0).shape[0] == out_V.shape[0]
+    base_closed = gttjax.build_one_rings(F, len(V)).boundary_loops == ()
+    mesh = trimesh.Trimesh(out_V, out_F, process=False)
+    assert mesh.is_watertight == base_closed
+    if base_closed:
+        assert mesh.is_winding_consistent
+
+
+def _sagitta(V, patch):
+    """How far the patch bulges out of its boundary's best-fit plane."""
+    B = V[patch.vertex_ids[patch.boundary]]
+    c = B.mean(axis=0)
+    normal = np.linalg.svd(B - c)[2][2]
+    return np.abs((V[patch.vertex_ids] - c) @ normal).max()
+
+
+@pytest.mark.parametrize("key", list(CASES))
+def test_flat_texture_reproduces_the_patch(key):
+    V, F, patch = _case(key)
+    result = _flat(key, "mve")
+    assert result.report["converged"]
+    _assert_output_properties(V, F, patch, result)
+    assert patch.n_vertices >= 60
+    tV, tF = _texture_part(result)
+    dist = hausdorff_surfaces(V[patch.vertex_ids], patch.faces, tV, tF, n_points=4000)
+    diameter = np.ptp(V[patch.vertex_ids], axis=0).max()
+    # The bound. A flat texture encodes a plane; pinned to the boundary alone it would span
+    # the patch like a membrane and miss it by about the patch's sagitta s (its bulge out of
+    # the boundary's plane). The handles (20% of the patch vertices) must pull it onto the
+    # patch: we require the symmetric point-to-surface Hausdorff distance to be under 0.3 s
+    # (measured: 0.03-0.25 s; the worst is the coarsest patch) and under 8% of the diameter.
+    # On the finely meshed primitives the result must be nearly exact: under 1% of d.
+    assert dist < 0.3 * _sagitta(V, patch)
+    assert dist < 0.08 * diameter
+    if key in ("sphere", "cylinder"):
+        assert dist < 0.01 * diameter
+
+
+def _texture_part(result):
+    tex = result.base_index < 0
+    faces = result.faces[np.any(tex[result.faces], axis=1)]
+    used, inv = np.unique(faces, return_inverse=True)
+    return result.vertices[used], inv.reshape(-1, 3)
+
+
+@pytest.mark.parametrize("method", ["ncc", "lap"])
+@pytest.mark.parametrize("key", ["spot", "sphere"])
+def test_linear_methods_give_valid_meshes(key, method):
+    V, F, patch = _case(key)
+    result = _flat(key, method)
+    _assert_output_properties(V, F, patch, result)
+    tV, tF = _texture_part(result)
+    assert hausdorff_surfaces(V[patch.vertex_ids], patch.faces, tV, tF, n_points=4000) < 0.3 * _sagitta(V, patch)
+
+
+def test_relief_is_transferred_along_the_normal():
+    V, F, patch = _case("sphere")
+    h = bumpy_heights(40, amplitude=1.0, seed=2)
+    result = transfer((V, F), patch, h, height=0.05)
+    tex = np.flatnonzero(result.base_index < 0)
+    # On the unit sphere the radial offset is the relief: it must span about the requested
+    # relief (heights span [0, 0.05] of the texture size, scaled to the patch).
+    radial = np.linalg.norm(result.vertices[tex], axis=1) - 1.0
+    relief = 0.05 * result.report["scale"]
+    assert 0.5 * relief < radial.max() - radial.min() < 1.5 * relief
+
+
+def test_same_seed_same_mesh_and_other_seed_other_handles():
+    V, F, patch = _case("bunny")
+    h = bumpy_heights(24, amplitude=1.0, seed=1)
+    a = transfer((V, F), patch, h, seed=3)
+    b = transfer((V, F), patch, h, seed=3)
+    c = transfer((V, F), patch, h, seed=4)
+    assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    assert not np.array_equal(a.vertices, c.vertices)
+
+
+def test_detail_mesh_texture_three_peaks():
+    V, F, patch = _case("spot")
+    tex = mesh_texture(*load("three_peaks.off"))
+    result = transfer((V, F), patch, tex)
+    assert result.report["texture_kind"] == "mesh" and result.report["converged"]
+    _assert_output_properties(V, F, patch, result)
+    # The peaks stand out of the base surface: relief comparable to the texture's own.
+    tV = result.vertices[result.base_index < 0]
+    out = point_to_surface(tV, V, F)
+    Vt = tex.V
+    own = np.ptp(Vt, axis=0).min() / np.ptp(Vt, axis=0).max()  # the detail's relative height
+    assert out.max() > 0.2 * own * np.ptp(V[patch.vertex_ids], axis=0).max()
+
+
+def test_texture_coarser_than_patch_refines_the_texture():
+    V, F, patch = _case("camelhead")
+    assert patch.boundary.size > 4 * 7 - 4
+    result = transfer((V, F), patch, np.zeros((7, 7)), rate=20)
+    assert result.report["refined_boundary"] == patch.boundary.size
+    _assert_output_properties(V, F, patch, result)
+
+
+def test_patch_errors():
+    V, F = load("bunny.off")
+    with pytest.raises(PatchError, match="whole closed surface"):
+        patch_from_faces(F, np.arange(len(F)))
+    far = np.array([0, len(F) - 1])
+    with pytest.raises(PatchError, match="not connected"):
+        patch_from_faces(F, far)
+    ring = geodesic_disk_patch(V, F, 10, 0.2 * np.ptp(V, axis=0).max())
+    inner = geodesic_disk_patch(V, F, 10, 0.05 * np.ptp(V, axis=0).max())
+    annulus = np.setdiff1d(ring.face_ids, inner.face_ids)
+    with pytest.raises(PatchError, match="2 boundary loops"):
+        patch_from_faces(F, annulus)
+    with pytest.raises(PatchError, match="no interior vertex"):
+        patch_from_faces(F, [0])
+
+
+def test_patch_with_a_handle_is_rejected():
+    V, F = load("fertility.off")
+    all_faces = np.arange(len(F))
+    # The whole genus-4 surface minus one small disk: one boundary loop, but handles remain.
+    hole = geodesic_disk_patch(V, F, 0, 0.05 * np.ptp(V, axis=0).max()).face_ids
+    with pytest.raises(PatchError, match="handle"):
+        patch_from_faces(F, np.setdiff1d(all_faces, hole))
+
+
+def test_texture_errors(tmp_path):
+    with pytest.raises(TextureError, match="NaN"):
+        heightmap_texture(np.full((5, 5), np.nan))
+    with pytest.raises(TextureError, match="at least 3x3"):
+        heightmap_texture(np.zeros((2, 5)))
+    with pytest.raises(TextureError, match="boundary loop"):
+        mesh_texture(*load("teddy.obj"))  # closed
+    with pytest.raises(gttjax.errors.MeshIOError, match="not found"):
+        gttjax.pipeline.load_texture(tmp_path / "missing.png")
+
+
+def test_image_textures_8_and_16_bit_and_colour(tmp_path):
+    from PIL import Image
+
+    h = (bumpy_heights(20, 1.0, seed=4) + 1.0) / 2.0
+    Image.fromarray((h * 255).astype(np.uint8)).save(tmp_path / "h8.png")
+    Image.fromarray((h * 65535).astype(np.uint16)).save(tmp_path / "h16.png")
+    Image.fromarray(np.stack([(h * 255).astype(np.uint8)] * 3, axis=-1)).save(tmp_path / "rgb.png")
+    np.save(tmp_path / "h.npy", h)
+    z = {}
+    for name in ("h8.png", "h16.png", "rgb.png", "h.npy"):
+        t = gttjax.pipeline.load_texture(tmp_path / name, height=0.1)
+        assert t.V.shape == (400, 3) and np.isclose(t.V[:, 2].max(), 0.1)
+        z[name] = t.V[:, 2]
+    # Same picture at every bit depth: heights agree to the 8-bit quantisation step.
+    for name in z:
+        assert np.abs(z[name] - z["h.npy"]).max() < 0.1 * 2 / 255
+    t = gttjax.pipeline.load_texture(tmp_path / "h.npy", resolution=10)
+    assert t.V.shape == (100, 3)
