@@ -70,6 +70,7 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--height", type=float, default=0.05, help="relief as a fraction of the texture size (default 0.05)")
     t.add_argument("--resolution", type=int, default=None, help="resample the height map to this many pixels")
     t.add_argument("--seed", type=int, default=0, help="seed for the handle choice (default 0)")
+    t.add_argument("--max-iterations", type=int, default=50, help="Gauss-Newton / NCC iteration limit (default 50)")
     t.add_argument("-o", "--output", required=True, help="output mesh (OBJ, PLY, OFF, STL)")
     t.add_argument("--report", help="write a JSON report here")
     t.add_argument("--render", help="write a PNG render here (viz extra)")
@@ -127,7 +128,8 @@ def _run_transfer(base, patch, texture, method, args, say):
 
     result = transfer(base, patch, texture, method=method, rate=getattr(args, "rate", 20.0),
                       lam=getattr(args, "lam", None), seed=getattr(args, "seed", 0),
-                      height=getattr(args, "height", 0.05), resolution=args.resolution, progress=say)
+                      height=getattr(args, "height", 0.05), resolution=args.resolution,
+                      max_iterations=getattr(args, "max_iterations", 50), progress=say)
     r = result.report
     say(f"{r['method']}: {r['texture_vertices']} texture vertices, {r['iterations']} iterations, "
         f"J = {r['energy'][-1]:.4e}, converged: {r['converged']} ({r['reason']})")

@@ -1,0 +1,100 @@
+"""The command line and the README's example, as a user would run them."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gttjax
+from gttjax.cli import main
+
+from .conftest import DATA
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_demo_writes_mesh_and_report(tmp_path, capsys):
+    assert main(["demo", "-o", str(tmp_path), "--resolution", "40", "--no-render"]) == 0
+    V, F = gttjax.load_mesh(tmp_path / "spot_gravel.ply")
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["converged"] and report["watertight"]
+    assert V.shape[0] == report["output_vertices"] and F.shape[0] == report["output_faces"]
+    err = capsys.readouterr().err
+    assert "Gauss-Newton 1" in err and "wrote" in err  # progress is shown
+
+
+def test_transfer_command(tmp_path):
+    heights = tmp_path / "h.npy"
+    np.save(heights, np.random.default_rng(0).random((24, 24)))
+    out, rep = tmp_path / "out.obj", tmp_path / "r.json"
+    code = main(["transfer", str(DATA / "bunny.off"), "--texture", str(heights), "--patch-center",
+                 "-0.03", "0.13", "0.05", "--patch-radius", "0.03", "-o", str(out), "--report", str(rep), "-q",
+                 "--method", "ncc"])
+    assert code == 0
+    assert json.loads(rep.read_text())["method"] == "ncc"
+    gttjax.load_mesh(out)
+
+
+def test_bad_input_is_one_line_and_nonzero(tmp_path, capsys):
+    code = main(["transfer", str(tmp_path / "missing.off"), "--texture", "x.png", "--patch-faces", "f.txt",
+                 "-o", str(tmp_path / "o.ply")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("gttjax: error: mesh file not found")
+    assert not (tmp_path / "o.ply").exists()
+
+
+def test_never_overwrites_an_input(tmp_path, capsys):
+    base = tmp_path / "bunny.off"
+    shutil.copy(DATA / "bunny.off", base)
+    before = base.read_bytes()
+    code = main(["transfer", str(base), "--texture", "x.png", "--patch-faces", "f.txt", "-o", str(base)])
+    assert code == 2 and "refusing to overwrite" in capsys.readouterr().err
+    assert base.read_bytes() == before
+
+
+def test_non_convergence_fails_without_output(tmp_path, capsys):
+    heights = tmp_path / "h.npy"
+    np.save(heights, np.random.default_rng(1).random((40, 40)))
+    out = tmp_path / "o.ply"
+    code = main(["transfer", str(DATA / "spot.obj"), "--texture", str(heights), "--patch-center", "0.37", "-0.15",
+                 "0.3", "--patch-radius", "0.3", "--height", "0.1", "--max-iterations", "1", "-o", str(out), "-q"])
+    err = capsys.readouterr().err
+    assert code == 3 and "did not converge" in err
+    assert not out.exists() and not list(tmp_path.glob(".o.ply*"))  # no partial or temp file
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["demo", "--help"], ["transfer", "--help"]])
+def test_help_has_examples(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "gttjax" in out and ("example" in out or "demo -o" in out)
+
+
+def test_console_script_is_installed():
+    exe = shutil.which("gttjax") or str(Path(sys.executable).with_name("gttjax"))
+    res = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and "transfer" in res.stdout
+
+
+def test_readme_setup_commands_and_example(tmp_path, monkeypatch):
+    text = (ROOT / "README.md").read_text()
+    bash = re.findall(r"```bash\n(.*?)```", text, flags=re.S)
+    assert bash[0].strip() == 'pip install ".[viz]" && gttjax demo -o demo-out'
+    assert bash[1].strip() == 'pip install ".[test]" && python -m pytest -q tests'
+    assert 'pip install ".[test]" && python -m pytest -q tests' in (ROOT / ".ci" / "run").read_text()
+    (code,) = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    monkeypatch.chdir(ROOT)
+    code = code.replace('"bunny_bumps.ply"', repr(str(tmp_path / "bunny_bumps.ply")))
+    namespace = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    assert namespace["result"].report["converged"]
+    assert (tmp_path / "bunny_bumps.ply").is_file()
