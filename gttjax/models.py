@@ -30,6 +30,7 @@ from ._config import require_x64
 from .descriptors import (
     check_mve_encoding,
     check_weights,
+    edge_normal_cosines,
     laplacian_weights,
     mve_encoding,
     mve_normals,
@@ -53,8 +54,14 @@ INITIAL_GUESSES = ("linearized", "source", "ncc", "minimal")
 _laplacian_weights_jit = jax.jit(laplacian_weights, static_argnames="kind")
 _ncc_weights_jit = jax.jit(ncc_weights)
 _vertex_normals_jit = jax.jit(vertex_normals)
-_mve_encoding_jit = jax.jit(mve_encoding)
-_mve_normals_jit = jax.jit(mve_normals)
+def _mve_encoding_with_checks(V, rings):
+    """``(w, b)`` and what :func:`check_mve_encoding` needs, in one compiled call."""
+    w, b = mve_encoding(V, rings)
+    normals = mve_normals(V, rings)
+    return w, b, normals, edge_normal_cosines(V, rings, normals)
+
+
+_mve_encoding_jit = jax.jit(_mve_encoding_with_checks)
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,8 +238,8 @@ def mve_model(problem: GTTProblem) -> MVEModel:
     L = problem.layout
     topo = L.topology
     src = problem.source_local()
-    w, b = call(_mve_encoding_jit, src, topo.rings)
-    check_mve_encoding(src, topo, w, b, call(_mve_normals_jit, src, topo.rings))
+    w, b, normals, cosines = call(_mve_encoding_jit, src, topo.rings)
+    check_mve_encoding(src, topo, w, b, normals, cosines)
     A = weight_matrix(topo, w)
     A_u, A_f = problem.split_columns(A)
     lls = DirichletLeastSquares(A_u, problem.handle_rows, problem.lam)

@@ -47,12 +47,17 @@ def check_weights(weights, topo: OneRings, what: str) -> None:
         )
 
 
-def check_mve_encoding(V, topo: OneRings, w, b, normals) -> None:
-    """Raise :class:`DegenerateGeometryError` where ``(w, b)`` of eq. (11)-(12) is undefined."""
+def check_mve_encoding(V, topo: OneRings, w, b, normals, cosines=None) -> None:
+    """Raise :class:`DegenerateGeometryError` where ``(w, b)`` of eq. (11)-(12) is undefined.
+
+    ``cosines`` (the ``c_ij`` of eq. 12) are recomputed from ``V`` when not given.
+    """
     from .mve import edge_normal_cosines  # local: keeps this module import-light
 
     check_ring_normals(normals, topo, "MVE")
-    c = topo.unpad_rows(np.asarray(edge_normal_cosines(V, topo.rings, normals)))
+    if cosines is None:
+        cosines = edge_normal_cosines(V, topo.rings, normals)
+    c = topo.unpad_rows(np.asarray(cosines))
     mask = topo.unpad_rows(topo.numpy["mask"])
     parallel = mask & (1.0 - c * c < _PARALLEL_TOL)
     if parallel.any():

@@ -33,6 +33,15 @@ from .cholesky import SparseCholesky
 from .result import SolveResult
 
 
+def _dot(a, b) -> float:
+    """``Σ a_ij b_ij`` without BLAS: OpenBLAS's threads spin against XLA's on small vectors."""
+    return float(np.einsum("ij,ij->", a, b))
+
+
+def _norm(a) -> float:
+    return float(np.sqrt(_dot(a, a)))
+
+
 def gauss_newton_matrix(J, cdiag, n_unknown: int) -> sp.csc_matrix:
     """``JᵀJ + 2λ SᵀS`` as a sparse ``3n x 3n`` matrix (coordinate-major unknowns)."""
     Js = J.to_scipy(n_unknown)
@@ -73,7 +82,7 @@ class PreconditionedCG:
 
     def __call__(self, J, Jt, cdiag, g) -> tuple[np.ndarray, int]:
         b = -np.asarray(g)
-        bnorm = np.linalg.norm(b)
+        bnorm = _norm(b)
         if bnorm == 0:
             return np.zeros_like(b), 0
         tol = self.tolerance(bnorm) * bnorm
@@ -81,16 +90,16 @@ class PreconditionedCG:
         r = b.copy()
         z = self._apply_preconditioner(r)
         p = z.copy()
-        rz = float(np.vdot(r, z))
+        rz = _dot(r, z)
         for it in range(1, self.max_iterations + 1):
             Ap = np.asarray(call(mv.normal_matvec_jit, J, Jt, cdiag, jnp.asarray(p)))
-            alpha = rz / float(np.vdot(p, Ap))
+            alpha = rz / _dot(p, Ap)
             x += alpha * p
             r -= alpha * Ap
-            if np.linalg.norm(r) <= tol:
+            if _norm(r) <= tol:
                 return x, it
             z = self._apply_preconditioner(r)
-            rz_new = float(np.vdot(r, z))
+            rz_new = _dot(r, z)
             p = z + (rz_new / rz) * p
             rz = rz_new
         return x, self.max_iterations
@@ -152,12 +161,13 @@ def gauss_newton(
                 break
             J, Jt, g, _, _ = call(mv.linearize_jit, x, system, jacobian=jacobian, assembly=assembly)
             p, cg_its = step_solver(J, Jt, cdiag, g)
-            slope = float(np.vdot(np.asarray(g), p))
+            g_np = np.asarray(g)
+            slope = _dot(g_np, p)
             if not slope < 0:
                 # An approximate Jacobian model can point uphill; fall back to the
                 # preconditioned gradient, which descends for any SPD preconditioner.
-                p = step_solver.fallback(g)
-                slope = float(np.vdot(np.asarray(g), p))
+                p = step_solver.fallback(g_np)
+                slope = _dot(g_np, p)
                 hist["fallbacks"] = hist.get("fallbacks", 0) + 1
                 if not slope < 0:
                     reason = "stationary"
@@ -175,7 +185,8 @@ def gauss_newton(
                 break
             x_new = x + alpha * p
             E_new = R_new + G_new
-            rel_step = float(jnp.linalg.norm(alpha * p) / jnp.linalg.norm(x_new))
+            x_np = np.asarray(x_new)
+            rel_step = alpha * _norm(np.asarray(p)) / _norm(x_np)
             rel_energy = abs(E - E_new) / E_new if E_new > 0 else 0.0
             x, E = x_new, E_new
             for key, val in (("energy", E), ("reconstruction", R_new), ("constraint", G_new),

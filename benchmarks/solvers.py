@@ -1,0 +1,196 @@
+"""Solver benchmark: our GTT-MVE solvers against SciPy and jaxopt peers, same problems, same run.
+
+Problems: n x n height maps on a quarter cylinder, 20% handles, λ = 1, all solvers started
+from the same initial guess (`linearized`) and stopped at tolerance 1e-8. Ours: Gauss-Newton
+with CHOLMOD-preconditioned CG (`gn`), with exact sparse-Cholesky steps (`gn-direct`), and
+optimistix GaussNewton / LevenbergMarquardt with the preconditioned lineax CG. Peers:
+``scipy.optimize.least_squares(method="trf", tr_solver="lsmr")`` with the exact sparse
+Jacobian (assembled from our closed-form blocks), the same with finite differences and
+``jac_sparsity`` (n <= 100), and jaxopt's GaussNewton (matrix-free CG, n <= 100).
+
+    python benchmarks/solvers.py [--sizes 50 100 200 300] [--repeats 3]
+
+Also measures compile time, recompilation on a second problem of the same bucket, and the
+peak memory of a 300x300 solve (in a fresh process). Rewrites its section of RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import least_squares
+
+from _common import cylinder, fmt, machine, median_time, table, write_section
+from gttjax.models import initial_guess, mve_model, solve_mve
+from gttjax.solvers import mve_system as mv
+from gttjax.solvers._compile import COMPILE_STATS, call
+
+OURS = ["gn", "gn-direct", "optimistix-gn", "optimistix-lm"]
+TOL = 1e-8
+
+
+class StackedResidual:
+    """The MVE energy as SciPy wants it: a flat residual of coordinate-major unknowns."""
+
+    def __init__(self, prob, model):
+        self.prob, self.model = prob, model
+        self.n = prob.n_unknown
+        self.rows = prob.layout.n_rows
+        m = prob.handle_rows.size
+        S = sp.csr_matrix((np.ones(m), (np.arange(m), prob.handle_rows)), shape=(m, self.n))
+        self.S3 = np.sqrt(2 * prob.lam) * sp.block_diag([S, S, S]).tocsr()
+        self.targets = prob.handle_targets.T.ravel()
+
+    def unpack(self, z):
+        x = np.zeros((self.rows, 3))
+        x[: self.n] = z.reshape(3, self.n).T
+        return jnp.asarray(x)
+
+    def fun(self, z):
+        r, _ = call(mv.residuals_jit, self.unpack(z), self.model.system)
+        r = np.asarray(r)[: self.n].T.ravel()
+        return np.concatenate([r, self.S3 @ z - np.sqrt(2 * self.prob.lam) * self.targets])
+
+    def jac(self, z):
+        J, _, _, _, _ = call(mv.linearize_jit, self.unpack(z), self.model.system, jacobian="full", assembly="analytic")
+        return sp.vstack([J.to_scipy(self.n), self.S3]).tocsr()
+
+    def sparsity(self, z):
+        return (self.jac(z) != 0).astype(np.int8)
+
+
+def scipy_peer(prob, model, x0, finite_differences=False):
+    res = StackedResidual(prob, model)
+    z0 = x0.T.ravel()
+    kw = dict(method="trf", tr_solver="lsmr", ftol=TOL, xtol=TOL, gtol=TOL, max_nfev=200)
+    if finite_differences:
+        out = least_squares(res.fun, z0, jac="2-point", jac_sparsity=res.sparsity(z0), **kw)
+    else:
+        out = least_squares(res.fun, z0, jac=res.jac, **kw)
+    return out.cost, out.nfev, out.status > 0
+
+
+def jaxopt_peer(prob, model, x0):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import jaxopt
+    system = model.system
+    n, rows = prob.n_unknown, prob.layout.n_rows
+
+    def fun(z):
+        x = jnp.zeros((rows, 3)).at[:n].set(z.reshape(n, 3))
+        r, c = mv.residuals(x, system)
+        return jnp.concatenate([r[:n].ravel(), c.ravel()])
+
+    solver = jaxopt.GaussNewton(residual_fun=fun, maxiter=30, tol=TOL)
+    out = solver.run(jnp.asarray(x0.ravel()))
+    z = out.params
+    jax.block_until_ready(z)
+    return 0.5 * float(jnp.sum(fun(z) ** 2)), int(out.state.iter_num), bool(out.state.error <= TOL)
+
+
+def run(sizes, repeats):
+    rows = []
+    extra = {}
+    for n in sizes:
+        P, prob = cylinder(n)
+        model = mve_model(prob)
+        x0 = initial_guess(model, "linearized")
+        results = {}
+        for name in OURS:
+            first = solve_mve(prob, solver=name, tol=TOL, max_iterations=100)
+            if name == "gn":
+                extra[n] = {"compile_first_call": first.timings["compile"]}
+            t, res = median_time(lambda: solve_mve(prob, solver=name, tol=TOL, max_iterations=100), repeats)
+            results[name] = (t, res.energy, res.iterations, res.converged)
+        peers = {}
+        peers["scipy trf/lsmr, exact J"] = median_time(lambda: scipy_peer(prob, model, x0), repeats)
+        if n <= 100:
+            peers["scipy trf/lsmr, FD + sparsity"] = median_time(lambda: scipy_peer(prob, model, x0, True), 1)
+            jaxopt_peer(prob, model, x0)  # compile
+            peers["jaxopt GaussNewton"] = median_time(lambda: jaxopt_peer(prob, model, x0), repeats)
+        best_peer = min(t for t, _ in peers.values())
+        for name, (t, E, its, ok) in results.items():
+            rows.append([f"{n}²", f"ours: {name}", fmt(t), f"{E:.10g}", its, "yes" if ok else "no",
+                         fmt(best_peer / t)])
+        for name, (t, (E, its, ok)) in peers.items():
+            rows.append([f"{n}²", name, fmt(t), f"{E:.10g}", its, "yes" if ok else "no", fmt(best_peer / t)])
+        for r in rows[-len(results) - len(peers):]:
+            print(r, flush=True)
+    header = ["texture", "solver", "wall time (s)", "energy J reached", "iterations / nfev", "converged",
+              "speed-up vs best peer"]
+    return header, rows, extra
+
+
+def recompile_check():
+    _, a = cylinder(30, seed=4)
+    P_b = __import__("gttjax.examples", fromlist=["cylinder_problem"]).cylinder_problem(31, rate=18.6, seed=5)
+    from gttjax.models import build_problem
+
+    b = build_problem(P_b.V_source, P_b.F_source, P_b.fixed_ids, P_b.fixed_positions, P_b.handle_ids,
+                      P_b.handle_targets)
+    solve_mve(a)
+    before = COMPILE_STATS["count"]
+    res = solve_mve(b)
+    return COMPILE_STATS["count"] - before, res.timings["compile"]
+
+
+PEAK_SCRIPT = """
+import resource, sys, time, json
+sys.path.insert(0, 'benchmarks')
+from _common import cylinder
+from gttjax.models import solve_mve
+P, prob = cylinder({n})
+t = time.perf_counter(); r = solve_mve(prob, tol=1e-8); t_cold = time.perf_counter() - t
+t = time.perf_counter(); r = solve_mve(prob, tol=1e-8); t_warm = time.perf_counter() - t
+print(json.dumps({{"peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "cold": t_cold,
+                  "warm": t_warm, "compile": r.timings["compile"], "timings": r.timings}}))
+"""
+
+
+def peak_memory(n):
+    out = subprocess.run([sys.executable, "-c", PEAK_SCRIPT.format(n=n)], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sizes", type=int, nargs="+", default=[50, 100, 200, 300])
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--memory-size", type=int, default=300)
+    args = p.parse_args()
+    header, rows, extra = run(args.sizes, args.repeats)
+    text = table(header, rows)
+    print(text)
+    recompiles, compile_s = recompile_check()
+    mem = peak_memory(args.memory_size)
+    compile_rows = [[f"{n}²", fmt(v["compile_first_call"])] for n, v in extra.items()]
+    targets = (
+        f"* Compile time of the first `gn` solve per size (s): "
+        + ", ".join(f"{r[0]}: {r[1]}" for r in compile_rows) + ".\n"
+        f"* A second solve in the same size bucket (a 31² problem after a 30² one): {recompiles} new "
+        f"compilations, {compile_s:.3g} s compiling.\n"
+        f"* A fresh process solving {args.memory_size}²: peak RSS {mem['peak_mb']:.0f} MB, cold solve "
+        f"{mem['cold']:.2f} s, warm {mem['warm']:.2f} s (setup {mem['timings']['setup']:.2f}, solve "
+        f"{mem['timings']['solve']:.2f}).\n"
+    )
+    print(targets)
+    write_section("solvers", f"## Solvers (`python benchmarks/solvers.py`)\n\n{machine()}; float64, warm, "
+                  f"median of {args.repeats} (FD peer: 1 run). Quarter-cylinder height maps, 20% handles, "
+                  f"λ = 1, same start (`linearized`), tolerance {TOL:g}. Times include set-up (encoding, "
+                  f"factorisation) for ours; the peers get our encoded problem and, for the exact-J peer, "
+                  f"our closed-form sparse Jacobian for free. The speed-up column is best peer time / this "
+                  f"time.\n\n{text}\n\n{targets}")
+
+
+if __name__ == "__main__":
+    main()
