@@ -35,6 +35,7 @@ from gttjax.solvers import mve_system as mv
 from gttjax.solvers._compile import COMPILE_STATS, call
 
 OURS = ["gn", "gn-direct", "optimistix-gn", "optimistix-lm"]
+SLOW = ("gn-direct", "optimistix-lm")  # reference paths: skipped above 200² to keep the run short
 TOL = 1e-8
 
 
@@ -68,7 +69,17 @@ class StackedResidual:
         return (self.jac(z) != 0).astype(np.int8)
 
 
-def scipy_peer(prob, model, x0, finite_differences=False):
+def _prepared(prob):
+    """What every peer needs before it starts: our encoding (w, b) and the shared initial guess.
+
+    Built inside each timed run, as our own solvers do, so all rows pay for it alike.
+    """
+    model = mve_model(prob)
+    return model, initial_guess(model, "linearized")
+
+
+def scipy_peer(prob, finite_differences=False):
+    model, x0 = _prepared(prob)
     res = StackedResidual(prob, model)
     z0 = x0.T.ravel()
     kw = dict(method="trf", tr_solver="lsmr", ftol=TOL, xtol=TOL, gtol=TOL, max_nfev=200)
@@ -79,7 +90,8 @@ def scipy_peer(prob, model, x0, finite_differences=False):
     return out.cost, out.nfev, out.status > 0
 
 
-def jaxopt_peer(prob, model, x0):
+def jaxopt_peer(prob):
+    model, x0 = _prepared(prob)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import jaxopt
@@ -103,21 +115,21 @@ def run(sizes, repeats):
     extra = {}
     for n in sizes:
         P, prob = cylinder(n)
-        model = mve_model(prob)
-        x0 = initial_guess(model, "linearized")
         results = {}
         for name in OURS:
+            if name in SLOW and n > 200:
+                continue
             first = solve_mve(prob, solver=name, tol=TOL, max_iterations=100)
             if name == "gn":
                 extra[n] = {"compile_first_call": first.timings["compile"]}
             t, res = median_time(lambda: solve_mve(prob, solver=name, tol=TOL, max_iterations=100), repeats)
             results[name] = (t, res.energy, res.iterations, res.converged)
         peers = {}
-        peers["scipy trf/lsmr, exact J"] = median_time(lambda: scipy_peer(prob, model, x0), repeats)
+        peers["scipy trf/lsmr, exact J"] = median_time(lambda: scipy_peer(prob), repeats)
         if n <= 100:
-            peers["scipy trf/lsmr, FD + sparsity"] = median_time(lambda: scipy_peer(prob, model, x0, True), 1)
-            jaxopt_peer(prob, model, x0)  # compile
-            peers["jaxopt GaussNewton"] = median_time(lambda: jaxopt_peer(prob, model, x0), repeats)
+            peers["scipy trf/lsmr, FD + sparsity"] = median_time(lambda: scipy_peer(prob, True), 1)
+            jaxopt_peer(prob)  # compile
+            peers["jaxopt GaussNewton"] = median_time(lambda: jaxopt_peer(prob), repeats)
         best_peer = min(t for t, _ in peers.values())
         for name, (t, E, its, ok) in results.items():
             rows.append([f"{n}²", f"ours: {name}", fmt(t), f"{E:.10g}", its, "yes" if ok else "no",
