@@ -1,0 +1,70 @@
+"""Pipeline benchmark: `gttjax demo` and a 200x200 texture transfer on Spot, split by stage.
+
+    python benchmarks/pipeline.py [--repeats 3]
+
+Runs each transfer once to warm (compile), then times ``repeats`` runs and reports the
+median of every stage of Algorithm 1 (patch, boundary, constraints, solve — itself split
+into setup / compile / iterations — and stitch).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from _common import fmt, machine, table, write_section
+import gttjax
+from gttjax.cli import DEMO_CENTER, DEMO_RADIUS, data_path
+from gttjax.geometry import geodesic_disk_patch
+from gttjax.pipeline import transfer
+from gttjax.pipeline.texture import read_heightmap
+
+STAGES = ["patch", "boundary", "constraints", "solve", "stitch", "total"]
+
+
+def _runs(kwargs, repeats):
+    V, F = gttjax.load_mesh(data_path("spot.obj"))
+    patch = geodesic_disk_patch(V, F, np.array(DEMO_CENTER), DEMO_RADIUS)
+    heights = read_heightmap(data_path("gravel_160.png"))
+    transfer((V, F), patch, heights, **kwargs)  # warm
+    reports = [transfer((V, F), patch, heights, **kwargs).report for _ in range(repeats)]
+    med = {s: statistics.median(r["timings"][s] for r in reports) for s in STAGES}
+    solver = {s: statistics.median(r["solver_timings"][s] for r in reports) for s in ("setup", "compile", "solve")}
+    return med, solver, reports[-1]
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--repeats", type=int, default=3)
+    args = p.parse_args()
+    rows = []
+    cases = {
+        "demo defaults (128², height 0.025)": dict(resolution=128, height=0.025),
+        "Spot, 200² gravel (height 0.025)": dict(resolution=200, height=0.025),
+    }
+    for name, kw in cases.items():
+        med, solver, rep = _runs(kw, args.repeats)
+        rows.append([name, rep["texture_vertices"], rep["iterations"]] + [fmt(med[s]) for s in STAGES] +
+                    [fmt(solver["setup"]), fmt(solver["solve"])])
+        print(rows[-1], flush=True)
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "gttjax.cli", "demo", "-o", "/tmp/gttjax-bench-demo", "-q", "--no-render"],
+                   check=True)
+    cold = time.perf_counter() - t
+    text = table(["case", "texture vertices", "GN iterations"] + [f"{s} (s)" for s in STAGES] +
+                 ["solve: setup (s)", "solve: iterations (s)"], rows)
+    note = (f"`gttjax demo --no-render` as a fresh process (imports, JIT compilation and all): {cold:.2f} s.")
+    print(text), print(note)
+    write_section("pipeline", f"## Pipeline (`python benchmarks/pipeline.py`)\n\n{machine()}; warm (compiled), "
+                  f"median of {args.repeats}. GTT-MVE on the demo patch of Spot (geodesic disk, radius "
+                  f"{DEMO_RADIUS}), gravel height map resampled to the size shown. The solve stage's setup is "
+                  f"the encoding and the CHOLMOD factorisation.\n\n{text}\n\n{note}\n")
+
+
+if __name__ == "__main__":
+    main()
