@@ -30,7 +30,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.sparse as sp
 from jaxtyping import Array, Float, Int
 
 from .descriptors.laplacian import cotangent_weights
@@ -38,10 +37,9 @@ from .descriptors.mean_value import ring_difference
 from .descriptors.mve import mve_encoding, mve_residual
 from .descriptors.ncc import ncc_weights
 from .descriptors.rings import Rings
-from .geometry.dirichlet import dirichlet_layout
-from .geometry.topology import size_bucket
-from .geometry.validation import validate_mesh
-from .solvers.cholesky import SparseCholesky
+from .geometry.dirichlet import dirichlet_layout, pad_to_bucket
+from .descriptors.sparse import weight_matrix_from_arrays
+from .solvers.linear import DirichletLeastSquares
 
 METHODS = ("mve", "lap", "ncc")
 
@@ -59,17 +57,12 @@ class TransferTopology(eqx.Module):
 
 def transfer_topology(F_source, n_vertices: int, fixed_ids, handle_ids) -> TransferTopology:
     """Preprocess a texture mesh once (NumPy): rings in the unknown-first layout, handle rows."""
-    V_dummy = np.zeros((n_vertices, 3))
     F = np.asarray(F_source, dtype=np.int64)
     layout = dirichlet_layout(F, n_vertices, fixed_ids)
-    local = layout._to_local[np.asarray(handle_ids, dtype=np.int64)]
+    local = layout.to_local[np.asarray(handle_ids, dtype=np.int64)]
     if np.any(local >= layout.n_rows):
         raise ValueError("handles must not be Dirichlet vertices")
-    del V_dummy
-    m = local.size
-    mb = size_bucket(max(m, 1), minimum=16)
-    rows = np.zeros(mb, dtype=np.int64)
-    rows[:m] = local
+    rows, handle_mask = pad_to_bucket(local)
     unknown = np.zeros(layout.n_rows, dtype=np.int64)
     unknown[: layout.n_unknown] = layout.unknown_ids
     fixed = np.zeros(layout.n_fixed_bucket, dtype=np.int64)
@@ -80,7 +73,7 @@ def transfer_topology(F_source, n_vertices: int, fixed_ids, handle_ids) -> Trans
         fixed_ids=jnp.asarray(fixed),
         fixed_mask=jnp.asarray(np.arange(layout.n_fixed_bucket) < layout.fixed_ids.size),
         handle_rows=jnp.asarray(rows),
-        handle_mask=jnp.asarray(np.arange(mb) < m),
+        handle_mask=jnp.asarray(handle_mask),
     )
 
 
@@ -127,21 +120,17 @@ def energy(x, topo, data, method):
 
 
 # ---------------------------------------------------------------- host preconditioner
-_FACTORS: "OrderedDict[bytes, SparseCholesky]" = OrderedDict()
+_FACTORS: OrderedDict = OrderedDict()
 
 
 def _host_factor(w, nbr, mask, row_mask, handle_rows, handle_mask, lam):
+    """The (cached) factor of ``A_uᵀA_u + 2λSᵀS``: the same matrix as :class:`DirichletLeastSquares`."""
     n = int(row_mask.sum())
-    key = b"".join(np.ascontiguousarray(a).tobytes() for a in (w, nbr[:1], lam, handle_rows, handle_mask)) + bytes(str(n), "ascii")
+    key = b"".join(np.ascontiguousarray(a).tobytes() for a in (w, nbr, lam, handle_rows, handle_mask))
     factor = _FACTORS.get(key)
     if factor is None:
-        rows = np.broadcast_to(np.arange(nbr.shape[0])[:, None], nbr.shape)
-        keep = mask & (nbr < n) & row_mask[:, None]
-        A = sp.csr_matrix((np.concatenate([np.ones(n), -w[keep]]),
-                           (np.concatenate([np.arange(n), rows[keep]]), np.concatenate([np.arange(n), nbr[keep]]))),
-                          shape=(n, n))
-        d = np.bincount(handle_rows[handle_mask], minlength=n)[:n] * 2.0 * float(lam)
-        factor = SparseCholesky((A.T @ A + sp.diags(d)).tocsc())
+        A = weight_matrix_from_arrays(np.arange(n), nbr[:n], mask[:n], w[:n], int(nbr.max()) + 1)
+        factor = DirichletLeastSquares(A[:, :n], handle_rows[handle_mask], float(lam)).factor
         _FACTORS[key] = factor
         while len(_FACTORS) > 16:
             _FACTORS.popitem(last=False)

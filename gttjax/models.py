@@ -39,8 +39,7 @@ from .descriptors import (
     weight_matrix,
 )
 from .errors import PatchError
-from .geometry.dirichlet import DirichletLayout, dirichlet_layout
-from .geometry.topology import size_bucket
+from .geometry.dirichlet import DirichletLayout, dirichlet_layout, pad_to_bucket
 from .geometry.validation import validate_mesh
 from .solvers import mve_system as mv
 from .solvers._compile import CompileTimer, call
@@ -136,7 +135,7 @@ def build_problem(
         raise PatchError(f"handle_targets must be a finite ({handle_ids.size}, 3) array")
     if not (np.isfinite(lam) and lam >= 0):
         raise PatchError(f"λ must be a finite number >= 0, got {lam}")
-    local = layout._to_local[handle_ids] if handle_ids.size else handle_ids
+    local = layout.to_local[handle_ids] if handle_ids.size else handle_ids
     if np.any(local >= layout.n_rows):
         bad = handle_ids[local >= layout.n_rows]
         raise PatchError(f"handles {bad[:5].tolist()} are Dirichlet vertices; a handle must be free")
@@ -243,12 +242,8 @@ def mve_model(problem: GTTProblem) -> MVEModel:
     A = weight_matrix(topo, w)
     A_u, A_f = problem.split_columns(A)
     lls = DirichletLeastSquares(A_u, problem.handle_rows, problem.lam)
-    m = problem.handle_rows.size
-    mb = size_bucket(max(m, 1), minimum=16)
-    rows = np.zeros(mb, dtype=np.int64)
-    rows[:m] = problem.handle_rows
-    targets = np.zeros((mb, 3))
-    targets[:m] = problem.handle_targets
+    rows, handle_mask = pad_to_bucket(problem.handle_rows)
+    targets, _ = pad_to_bucket(problem.handle_targets)
     system = mv.MVESystem(
         rings=topo.rings,
         reverse_slot=jnp.asarray(L.reverse_slot),
@@ -257,7 +252,7 @@ def mve_model(problem: GTTProblem) -> MVEModel:
         fixed=jnp.asarray(L.pad_fixed(problem.fixed_positions)),
         handle_rows=jnp.asarray(rows),
         handle_targets=jnp.asarray(targets),
-        handle_mask=jnp.asarray(np.arange(mb) < m),
+        handle_mask=jnp.asarray(handle_mask),
         lam=jnp.asarray(problem.lam, dtype=jnp.float64),
     )
     rhs = A @ np.asarray(src) - A_f @ problem.fixed_positions

@@ -16,7 +16,7 @@ from .mve import (
 )
 from .ncc import ncc_coordinates, ncc_weights, vertex_normals
 from .rings import OneRings, Rings, gather_ring, local_next
-from .sparse import weight_matrix
+from .sparse import weight_matrix, weight_matrix_from_arrays
 
 __all__ = [
     "OneRings", "Rings", "gather_ring", "local_next",
@@ -26,5 +26,5 @@ __all__ = [
     "ring_centroids", "ring_normal", "ring_reconstruction", "mve_normals", "edge_normal_cosines", "mve_encoding", "mve_coordinates",
     "mve_reconstruction", "mve_residual",
     "check_mve_encoding", "check_ring_normals", "check_weights",
-    "weight_matrix",
+    "weight_matrix", "weight_matrix_from_arrays",
 ]

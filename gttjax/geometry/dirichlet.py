@@ -37,11 +37,9 @@ class DirichletLayout:
     def n_unknown(self) -> int:
         return int(self.unknown_ids.size)
 
-    def local_faces(self, F) -> np.ndarray:
-        return self._to_local[np.asarray(F)]
-
     @property
-    def _to_local(self) -> np.ndarray:
+    def to_local(self) -> np.ndarray:
+        """Local id of every mesh vertex."""
         m = np.empty(self.n_vertices, dtype=np.int64)
         m[self.unknown_ids] = np.arange(self.n_unknown)
         m[self.fixed_ids] = self.n_rows + np.arange(self.fixed_ids.size)
@@ -65,6 +63,15 @@ class DirichletLayout:
         V[self.unknown_ids] = np.asarray(x_unknown)[: self.n_unknown]
         V[self.fixed_ids] = fixed_positions
         return V
+
+
+def pad_to_bucket(values, minimum: int = 16):
+    """Zero-pad the leading axis of ``values`` to a size bucket; returns ``(padded, mask)``."""
+    values = np.asarray(values)
+    bucket = size_bucket(max(values.shape[0], 1), minimum=minimum)
+    out = np.zeros((bucket,) + values.shape[1:], dtype=values.dtype)
+    out[: values.shape[0]] = values
+    return out, np.arange(bucket) < values.shape[0]
 
 
 def dirichlet_layout(F, n_vertices: int, fixed_ids) -> DirichletLayout:
