@@ -157,14 +157,16 @@ def recompile_check():
 
 
 PEAK_SCRIPT = """
-import resource, sys, time, json
+import sys, time, json
 sys.path.insert(0, 'benchmarks')
 from _common import cylinder
 from gttjax.models import solve_mve
 P, prob = cylinder({n})
 t = time.perf_counter(); r = solve_mve(prob, tol=1e-8); t_cold = time.perf_counter() - t
 t = time.perf_counter(); r = solve_mve(prob, tol=1e-8); t_warm = time.perf_counter() - t
-print(json.dumps({{"peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "cold": t_cold,
+# VmHWM (peak resident set) starts afresh at exec; ru_maxrss would include the parent's peak.
+hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]
+print(json.dumps({{"peak_mb": int(hwm) / 1024, "cold": t_cold,
                   "warm": t_warm, "compile": r.timings["compile"], "timings": r.timings}}))
 """
 

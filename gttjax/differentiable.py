@@ -247,7 +247,7 @@ def _solve_bwd(method, tol, max_steps, cg_steps, res, x_bar):
     data = _prepare(topo, theta, method)
     grad_x = lambda y, th: jax.grad(energy)(y, topo, _prepare(topo, th, method), method)
     hvp = lambda v: jax.jvp(lambda y: grad_x(y, theta), (x,), (v,))[1]
-    u, _ = _pcg(hvp, x_bar, _preconditioner(topo, data), 1e-12, 20 * cg_steps)
+    u, _ = _pcg(hvp, x_bar, _preconditioner(topo, data), 1e-10, 20 * cg_steps)
     _, pullback = jax.vjp(lambda th: grad_x(x, th), theta)
     (theta_bar,) = pullback(-u)
     return _zeros_cotangent(x), _zeros_cotangent(topo), theta_bar

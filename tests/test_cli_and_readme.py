@@ -91,10 +91,14 @@ def test_readme_setup_commands_and_example(tmp_path, monkeypatch):
     assert bash[0].strip() == 'pip install ".[viz]" && gttjax demo -o demo-out'
     assert bash[1].strip() == 'pip install ".[test]" && python -m pytest -q tests'
     assert 'pip install ".[test]" && python -m pytest -q tests' in (ROOT / ".ci" / "run").read_text()
-    (code,) = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    code, grad_code = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     monkeypatch.chdir(ROOT)
     code = code.replace('"bunny_bumps.ply"', repr(str(tmp_path / "bunny_bumps.ply")))
     namespace = {}
     exec(compile(code, "README.md", "exec"), namespace)
     assert namespace["result"].report["converged"]
     assert (tmp_path / "bunny_bumps.ply").is_file()
+    namespace = {}
+    exec(compile(grad_code, "README.md", "exec"), namespace)
+    g = np.asarray(namespace["dloss_dheights"])
+    assert g.shape == (32 * 32,) and np.isfinite(g).all() and np.abs(g).max() > 0

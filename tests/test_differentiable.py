@@ -55,7 +55,7 @@ def test_forward_matches_the_reference_solvers(problem, method):
     assert np.abs(np.asarray(x) - ref).max() < 1e-8 * np.abs(ref).max()
 
 
-@pytest.mark.parametrize("method", ["mve", "lap"])
+@pytest.mark.parametrize("method", ["mve", "lap", "ncc"])
 @pytest.mark.parametrize("wrt", ["heights", "handle_targets", "boundary", "lambda"])
 def test_gradients_match_central_differences(problem, method, wrt):
     P, topo = problem
