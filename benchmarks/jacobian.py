@@ -73,6 +73,27 @@ def run(sizes, repeats):
     return header, rows, plot
 
 
+def rough_texture(repeats, resolution=80, height=0.03):
+    """The same models on a rough real texture: gravel on the demo patch of Spot."""
+    import gttjax
+    from gttjax.cli import DEMO_CENTER, DEMO_RADIUS, data_path
+    from gttjax.geometry import geodesic_disk_patch
+    from gttjax.pipeline import transfer
+    from gttjax.pipeline.texture import read_heightmap
+
+    V, F = gttjax.load_mesh(data_path("spot.obj"))
+    patch = geodesic_disk_patch(V, F, np.array(DEMO_CENTER), DEMO_RADIUS)
+    heights = read_heightmap(data_path("gravel_160.png"))
+    prob = transfer((V, F), patch, heights, method="lap", resolution=resolution, height=height).problem
+    row = [f"gravel {resolution}² on Spot (height {height})", prob.n_unknown]
+    for jac in MODELS:
+        solve_mve(prob, jacobian=jac, max_iterations=40)  # warm
+        t, res = median_time(lambda: solve_mve(prob, jacobian=jac, max_iterations=40), repeats)
+        row.append(f"{res.iterations} / {fmt(t)} s, J = {res.energy:.4g}" + ("" if res.converged else " (not converged)"))
+        print(row, flush=True)
+    return table(["texture", "unknowns"] + [f"GN {m}: iterations / time / energy" for m in MODELS], [row])
+
+
 def save_plot(plot, path):
     import matplotlib
 
@@ -105,12 +126,17 @@ def main():
     header, rows, plot = run(args.sizes, args.repeats)
     text = table(header, rows)
     print(text)
+    rough = rough_texture(1)
+    print(rough)
     png = Path(__file__).with_name("jacobian.png")
     save_plot(plot, png)
     write_section("jacobian", f"## Jacobians (`python benchmarks/jacobian.py`)\n\n{machine()}; float64, warm "
                   f"(compiled), median of {args.repeats}. Height maps on a quarter cylinder, 20% handles, "
                   f"λ = 1, initial guess `linearized`, our Gauss-Newton with CHOLMOD-preconditioned CG.\n\n"
-                  f"{text}\n\n![Jacobian models](jacobian.png)\n")
+                  f"{text}\n\n![Jacobian models](jacobian.png)\n\nOn a rough real texture the models part ways "
+                  f"(one run each, rule (43) at its default 1e-4, at most 40 iterations): the frozen (Prop. 6.1) "
+                  f"and block-diagonal models omit the normals' derivative, which the steep gravel makes large, "
+                  f"and stall.\n\n{rough}\n")
 
 
 if __name__ == "__main__":

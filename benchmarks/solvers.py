@@ -193,16 +193,16 @@ def main():
         + ", ".join(f"{r[0]}: {r[1]}" for r in compile_rows) + ".\n"
         f"* A second solve in the same size bucket (a 31² problem after a 30² one): {recompiles} new "
         f"compilations, {compile_s:.3g} s compiling.\n"
-        f"* A fresh process solving {args.memory_size}²: peak RSS {mem['peak_mb']:.0f} MB, cold solve "
+        f"* A fresh process solving {args.memory_size}²: peak resident memory (VmHWM) {mem['peak_mb']:.0f} MB, cold solve "
         f"{mem['cold']:.2f} s, warm {mem['warm']:.2f} s (setup {mem['timings']['setup']:.2f}, solve "
         f"{mem['timings']['solve']:.2f}).\n"
     )
     print(targets)
     write_section("solvers", f"## Solvers (`python benchmarks/solvers.py`)\n\n{machine()}; float64, warm, "
                   f"median of {args.repeats} (FD peer: 1 run). Quarter-cylinder height maps, 20% handles, "
-                  f"λ = 1, same start (`linearized`), tolerance {TOL:g}. Times include set-up (encoding, "
-                  f"factorisation) for ours; the peers get our encoded problem and, for the exact-J peer, "
-                  f"our closed-form sparse Jacobian for free. The speed-up column is best peer time / this "
+                  f"λ = 1, same start (`linearized`), tolerance {TOL:g}. Every row's time includes the "
+                  f"MVE encoding, the initial guess and (ours) the CHOLMOD factorisation; the exact-J peer "
+                  f"uses our closed-form sparse Jacobian. The speed-up column is best peer time / this "
                   f"time.\n\n{text}\n\n{targets}")
 
 

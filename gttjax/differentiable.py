@@ -9,7 +9,8 @@ the host (CHOLMOD through ``jax.pure_callback``, cached by content) and reused.
 
 The backward pass differentiates the optimality condition ``∇_x E(x*; θ) = 0``: one adjoint
 solve ``H u = x̄`` with the exact Hessian ``H = ∇²_x E(x*; θ)`` (Hessian-vector products,
-CG with the same preconditioner), then ``θ̄ = -(∂∇_x E/∂θ)ᵀ u`` by one VJP. No Gauss-Newton
+CG with the same preconditioner, to 1e-8 relative residual), then
+``θ̄ = -(∂∇_x E/∂θ)ᵀ u`` by one VJP. No Gauss-Newton
 iteration is unrolled. The gradient is exact when ``x*`` is an exact minimiser; the forward
 tolerance (``tol`` on the gradient, default 1e-10 relative) bounds its error.
 
@@ -247,7 +248,7 @@ def _solve_bwd(method, tol, max_steps, cg_steps, res, x_bar):
     data = _prepare(topo, theta, method)
     grad_x = lambda y, th: jax.grad(energy)(y, topo, _prepare(topo, th, method), method)
     hvp = lambda v: jax.jvp(lambda y: grad_x(y, theta), (x,), (v,))[1]
-    u, _ = _pcg(hvp, x_bar, _preconditioner(topo, data), 1e-10, 20 * cg_steps)
+    u, _ = _pcg(hvp, x_bar, _preconditioner(topo, data), 1e-8, 20 * cg_steps)
     _, pullback = jax.vjp(lambda th: grad_x(x, th), theta)
     (theta_bar,) = pullback(-u)
     return _zeros_cotangent(x), _zeros_cotangent(topo), theta_bar

@@ -1,0 +1,52 @@
+"""Where the time of a warm 300x300 GTT-MVE solve goes (cProfile of one solve, by component).
+
+    python benchmarks/profile_mve.py [--size 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import pstats
+
+from _common import cylinder, fmt, machine, table, write_section
+from gttjax.models import solve_mve
+
+COMPONENTS = {
+    "MVE encoding + checks (JAX)": ("models.py", "mve_model"),
+    "CHOLMOD symbolic analysis": ("~", "<built-in method cvxopt.cholmod.symbolic>"),
+    "CHOLMOD numeric factorisation": ("~", "<built-in method cvxopt.cholmod.numeric>"),
+    "CHOLMOD solves (initial guess, preconditioner)": ("~", "<built-in method cvxopt.cholmod.solve>"),
+    "Gauss-Newton loop": ("gauss_newton.py", "gauss_newton"),
+    "  CG steps (matvecs + preconditioner)": ("gauss_newton.py", "__call__"),
+    "  waiting for JAX results (linearize, matvecs, energies)": ("~", "<built-in method numpy.asarray>"),
+}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--size", type=int, default=300)
+    args = p.parse_args()
+    _, prob = cylinder(args.size)
+    solve_mve(prob, tol=1e-8)  # warm: compile
+    prof = cProfile.Profile()
+    prof.enable()
+    res = solve_mve(prob, tol=1e-8)
+    prof.disable()
+    stats = pstats.Stats(prof).stats
+    total = res.timings["total"]
+    rows = []
+    for label, (file, func) in COMPONENTS.items():
+        cum = sum(v[3] for (f, _, name), v in stats.items() if name == func and (file == "~" or f.endswith(file)))
+        rows.append([label, fmt(cum), f"{100 * cum / total:.0f}%"])
+    text = table(["component", "seconds", "share of the solve"], rows)
+    note = (f"Total {total:.2f} s (setup {res.timings['setup']:.2f} s, iterations {res.timings['solve']:.2f} s), "
+            f"{res.iterations} Gauss-Newton iterations, {sum(res.history['cg_iterations'])} CG iterations in all. "
+            "Rows overlap where one component contains another (indented rows are inside the loop).")
+    print(text), print(note)
+    write_section("profile", f"## Where a {args.size}² GTT-MVE solve spends its time (`python benchmarks/profile_mve.py`)\n\n"
+                  f"{machine()}; warm, one profiled solve (cProfile adds some overhead).\n\n{text}\n\n{note}\n")
+
+
+if __name__ == "__main__":
+    main()
