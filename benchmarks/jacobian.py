@@ -20,7 +20,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from _common import cylinder, fmt, machine, median_time, table, write_section
-from gttjax.jacobians import BlockSparseJacobian
 from gttjax.models import initial_guess, mve_model, solve_mve
 from gttjax.solvers import mve_system as mv
 from gttjax.solvers._compile import call

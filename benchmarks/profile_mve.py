@@ -13,10 +13,10 @@ from _common import cylinder, fmt, machine, table, write_section
 from gttjax.models import solve_mve
 
 COMPONENTS = {
-    "MVE encoding + checks (JAX)": ("models.py", "mve_model"),
-    "CHOLMOD symbolic analysis": ("~", "<built-in method cvxopt.cholmod.symbolic>"),
-    "CHOLMOD numeric factorisation": ("~", "<built-in method cvxopt.cholmod.numeric>"),
-    "CHOLMOD solves (initial guess, preconditioner)": ("~", "<built-in method cvxopt.cholmod.solve>"),
+    "set-up (`mve_model`: encoding, checks, weight matrix, factorisation)": ("models.py", "mve_model"),
+    "  CHOLMOD symbolic analysis": ("~", "<built-in method cvxopt.cholmod.symbolic>"),
+    "  CHOLMOD numeric factorisation": ("~", "<built-in method cvxopt.cholmod.numeric>"),
+    "CHOLMOD solves, all (initial guess, preconditioner)": ("~", "<built-in method cvxopt.cholmod.solve>"),
     "Gauss-Newton loop": ("gauss_newton.py", "gauss_newton"),
     "  CG steps (matvecs + preconditioner)": ("gauss_newton.py", "__call__"),
     "  waiting for JAX results (linearize, matvecs, energies)": ("~", "<built-in method numpy.asarray>"),
@@ -42,7 +42,7 @@ def main():
     text = table(["component", "seconds", "share of the solve"], rows)
     note = (f"Total {total:.2f} s (setup {res.timings['setup']:.2f} s, iterations {res.timings['solve']:.2f} s), "
             f"{res.iterations} Gauss-Newton iterations, {sum(res.history['cg_iterations'])} CG iterations in all. "
-            "Rows overlap where one component contains another (indented rows are inside the loop).")
+            "Indented rows are part of the row above them; the CHOLMOD-solve row spans set-up and loop.")
     print(text), print(note)
     write_section("profile", f"## Where a {args.size}² GTT-MVE solve spends its time (`python benchmarks/profile_mve.py`)\n\n"
                   f"{machine()}; warm, one profiled solve (cProfile adds some overhead).\n\n{text}\n\n{note}\n")

@@ -20,7 +20,6 @@ import argparse
 import json
 import subprocess
 import sys
-import time
 import warnings
 
 import jax
@@ -189,7 +188,7 @@ def main():
     mem = peak_memory(args.memory_size)
     compile_rows = [[f"{n}²", fmt(v["compile_first_call"])] for n, v in extra.items()]
     targets = (
-        f"* Compile time of the first `gn` solve per size (s): "
+        "* Compile time of the first `gn` solve per size (s): "
         + ", ".join(f"{r[0]}: {r[1]}" for r in compile_rows) + ".\n"
         f"* A second solve in the same size bucket (a 31² problem after a 30² one): {recompiles} new "
         f"compilations, {compile_s:.3g} s compiling.\n"

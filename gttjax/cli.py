@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import sys
 import time
@@ -104,16 +105,11 @@ def _write_outputs(result, mesh_path, report_path, render_path, say):
         atomic_write_bytes(report_path, (json.dumps(result.report, indent=2) + "\n").encode())
         say(f"wrote {report_path}")
     if render_path:
-        try:
-            from .render import render_mesh, focus_camera
-        except ImportError:
+        if importlib.util.find_spec("pyvista") is None:
             say("pyvista not installed: skipping the render (pip install 'gttjax[viz]')")
             return
-        try:
-            import pyvista  # noqa: F401
-        except ImportError:
-            say("pyvista not installed: skipping the render (pip install 'gttjax[viz]')")
-            return
+        from .render import focus_camera, render_mesh
+
         tex = np.flatnonzero(result.base_index < 0)
         V = result.vertices
         centre = V[tex].mean(axis=0)

@@ -7,11 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import gttjax
 from gttjax import descriptors as D
 from gttjax.examples import cylinder_problem
 from gttjax.geometry import build_one_rings
-from gttjax.jacobians import autodiff_blocks, block_diagonal, full_analytic_blocks, jacobian_blocks, prop61_blocks
+from gttjax.jacobians import autodiff_blocks, full_analytic_blocks, jacobian_blocks, prop61_blocks
 from gttjax.models import build_problem, mve_model
 from gttjax.solvers import mve_system as mv
 

@@ -85,10 +85,7 @@ def test_non_manifold_vertex_bowtie():
 
 
 def test_topology_rejects_two_fans():
-    # Two closed cones sharing their apex 0: each fan is closed, but they are two fans.
-    ring1 = [[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]]
-    ring2 = [[2, 0, 1], [0, 2, 1], [-2, 0, 1], [0, -2, 1]]
-    V = np.array([[0, 0, 0]] + ring1 + ring2, dtype=float)
+    # Two closed cones sharing their apex 0 (combinatorially: two closed fans of 4 faces).
     F = [[0, 1 + k, 1 + (k + 1) % 4] for k in range(4)] + [[0, 5 + k, 5 + (k + 1) % 4] for k in range(4)]
     with pytest.raises(NonManifoldError, match="vertex 0"):
         build_one_rings(np.array(F), 9)
