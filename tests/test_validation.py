@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -122,6 +124,9 @@ def test_round_trip_formats(tmp_path, suffix):
     gttjax.save_mesh(path, V, F)
     V2, F2 = gttjax.load_mesh(path)
     assert V2.shape == V.shape and F2.shape == F.shape
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # like any file the user writes, not 0600
     # STL stores float32 and merges by position; compare geometry, not indices.
     np.testing.assert_allclose(np.sort(V2, axis=0), np.sort(V, axis=0), atol=1e-6)
 
