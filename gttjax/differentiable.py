@@ -40,6 +40,7 @@ from .descriptors.ncc import ncc_weights
 from .descriptors.rings import Rings
 from .geometry.dirichlet import dirichlet_layout, pad_to_bucket
 from .descriptors.sparse import weight_matrix_from_arrays
+from .solvers.cg import pcg
 from .solvers.linear import DirichletLeastSquares
 
 METHODS = ("mve", "lap", "ncc")
@@ -158,30 +159,6 @@ def _preconditioner(topo, data):
     return apply
 
 
-def _pcg(matvec, b, precondition, rtol, max_steps):
-    """Preconditioned CG in ``lax.while_loop``; stops at ``||r|| <= rtol ||b||``."""
-    bnorm = jnp.sqrt(jnp.sum(b * b))
-    z = precondition(b)
-    init = (jnp.zeros_like(b), b, z, jnp.sum(b * z), jnp.asarray(0))
-
-    def cond(c):
-        _, r, _, _, k = c
-        return (jnp.sqrt(jnp.sum(r * r)) > rtol * bnorm) & (k < max_steps)
-
-    def body(c):
-        x, r, p, rz, k = c
-        Ap = matvec(p)
-        alpha = rz / jnp.sum(p * Ap)
-        x = x + alpha * p
-        r = r - alpha * Ap
-        z = precondition(r)
-        rz_new = jnp.sum(r * z)
-        return x, r, z + (rz_new / rz) * p, rz_new, k + 1
-
-    x, _, _, _, k = jax.lax.while_loop(cond, body, init)
-    return x, k
-
-
 def _gauss_newton(x0, topo, data, method, tol, max_steps, cg_steps):
     precondition = _preconditioner(topo, data)
     cdiag = jnp.zeros(x0.shape[0], x0.dtype).at[topo.handle_rows].add(
@@ -198,7 +175,7 @@ def _gauss_newton(x0, topo, data, method, tol, max_steps, cg_steps):
         def normal(p):
             return vjp(jvp(p))[0] + cdiag[:, None] * p
 
-        p, _ = _pcg(normal, -g, precondition, 1e-3, cg_steps)
+        p, _, _ = pcg(normal, -g, precondition, 1e-3, cg_steps)
         slope = jnp.sum(g * p)
         e0 = E(x)
 
@@ -248,7 +225,7 @@ def _solve_bwd(method, tol, max_steps, cg_steps, res, x_bar):
     data = _prepare(topo, theta, method)
     grad_x = lambda y, th: jax.grad(energy)(y, topo, _prepare(topo, th, method), method)
     hvp = lambda v: jax.jvp(lambda y: grad_x(y, theta), (x,), (v,))[1]
-    u, _ = _pcg(hvp, x_bar, _preconditioner(topo, data), 1e-8, 20 * cg_steps)
+    u, _, _ = pcg(hvp, x_bar, _preconditioner(topo, data), 1e-8, 20 * cg_steps)
     _, pullback = jax.vjp(lambda th: grad_x(x, th), theta)
     (theta_bar,) = pullback(-u)
     return _zeros_cotangent(x), _zeros_cotangent(topo), theta_bar

@@ -31,6 +31,7 @@ from ..jacobians.blocks import jacobian_blocks
 from ..jacobians.operator import BlockSparseJacobian
 from . import mve_system as mv
 from ._compile import CompileTimer, call
+from .cg import pcg, tree_dot
 from .result import SolveResult
 
 # The host-side preconditioner of the solve in progress. A compiled step refers to the fixed
@@ -52,10 +53,6 @@ def precondition(r):
     return jax.pure_callback(_host_precondition, jax.ShapeDtypeStruct(r.shape, r.dtype), r)
 
 
-def _tree_dot(a, b):
-    return sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
-
-
 class NormalPCG(lx.AbstractLinearSolver):
     """Preconditioned CG on the normal equations ``AᵀA x = Aᵀb`` of a tall operator.
 
@@ -75,33 +72,9 @@ class NormalPCG(lx.AbstractLinearSolver):
     def compute(self, state, vector, options):
         lin, lin_t = state
         b = lin_t.mv(vector)
-        bnorm = jnp.sqrt(_tree_dot(b, b))
-
-        def normal(v):
-            return lin_t.mv(lin.mv(v))
-
-        x = jax.tree.map(jnp.zeros_like, b)
-        z = self.preconditioner(b)
-        init = (x, b, z, z, _tree_dot(b, z), jnp.asarray(0))
-
-        def cond(carry):
-            _, r, _, _, _, k = carry
-            return (jnp.sqrt(_tree_dot(r, r)) > self.rtol * bnorm) & (k < self.max_steps)
-
-        def body(carry):
-            x, r, z, p, rz, k = carry
-            Ap = normal(p)
-            alpha = rz / _tree_dot(p, Ap)
-            x = jax.tree.map(lambda a, c: a + alpha * c, x, p)
-            r = jax.tree.map(lambda a, c: a - alpha * c, r, Ap)
-            z = self.preconditioner(r)
-            rz_new = _tree_dot(r, z)
-            p = jax.tree.map(lambda a, c: a + (rz_new / rz) * c, z, p)
-            return x, r, z, p, rz_new, k + 1
-
-        x, r, _, _, _, k = jax.lax.while_loop(cond, body, init)
-        ok = jnp.sqrt(_tree_dot(r, r)) <= self.rtol * bnorm
-        result = lx.RESULTS.where(ok | (bnorm == 0), lx.RESULTS.successful, lx.RESULTS.max_steps_reached)
+        x, rnorm, k = pcg(lambda v: lin_t.mv(lin.mv(v)), b, self.preconditioner, self.rtol, self.max_steps)
+        ok = (rnorm <= self.rtol * jnp.sqrt(tree_dot(b, b))) | (rnorm == 0)
+        result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.max_steps_reached)
         return x, result, {"num_steps": k}
 
     def transpose(self, state, options):
