@@ -15,11 +15,11 @@ from .mve import (
     ring_reconstruction,
 )
 from .ncc import ncc_coordinates, ncc_weights, vertex_normals
-from .rings import OneRings, Rings, gather_ring, local_next
+from .rings import OneRings, Rings, gather_ring
 from .sparse import weight_matrix, weight_matrix_from_arrays
 
 __all__ = [
-    "OneRings", "Rings", "gather_ring", "local_next",
+    "OneRings", "Rings", "gather_ring",
     "cotangent_weights", "uniform_weights", "laplacian_weights", "laplacian_coordinates",
     "vertex_normals", "ncc_weights", "ncc_coordinates",
     "mean_value_weights", "project_on_plane", "ring_difference", "weighted_ring_sum",

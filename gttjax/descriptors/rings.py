@@ -13,7 +13,7 @@ Conventions (fixed here, relied on everywhere):
   after ``a`` in the ring of ``i``).
 * ``next[r, k]`` / ``prev[r, k]`` are the vertex ids of the cyclic successor / predecessor
   of ``neighbors[r, k]``; ``next_slot[r, k]`` is the slot of that successor (for kernels
-  that see one ring as a local ``(D, 3)`` array).
+  that see one ring as a local ``(D, 3)`` array: successors are ``ring[next_slot]``).
 * Padding slots (``mask`` false) repeat the first neighbour in all three arrays, so every
   gathered coordinate is a real, finite vertex; their contributions are zeroed by ``mask``.
 * Padding rows (``row_mask`` false) are copies of row 0, again so that nothing computed on
@@ -46,11 +46,6 @@ class Rings(eqx.Module):
 def gather_ring(V: Float[Array, "nv 3"], rings: Rings):
     """Return ``(v_center, v_nbr, v_next, v_prev)`` of shapes ``(rows, 3)`` and ``(rows, D, 3)``."""
     return V[rings.centers], V[rings.neighbors], V[rings.next], V[rings.prev]
-
-
-def local_next(ring_positions: Float[Array, "D 3"], next_slot: Int[Array, " D"]):
-    """Successor positions of a single ring given as a local ``(D, 3)`` array."""
-    return ring_positions[next_slot]
 
 
 @dataclass(frozen=True, eq=False)

@@ -32,18 +32,11 @@ class DirichletLayout:
     n_fixed_bucket: int
     topology: OneRings
     reverse_slot: np.ndarray
+    to_local: np.ndarray  # local id of every mesh vertex
 
     @property
     def n_unknown(self) -> int:
         return int(self.unknown_ids.size)
-
-    @property
-    def to_local(self) -> np.ndarray:
-        """Local id of every mesh vertex."""
-        m = np.empty(self.n_vertices, dtype=np.int64)
-        m[self.unknown_ids] = np.arange(self.n_unknown)
-        m[self.fixed_ids] = self.n_rows + np.arange(self.fixed_ids.size)
-        return m
 
     def pad_unknowns(self, X) -> np.ndarray:
         """``(n_unknown, 3)`` → ``(n_rows, 3)`` with zero padding rows."""
@@ -115,6 +108,7 @@ def dirichlet_layout(F, n_vertices: int, fixed_ids) -> DirichletLayout:
         n_fixed_bucket=n_fixed_bucket,
         topology=topo,
         reverse_slot=_reverse_slots(topo, unknown.size),
+        to_local=to_local,
     )
 
 
@@ -125,12 +119,10 @@ def _reverse_slots(topo: OneRings, n_unknown: int) -> np.ndarray:
     Entries whose neighbour is fixed or padding are 0 (masked by the caller).
     """
     nbr = topo.numpy["neighbors"]
-    mask = topo.numpy["mask"] & (nbr < n_unknown)
-    mask[n_unknown:] = False
     rows, D = nbr.shape
     key_row = np.broadcast_to(np.arange(rows)[:, None], nbr.shape)
-    valid = topo.numpy["mask"].copy()
-    valid[n_unknown:] = False
+    valid = topo.numpy["mask"] & (key_row < n_unknown)  # real slots of real rows
+    mask = valid & (nbr < n_unknown)  # ... whose neighbour is an unknown too
     # Directed half-edge (row i -> neighbour j) sits at slot k: look up (i=j', j=row).
     keys = key_row[valid].astype(np.int64) * topo.vertex_bucket + nbr[valid]
     slots = np.broadcast_to(np.arange(D)[None, :], nbr.shape)[valid]

@@ -8,7 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import PatchError
-from .topology import boundary_loops
+from .topology import boundary_loops, euler_characteristic
 
 
 @dataclass(frozen=True)
@@ -91,8 +91,7 @@ def patch_from_faces(F_base, face_ids) -> Patch:
             f"the patch has {len(loops)} boundary loops (of {', '.join(str(len(l)) for l in loops)} "
             "vertices); it must be a disk with one boundary loop (fill its holes)"
         )
-    n_edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0).shape[0]
-    euler = vertex_ids.size - n_edges + faces.shape[0]
+    euler = euler_characteristic(faces, vertex_ids.size)
     if euler != 1:
         raise PatchError(
             f"the patch is not a topological disk: Euler characteristic {euler} with one boundary "

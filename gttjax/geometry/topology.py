@@ -24,6 +24,13 @@ def valence_bucket(d: int) -> int:
     return max(4, -(-d // 4) * 4)
 
 
+def euler_characteristic(F, n_vertices: int) -> int:
+    """``V - E + F`` of a triangle mesh (1 for a disk, 2 - 2g for a closed surface of genus g)."""
+    F = np.asarray(F, dtype=np.int64)
+    edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    return int(n_vertices - np.unique(edges, axis=0).shape[0] + F.shape[0])
+
+
 def _link_edges(F: np.ndarray):
     """Per face corner: ``(centre, from, to)`` with ``to`` following ``from`` in the ring."""
     a, b, c = F[:, 0], F[:, 1], F[:, 2]

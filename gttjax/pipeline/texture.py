@@ -10,7 +10,7 @@ import numpy as np
 from ..errors import MeshIOError, TextureError
 from ..geometry.grid import heightmap_mesh
 from ..geometry.io import MESH_SUFFIXES, load_mesh
-from ..geometry.topology import boundary_loops
+from ..geometry.topology import boundary_loops, euler_characteristic
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
@@ -127,8 +127,7 @@ def mesh_texture(V, F) -> Texture:
             f"a detail-mesh texture needs exactly one boundary loop, found {len(loops)}"
             + (" (it is closed)" if not loops else "")
         )
-    n_edges = np.unique(np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1), axis=0).shape[0]
-    if len(V) - n_edges + len(F) != 1:
+    if euler_characteristic(F, len(V)) != 1:
         raise TextureError("a detail-mesh texture must be a topological disk (it has a handle)")
     return Texture(V, F, "mesh", loops[0])
 

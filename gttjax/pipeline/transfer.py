@@ -10,6 +10,7 @@ import numpy as np
 from ..errors import GTTError, PatchError, TextureError
 from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces
+from ..geometry.topology import boundary_loops
 from ..geometry.validation import validate_mesh
 from ..models import build_problem, solve_lap, solve_mve, solve_ncc
 from ..solvers.result import SolveResult
@@ -280,11 +281,7 @@ def _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, 
 
 
 def _is_watertight(F) -> bool:
-    src = F.ravel()
-    dst = F[:, [1, 2, 0]].ravel()
-    n = int(F.max()) + 1
-    key = src * n + dst
-    return bool(np.isin(dst * n + src, key).all())
+    return not boundary_loops(F, int(F.max()) + 1)
 
 
 def _check_output(F, n_vertices, was_watertight) -> None:
