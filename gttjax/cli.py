@@ -52,6 +52,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--method", choices=("mve", "ncc", "lap"), default="mve")
     d.add_argument("--resolution", type=int, default=128, help="texture resolution (default 128)")
     d.add_argument("--no-render", action="store_true", help="skip the PNG render")
+    d.add_argument("--keep-bad-output", action="store_true", help="write outputs even if the quality checks fail")
     d.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
 
     t = sub.add_parser("transfer", help="transfer a texture onto a patch of a base mesh",
@@ -68,13 +69,24 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--method", choices=("mve", "ncc", "lap"), default="mve")
     t.add_argument("--rate", type=float, default=20.0, help="percent of patch vertices used as handles (default 20)")
     t.add_argument("--lam", type=float, default=None, help="soft-constraint weight λ (default: 1 MVE, 10 NCC/LAP)")
-    t.add_argument("--height", type=float, default=0.05, help="relief as a fraction of the texture size (default 0.05)")
+    t.add_argument("--height", type=float, default=0.05,
+                   help="relief (peak to valley) as a fraction of the patch diameter, i.e. of the patch "
+                        "boundary's length / pi (default 0.05)")
+    t.add_argument("--relief", type=float, default=None, help="relief in mesh units (overrides --height)")
+    t.add_argument("--footprint", choices=("disk", "square"), default="disk",
+                   help="part of the height map glued to the patch: its inscribed disk (default, for round "
+                        "patches) or square (for square patches chosen by faces)")
+    t.add_argument("--falloff", type=float, default=0.0,
+                   help="ramp the relief to zero over this fraction of the footprint's radius at its boundary")
     t.add_argument("--resolution", type=int, default=None, help="resample the height map to this many pixels")
     t.add_argument("--seed", type=int, default=0, help="seed for the handle choice (default 0)")
     t.add_argument("--max-iterations", type=int, default=50, help="Gauss-Newton / NCC iteration limit (default 50)")
     t.add_argument("-o", "--output", required=True, help="output mesh (OBJ, PLY, OFF, STL)")
     t.add_argument("--report", help="write a JSON report here")
     t.add_argument("--render", help="write a PNG render here (viz extra)")
+    t.add_argument("--keep-bad-output", action="store_true",
+                   help="write the mesh even when the solve did not converge or the output failed its quality "
+                        "checks (folds, self-intersections, a blow-up); the exit status is still 3 or 4")
     t.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     return p
 
@@ -119,19 +131,52 @@ def _write_outputs(result, mesh_path, report_path, render_path, say):
         say(f"wrote {render_path}")
 
 
-def _run_transfer(base, patch, texture, method, args, say):
-    from .pipeline import transfer
+class BadResult(Exception):
+    """The solve did not converge (exit 3) or the output failed its quality checks (exit 4)."""
 
-    result = transfer(base, patch, texture, method=method, rate=getattr(args, "rate", 20.0),
-                      lam=getattr(args, "lam", None), seed=getattr(args, "seed", 0),
-                      height=getattr(args, "height", 0.05), resolution=args.resolution,
-                      max_iterations=getattr(args, "max_iterations", 50), progress=say)
+    def __init__(self, message, status):
+        super().__init__(message)
+        self.status = status
+
+
+def _run_transfer(base, patch, texture, method, args, say):
+    import warnings
+
+    from .pipeline import transfer
+    from .pipeline.transfer import QualityWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", QualityWarning)  # the CLI says it itself, below
+        result = transfer(base, patch, texture, method=method, rate=getattr(args, "rate", 20.0),
+                          lam=getattr(args, "lam", None), seed=getattr(args, "seed", 0),
+                          height=getattr(args, "height", 0.05), relief=getattr(args, "relief", None),
+                          footprint=getattr(args, "footprint", "disk"), falloff=getattr(args, "falloff", 0.0),
+                          resolution=args.resolution, max_iterations=getattr(args, "max_iterations", 50),
+                          progress=say)
     r = result.report
+    q = r["quality"]
     say(f"{r['method']}: {r['texture_vertices']} texture vertices, {r['iterations']} iterations, "
         f"J = {r['energy'][-1]:.4e}, converged: {r['converged']} ({r['reason']})")
+    if q.get("finite", False):
+        say(f"quality: {q['flipped_faces']} folded faces, {q['self_intersections']} self-intersections, seam angle "
+            f">= {q['seam_min_angle']:.1f} deg, relief {q['relief_measured']:.4g} (asked {q['relief_requested']:.4g}, "
+            f"gain {q['relief_gain']:.2f})")
+    problem = None
     if not r["converged"]:
-        raise CLIError(f"the {method} solve did not converge ({r['reason']}); no output written")
-    return result
+        problem = BadResult(f"the {method} solve did not converge ({r['reason']})", 3)
+    elif not q["ok"]:
+        problem = BadResult("the output failed its quality checks: " + "; ".join(q["problems"]), 4)
+    return result, problem
+
+
+def _finish(result, problem, args, write):
+    """Write the outputs unless the result is bad (then only with --keep-bad-output)."""
+    if problem is not None and not args.keep_bad_output:
+        raise BadResult(f"{problem}; no output written (--keep-bad-output writes it anyway)", problem.status)
+    write()
+    if problem is not None:
+        raise BadResult(f"{problem}; the output was written because of --keep-bad-output", problem.status)
+    return 0
 
 
 def _demo(args) -> int:
@@ -146,12 +191,15 @@ def _demo(args) -> int:
     from .pipeline.texture import read_heightmap
 
     heights = read_heightmap(data_path("gravel_160.png"))
-    args.height = 0.025
-    result = _run_transfer((V, F), patch, heights, args.method, args, say)
-    out.mkdir(parents=True, exist_ok=True)
+    args.height, args.relief, args.footprint, args.falloff = 0.025, None, "disk", 0.0
+    result, problem = _run_transfer((V, F), patch, heights, args.method, args, say)
     render = None if args.no_render else out / "demo.png"
-    _write_outputs(result, out / "spot_gravel.ply", out / "report.json", render, say)
-    return 0
+
+    def write():
+        out.mkdir(parents=True, exist_ok=True)
+        _write_outputs(result, out / "spot_gravel.ply", out / "report.json", render, say)
+
+    return _finish(result, problem, args, write)
 
 
 def _transfer(args) -> int:
@@ -172,9 +220,8 @@ def _transfer(args) -> int:
             raise CLIError(f"cannot read patch face ids from {args.patch_faces}: {exc}") from exc
         patch = patch_from_faces(F, ids)
     say(f"patch: {patch.n_vertices} vertices, {patch.boundary.size} on its boundary")
-    result = _run_transfer((V, F), patch, args.texture, args.method, args, say)
-    _write_outputs(result, args.output, args.report, args.render, say)
-    return 0
+    result, problem = _run_transfer((V, F), patch, args.texture, args.method, args, say)
+    return _finish(result, problem, args, lambda: _write_outputs(result, args.output, args.report, args.render, say))
 
 
 def main(argv=None) -> int:
@@ -183,9 +230,12 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         return _demo(args) if args.command == "demo" else _transfer(args)
+    except BadResult as exc:
+        print(f"gttjax: error: {exc}", file=sys.stderr)
+        return exc.status
     except (GTTError, CLIError, ValueError) as exc:
         print(f"gttjax: error: {exc}", file=sys.stderr)
-        return 3 if "did not converge" in str(exc) else 2
+        return 2
 
 
 if __name__ == "__main__":

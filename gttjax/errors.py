@@ -18,6 +18,7 @@ __all__ = [
     "TextureError",
     "ConvergenceError",
     "PrecisionError",
+    "QualityError",
 ]
 
 
@@ -59,3 +60,7 @@ class ConvergenceError(GTTError, RuntimeError):
 
 class PrecisionError(GTTError, RuntimeError):
     """JAX is running in float32 but gttjax needs float64."""
+
+
+class QualityError(GTTError, RuntimeError):
+    """An output failed its quality checks: folds, self-intersections, slivers or a blow-up."""

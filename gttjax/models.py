@@ -197,6 +197,8 @@ def solve_ncc(problem: GTTProblem, *, reaim: bool = True, tol: float = 1e-4, max
         signed = np.sum(delta * n_src, axis=1, keepdims=True)
         hist = {"energy": [], "reconstruction": [], "constraint": [], "step": []}
         d, x_prev, E_prev = delta, None, None
+        src_u = problem.source[problem.layout.unknown_ids]
+        length = float(np.sqrt(np.mean(np.sum((src_u - src_u.mean(axis=0)) ** 2, axis=1)))) or 1.0
         converged, reason = False, "max_iterations"
         for _ in range(max_iterations):
             rhs = d - fixed_part
@@ -208,7 +210,8 @@ def solve_ncc(problem: GTTProblem, *, reaim: bool = True, tol: float = 1e-4, max
                 converged, reason = True, "exact"
                 break
             if x_prev is not None:
-                step = float(np.linalg.norm(x - x_prev) / np.linalg.norm(x))
+                # Step against the problem's size (RMS radius), not ||x||: translation-invariant.
+                step = float(np.sqrt(np.mean(np.sum((x - x_prev) ** 2, axis=1)))) / length
                 hist["step"].append(step)
                 if step < tol:
                     converged, reason = True, "step"

@@ -26,9 +26,10 @@ def stitch(V_base, F_base, patch_faces, patch_interior, texture_F, texture_bound
 
     Returns
     -------
-    V, F, base_index
-        The stitched mesh and, for every output vertex that is a base vertex, its base id
-        (``-1`` for texture interior vertices). Base vertices are copied bit for bit.
+    V, F, base_index, texture_index
+        The stitched mesh; for every output vertex that is a base vertex, its base id
+        (``-1`` for texture interior vertices); and for every texture vertex, its output id.
+        Base vertices are copied bit for bit.
     """
     V_base = np.asarray(V_base)
     n_base = V_base.shape[0]
@@ -49,4 +50,4 @@ def stitch(V_base, F_base, patch_faces, patch_interior, texture_F, texture_bound
     V = np.vstack([V_base[base_ids], np.asarray(texture_V)[tex_interior]])
     F = np.vstack([base_map[F_base[keep_face]], tex_map[np.asarray(texture_F)]])
     base_index = np.concatenate([base_ids, -np.ones(tex_interior.size, dtype=np.int64)])
-    return V, F, base_index
+    return V, F, base_index, tex_map

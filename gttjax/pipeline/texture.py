@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MeshIOError, TextureError
-from ..geometry.grid import heightmap_mesh
+from ..geometry.footprint import footprint_mesh, footprint_perimeter
 from ..geometry.io import MESH_SUFFIXES, load_mesh
 from ..geometry.topology import boundary_loops, euler_characteristic
 
@@ -22,22 +22,76 @@ class Texture:
     Attributes
     ----------
     V, F : arrays
-        Vertices and faces (counter-clockwise seen from the side the relief points to).
+        Vertices and faces (counter-clockwise seen from the side the relief points to). For a
+        height map this is the texture on its own (footprint outline sampled at the pixel
+        spacing, relief ``height`` times the footprint's diameter); :func:`transfer` rebuilds
+        it with one boundary vertex per patch boundary vertex (:meth:`fitted`).
     kind : str
         ``"heightmap"`` (handles by eq. 27, displacement ``ε = z``) or ``"mesh"`` (a 3D detail
         mesh, handles by eq. 30 with a local displacement vector).
     boundary : (b,) int64
         The boundary loop, oriented as the faces imply.
+    heights : (rows, cols) float, optional
+        Height maps only: the map normalised to ``[0, 1]`` over the footprint, the falloff
+        applied.
+    footprint : ``"disk"`` | ``"square"``, optional
+        Height maps only: the part of the map that is glued to the patch (see
+        :func:`heightmap_texture`).
+    height, relief : float
+        Height maps only: the relief asked for, as a fraction of the patch's diameter
+        (``height``), or in mesh units (``relief``, which wins when given).
     """
 
     V: np.ndarray
     F: np.ndarray
     kind: str
     boundary: np.ndarray
+    heights: np.ndarray | None = None
+    footprint: str | None = None
+    height: float = 0.05
+    relief: float | None = None
 
     @property
     def n_vertices(self) -> int:
         return int(self.V.shape[0])
+
+    def relief_for(self, patch_diameter: float) -> float:
+        """The relief in mesh units on a patch of this diameter (boundary length / π)."""
+        return float(self.relief) if self.relief is not None else float(self.height) * float(patch_diameter)
+
+    def outline(self, boundary_fractions, boundary_length: float) -> np.ndarray:
+        """Points ``(n, 3)`` on the footprint's outline (``z = 0``) at arc-length fractions, in
+        mesh units for a patch boundary of this length."""
+        from ..geometry.footprint import footprint_radius, outline_points
+
+        scale = boundary_length / footprint_perimeter(self.heights.shape, self.footprint)
+        xy = outline_points(boundary_fractions, footprint_radius(self.heights.shape, self.footprint), self.footprint)
+        return np.column_stack([xy * scale, np.zeros(len(xy))])
+
+    def fitted(self, boundary_fractions, boundary_length: float):
+        """The height-map texture in mesh units, fitted to a patch boundary.
+
+        Parameters
+        ----------
+        boundary_fractions : (n,) float
+            Arc-length fractions of the patch boundary's vertices, from the start vertex.
+        boundary_length : float
+            The patch boundary's length (mesh units).
+
+        Returns
+        -------
+        V, F, boundary, scale
+            ``V`` in mesh units (the footprint's outline as long as the patch boundary, ``z``
+            the relief), ``boundary[k]`` at ``boundary_fractions[k]``, and ``scale``, the
+            planar factor from the map's units (longer side 1) to mesh units.
+        """
+        if self.kind != "heightmap":
+            raise TextureError("only height-map textures are fitted to a patch boundary")
+        V, F, boundary = footprint_mesh(self.heights, self.footprint, boundary_fractions)
+        scale = boundary_length / footprint_perimeter(self.heights.shape, self.footprint)
+        V[:, :2] *= scale
+        V[:, 2] *= self.relief_for(boundary_length / np.pi)
+        return V, F, boundary, scale
 
 
 def read_heightmap(path) -> np.ndarray:
@@ -80,40 +134,78 @@ def _resample(h: np.ndarray, resolution: int) -> np.ndarray:
     return np.asarray(img.resize(size, Image.Resampling.BICUBIC if scale > 1 else Image.Resampling.BOX), dtype=np.float64)
 
 
-def heightmap_texture(heights, *, height: float = 0.05, resolution: int | None = None) -> Texture:
-    """A grid texture from a height map, one vertex per pixel centre.
+def heightmap_texture(heights, *, height: float = 0.05, relief: float | None = None, resolution: int | None = None,
+                      footprint: str = "disk", falloff: float = 0.0) -> Texture:
+    """A texture from a height map: the map's pixel grid on a footprint, one vertex per pixel.
 
     Parameters
     ----------
     heights : (rows, cols) array
-        Grey values (any real range); they are normalised to ``[0, 1]`` by their own min and
-        max, so ``height`` alone sets the relief.
+        Grey values (any real range); they are normalised to ``[0, 1]`` by their min and max
+        over the footprint, so ``height`` (or ``relief``) alone sets the relief.
     height : float
-        Relief amplitude as a fraction of the texture's longer side (which is 1): heights
-        span ``[0, height]``. The whole texture is later scaled to the patch, relief included.
+        The relief (peak to valley) as a fraction of the patch's diameter, taken as the
+        patch boundary's length / π (exactly the diameter for a round patch). Default 0.05.
+    relief : float, optional
+        The relief in mesh units; overrides ``height``.
     resolution : int, optional
         Resample (box filter down, bicubic up) so that the longer side has this many pixels;
         the aspect ratio is kept.
+    footprint : ``"disk"`` | ``"square"``
+        The part of the map that is glued to the patch. ``"disk"`` (default): the inscribed
+        disk, for the round patches :func:`~gttjax.geometry.geodesic_disk_patch` makes; a
+        square map glued to a round patch folds near its corners. ``"square"``: the
+        inscribed square, for square patches chosen by faces.
+    falloff : float
+        Width, as a fraction of the footprint's radius, of a smooth ramp that takes the relief
+        to zero at the boundary (which is glued onto the base surface). 0 (default): none.
     """
-    h = np.asarray(heights, dtype=np.float64)
+    from ..geometry.footprint import FOOTPRINTS, footprint_mask, footprint_radius
+
+    h = np.asarray(heights)
     if h.ndim != 2:
         raise TextureError(f"a height map must be 2D, got shape {h.shape}")
+    if not np.isrealobj(h) or not np.issubdtype(h.dtype, np.number) or h.dtype == bool:
+        raise TextureError(f"a height map must hold real numbers, got dtype {h.dtype}")
+    h = h.astype(np.float64)
     if not np.isfinite(h).all():
         bad = np.argwhere(~np.isfinite(h))[0]
         raise TextureError(f"height map has NaN or inf values (first at row {bad[0]}, column {bad[1]})")
-    if not np.isfinite(height):
-        raise TextureError(f"height must be finite, got {height}")
+    for name, value in (("height", height), ("relief", relief), ("falloff", falloff)):
+        if value is not None and not (np.isfinite(value) and value >= 0):
+            raise TextureError(f"{name} must be a finite number >= 0, got {value}")
+    if footprint not in FOOTPRINTS:
+        raise TextureError(f"footprint must be one of {FOOTPRINTS}, got {footprint!r}")
+    if falloff > 1:
+        raise TextureError(f"falloff is a fraction of the footprint's radius, at most 1; got {falloff}")
     if resolution is not None:
         if resolution < 3:
             raise TextureError(f"resolution must be at least 3, got {resolution}")
         h = _resample(h, int(resolution))
     if min(h.shape) < 3:
         raise TextureError(f"a height map needs at least 3x3 pixels, got {h.shape}")
-    span = float(h.max() - h.min())
-    h = (h - h.min()) / span if span > 0 else np.zeros_like(h)
-    V, F = heightmap_mesh(h * height, 1.0 / (max(h.shape) - 1))
-    V[:, 2] = h.ravel() * height
-    return Texture(V, F, "heightmap", boundary_loops(F, len(V))[0])
+    inside = footprint_mask(h.shape, footprint)
+    lo, hi = h[inside].min(), h[inside].max()
+    h = np.clip((h - lo) / (hi - lo), 0.0, 1.0) if hi > lo else np.zeros_like(h)
+    if falloff > 0:
+        h = h * _falloff_weights(h.shape, footprint, falloff * footprint_radius(h.shape, footprint))
+    # The texture on its own: its outline sampled at about the pixel spacing.
+    n_b = max(8, int(round(footprint_perimeter(h.shape, footprint) * (max(h.shape) - 1))))
+    V, F, boundary = footprint_mesh(h, footprint, np.arange(n_b) / n_b)
+    V[:, 2] *= (relief if relief is not None else height * 2 * footprint_radius(h.shape, footprint))
+    return Texture(V, F, "heightmap", boundary, heights=h, footprint=footprint, height=float(height),
+                   relief=None if relief is None else float(relief))
+
+
+def _falloff_weights(shape, footprint, width):
+    """A C¹ ramp (smoothstep) from 0 on the footprint's outline to 1 at ``width`` inside it."""
+    from ..geometry.footprint import _grid_xy, footprint_radius
+
+    XY = _grid_xy(shape)
+    R = footprint_radius(shape, footprint)
+    inward = R - (np.hypot(XY[:, 0], XY[:, 1]) if footprint == "disk" else np.abs(XY).max(axis=1))
+    t = np.clip(inward / width, 0.0, 1.0)
+    return (t * t * (3 - 2 * t)).reshape(shape)
 
 
 def mesh_texture(V, F) -> Texture:
@@ -132,9 +224,10 @@ def mesh_texture(V, F) -> Texture:
     return Texture(V, F, "mesh", loops[0])
 
 
-def load_texture(path, *, height: float = 0.05, resolution: int | None = None) -> Texture:
-    """A texture from a file: an image or ``.npy`` height map, or an OBJ/PLY/OFF/STL mesh."""
+def load_texture(path, **heightmap_options) -> Texture:
+    """A texture from a file: an image or ``.npy`` height map (options as for
+    :func:`heightmap_texture`), or an OBJ/PLY/OFF/STL detail mesh."""
     suffix = Path(path).suffix.lower()
     if suffix in MESH_SUFFIXES:
         return mesh_texture(*load_mesh(path))
-    return heightmap_texture(read_heightmap(path), height=height, resolution=resolution)
+    return heightmap_texture(read_heightmap(path), **heightmap_options)

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import GTTError, PatchError, TextureError
+from ..errors import GTTError, PatchError, QualityError, TextureError
 from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces
 from ..geometry.topology import boundary_loops
@@ -23,6 +25,7 @@ from .boundary import (
     split_loop_edges,
 )
 from .constraints import choose_patch_vertices, match_in_disk, tangent_frames
+from .correspondence import Correspondence, disk_correspondence
 from .parameterization import boundary_angles, harmonic_disk_map
 from .stitch import stitch
 from .texture import Texture, heightmap_texture, load_texture, mesh_texture
@@ -46,6 +49,10 @@ class TransferResult:
         convergence, timings per stage (seconds).
     base_index : (n,) int64
         For each output vertex, its id in the (refined) base mesh, or -1 for texture vertices.
+    correspondence : Correspondence
+        The disk-map correspondence: for each texture vertex, its output id, the base patch
+        face it maps to with barycentric coordinates, and the base point and unit normal
+        there (what the quality figures and the displacement-mapping reference use).
     problem : GTTProblem
         The low-level problem that was solved (texture placed on the patch, Dirichlet
         boundary, handles), for re-solving with other solvers or settings.
@@ -56,6 +63,21 @@ class TransferResult:
     report: dict = field(default_factory=dict)
     base_index: np.ndarray | None = None
     problem: object = None
+    correspondence: object = None
+
+    @property
+    def quality(self) -> dict:
+        """The quality figures of the output (``report["quality"]``)."""
+        return self.report["quality"]
+
+    def raise_if_bad(self) -> "TransferResult":
+        """Raise :class:`~gttjax.errors.QualityError` when the solve did not converge or the
+        output failed a quality check (folds, self-intersections, slivers, a blow-up)."""
+        if not self.report["converged"]:
+            raise QualityError(f"the {self.report['method']} solve did not converge ({self.report['reason']})")
+        if not self.quality["ok"]:
+            raise QualityError("the output failed its quality checks: " + "; ".join(self.quality["problems"]))
+        return self
 
     @property
     def vertices(self) -> np.ndarray:
@@ -75,13 +97,13 @@ def _as_base(base):
     return validate_mesh(V, F)
 
 
-def _as_texture(texture, height, resolution) -> Texture:
+def _as_texture(texture, options) -> Texture:
     if isinstance(texture, Texture):
         return texture
     if isinstance(texture, (str, bytes)) or hasattr(texture, "__fspath__"):
-        return load_texture(texture, height=height, resolution=resolution)
+        return load_texture(texture, **options)
     if isinstance(texture, np.ndarray) and texture.ndim == 2:
-        return heightmap_texture(texture, height=height, resolution=resolution)
+        return heightmap_texture(texture, **options)
     if isinstance(texture, tuple) and len(texture) == 2:
         return mesh_texture(*texture)
     raise TextureError("texture must be a Texture, a file path, a 2D height array or a (V, F) pair")
@@ -92,9 +114,10 @@ def _as_patch(F, patch) -> Patch:
 
 
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
-             seed: int = 0, start="auto", height: float = 0.05, resolution: int | None = None,
-             solver: str = "gn", jacobian: str = "full", init="linearized", tol: float = 1e-4,
-             max_iterations: int = 50, progress=None) -> TransferResult:
+             seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
+             resolution: int | None = None, footprint: str = "disk", falloff: float = 0.0,
+             seam_handles: bool = False, solver: str = "gn", jacobian: str = "full", init="linearized",
+             tol: float = 1e-4, max_iterations: int = 50, progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
 
     Parameters
@@ -115,11 +138,22 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         Seeds the choice of handles (and of the start vertex when ``start="random"``).
     start : ``"auto"`` | ``"random"`` | int
         Start-vertex correspondence: base vertex id on the patch boundary that the texture's
-        first boundary vertex is glued to; ``"auto"`` picks the cyclic offset whose rigid fit
-        of the (scaled) texture boundary onto the patch boundary is best (deterministic);
-        ``"random"`` draws it with ``seed`` as the paper does.
-    height, resolution : float, int
-        Passed to :func:`~gttjax.pipeline.texture.heightmap_texture` for image textures.
+        first boundary vertex is glued to (for a height map: the point of its footprint's
+        outline in the image's ``+x`` direction, so ``start`` turns the texture on the
+        patch); ``"auto"`` picks the cyclic offset whose rigid fit of the (scaled) texture
+        boundary onto the patch boundary is best (deterministic); ``"random"`` draws it with
+        ``seed`` as the paper does.
+    height, relief, resolution, footprint, falloff
+        Passed to :func:`~gttjax.pipeline.texture.heightmap_texture` for image textures:
+        the relief as a fraction of the patch diameter (boundary length / π) or in mesh
+        units, resampling, the part of the map glued to the patch (``"disk"`` by default),
+        and a ramp of the relief to zero at the boundary.
+    seam_handles : bool
+        Height maps only: also hold the texture's first ring of vertices inside the seam at
+        their displacement-mapped positions (eq. 1 through the disk-map correspondence), with
+        the same λ. Not in the paper and off by default: it raises the seam's smallest angle
+        of a flat texture on Spot from 4° to 14°, but on rough textures on curved patches it
+        gave more folds than it removed (``benchmarks/quality.py``).
     solver, jacobian, init, tol, max_iterations
         Passed to :func:`gttjax.models.solve_mve` (``tol`` also to NCC's re-aiming).
     progress : callable, optional
@@ -141,49 +175,64 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     say("patch")
     V_I, F_I = _as_base(base)
     P = _as_patch(F_I, patch)
-    tex = _as_texture(texture, height, resolution)
+    tex = _as_texture(texture, dict(height=height, relief=relief, resolution=resolution, footprint=footprint,
+                                    falloff=falloff))
     was_watertight = _is_watertight(F_I)
     times["patch"] = time.perf_counter() - t0
 
     say("boundary")
     t = time.perf_counter()
     b_P = P.vertex_ids[P.boundary]
-    V_S, F_S, b_S = tex.V, tex.F, tex.boundary
-    n_extra = b_S.size - b_P.size
     in_patch = np.zeros(F_I.shape[0], dtype=bool)
     in_patch[P.face_ids] = True
-    if n_extra > 0:
-        counts = distribute_by_length(loop_edge_lengths(V_I, b_P), n_extra)
-        V_I, F_I, b_P_ref, origin = split_loop_edges(V_I, F_I, b_P, counts, splittable=~in_patch)
-        in_patch = in_patch[origin]
-    else:
+    if tex.kind == "heightmap":
+        # One texture boundary vertex per patch boundary vertex, spaced as they are: the
+        # base is not split, and the seam's faces are the base's own.
+        lengths = loop_edge_lengths(V_I, b_P)
+        outline = tex.outline(np.arange(b_P.size) / b_P.size, lengths.sum())
+        offset = _start_offset(start, seed, b_P, outline, V_I[b_P])
+        glued = np.roll(b_P, -offset)
+        lengths = np.roll(lengths, -offset)
+        fractions = np.concatenate([[0.0], np.cumsum(lengths)[:-1]]) / lengths.sum()
+        V_S, F_S, b_S, scale = tex.fitted(fractions, lengths.sum())
+        heights = V_S[:, 2].copy()  # ε of eq. (27), mesh units
+        planar = np.column_stack([V_S[:, :2], np.zeros(len(V_S))])
+        theta = 2 * np.pi * fractions
         b_P_ref = b_P
-        if n_extra < 0:
-            counts = distribute_by_length(loop_edge_lengths(V_S, b_S), -n_extra)
-            V_S, F_S, b_S, _ = split_loop_edges(V_S, F_S, b_S, counts)
-    F_S = flip_boundary_ears(F_S, b_S)
-    scale = loop_edge_lengths(V_I, b_P_ref).sum() / loop_edge_lengths(V_S, b_S).sum()
-    heights = V_S[:, 2] * scale  # ε of eq. (27) for height maps, after the uniform scaling
-    V_S = V_S * scale
-    target_bnd = V_I[b_P_ref]
-    if start == "auto":
-        offset = best_start_offset(V_S[b_S], target_bnd)
-    elif start == "random":
-        offset = int(np.random.default_rng(seed).integers(b_S.size))
     else:
-        hits = np.flatnonzero(b_P_ref == int(start))
-        if hits.size == 0:
-            raise PatchError(f"start vertex {start} is not on the patch boundary")
-        offset = int(hits[0])
-    glued = np.roll(b_P_ref, -offset)  # texture boundary b_S[i] <-> base vertex glued[i]
+        V_S, F_S, b_S = tex.V, tex.F, tex.boundary
+        n_extra = b_S.size - b_P.size
+        if n_extra > 0:
+            counts = distribute_by_length(loop_edge_lengths(V_I, b_P), n_extra)
+            V_I, F_I, b_P_ref, origin = split_loop_edges(V_I, F_I, b_P, counts, splittable=~in_patch)
+            in_patch = in_patch[origin]
+        else:
+            b_P_ref = b_P
+            if n_extra < 0:
+                counts = distribute_by_length(loop_edge_lengths(V_S, b_S), -n_extra)
+                V_S, F_S, b_S, _ = split_loop_edges(V_S, F_S, b_S, counts)
+        F_S = flip_boundary_ears(F_S, b_S)
+        # The scale is planar: the boundary's length in its own best-fit plane, so that relief
+        # along the boundary does not shrink the texture.
+        scale = loop_edge_lengths(V_I, b_P_ref).sum() / _planar_loop_length(V_S[b_S])
+        V_S = V_S * scale
+        offset = _start_offset(start, seed, b_P_ref, V_S[b_S], V_I[b_P_ref])
+        glued = np.roll(b_P_ref, -offset)  # texture boundary b_S[i] <-> base vertex glued[i]
+        heights = None
+        theta = None
     R, tr = rigid_fit(V_S[b_S], V_I[glued])
     V_S = V_S @ R.T + tr  # place the texture on the patch (a rigid motion: MVE is unaffected)
     times["boundary"] = time.perf_counter() - t
 
     say("constraints")
     t = time.perf_counter()
-    theta = boundary_angles(V_S, b_S)
-    tex_uv = harmonic_disk_map(V_S, F_S, b_S, theta)
+    if theta is None:
+        theta = boundary_angles(V_S, b_S)
+        tex_uv = harmonic_disk_map(V_S, F_S, b_S, theta)
+    else:
+        # A height map's disk map comes from its plane, not from its relief: the cotangent
+        # weights of a rough surface are distorted (even negative) and would drag the handles.
+        tex_uv = harmonic_disk_map(planar, F_S, b_S, theta)
     angle_of = dict(zip(glued.tolist(), theta.tolist()))
     patch_bnd_angles = np.array([angle_of[v] for v in b_P])
     patch_uv = harmonic_disk_map(V_I[P.vertex_ids], P.faces, P.boundary, patch_bnd_angles)
@@ -195,10 +244,19 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     import igl
 
     base_normals = igl.per_vertex_normals(V_I, F_I, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_AREA)
+    corr = disk_correspondence(tex_uv, patch_uv, P, V_I, base_normals)
     p_k = V_I[P.vertex_ids[chosen]]
     n_k = base_normals[P.vertex_ids[chosen]]
     if tex.kind == "heightmap":
         targets = p_k + heights[matched, None] * n_k
+        if seam_handles:
+            # The texture's first ring inside the seam, held at its displacement-mapped place
+            # (eq. 1 on the disk-map correspondence): the seam then continues the base's
+            # tangent plane instead of creasing where no random handle happens to fall.
+            ring = np.setdiff1d(np.unique(F_S[np.isin(F_S, b_S).any(axis=1)]), np.concatenate([b_S, matched]))
+            seam_targets = corr.displaced(heights)[ring]
+            matched = np.concatenate([matched, ring])
+            targets = np.vstack([targets, seam_targets])
     else:
         targets = _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, chosen, base_normals)
     times["constraints"] = time.perf_counter() - t
@@ -219,12 +277,20 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     t = time.perf_counter()
     V_tex = problem.full_vertices(result.vertices)
     patch_faces = np.flatnonzero(in_patch)
-    V_T, F_T, base_index = stitch(V_I, F_I, patch_faces, P.vertex_ids[P.interior], F_S, b_S, glued, V_tex)
+    V_T, F_T, base_index, texture_index = stitch(V_I, F_I, patch_faces, P.vertex_ids[P.interior], F_S, b_S, glued,
+                                                 V_tex)
     import trimesh
 
     mesh = trimesh.Trimesh(V_T, F_T, process=False)
     _check_output(F_T, V_T.shape[0], was_watertight)
+    correspondence = dataclasses.replace(corr, output_ids=np.asarray(texture_index, dtype=np.int64))
     times["stitch"] = time.perf_counter() - t
+
+    say("quality")
+    t = time.perf_counter()
+    quality = _assess(V_T, F_T, F_S, texture_index, glued, correspondence, tex, heights, V_S, b_S,
+                      loop_edge_lengths(V_I, b_P_ref).sum() / np.pi, problem, result, in_patch, F_I, V_I)
+    times["quality"] = time.perf_counter() - t
     times["total"] = time.perf_counter() - t0
     report = {
         "method": method,
@@ -251,8 +317,69 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "constraint": [float(e) for e in result.history["constraint"]],
         "solver_timings": {k: float(v) for k, v in result.timings.items()},
         "timings": {k: float(v) for k, v in times.items()},
+        "quality": quality,
     }
-    return TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index, problem=problem)
+    out = TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index, problem=problem,
+                         correspondence=correspondence)
+    if not quality["ok"]:
+        warnings.warn("gttjax.transfer: the output failed its quality checks: " + "; ".join(quality["problems"]),
+                      QualityWarning, stacklevel=2)
+    return out
+
+
+class QualityWarning(UserWarning):
+    """A transfer produced an output that failed a quality check (see ``report["quality"]``)."""
+
+
+def _assess(V_T, F_T, F_S, texture_index, glued, corr, tex, heights, V_S, b_S, patch_diameter, problem, result,
+            in_patch, F_I, V_I) -> dict:
+    """The quality figures of a stitched output (see :func:`gttjax.quality.assess_transfer`)."""
+    from ..quality import assess_transfer, triangle_angles
+
+    texture_faces = np.arange(F_T.shape[0] - F_S.shape[0], F_T.shape[0])
+    on_seam = np.zeros(V_I.shape[0], dtype=bool)
+    on_seam[glued] = True
+    kept_seam = np.flatnonzero(~in_patch & on_seam[F_I].any(axis=1))
+    base_min = float(triangle_angles(V_I, F_I[kept_seam]).min()) if kept_seam.size else 180.0
+    if heights is not None:
+        asked = heights
+    else:
+        # A detail mesh: its offsets along the normal of its boundary's plane.
+        Vb = V_S[b_S]
+        c = Vb.mean(axis=0)
+        n = np.sum(np.cross(Vb - c, np.roll(Vb, -1, axis=0) - c), axis=0)
+        asked = (V_S - c) @ (n / np.linalg.norm(n))
+    handles = problem.layout.unknown_ids[problem.handle_rows] if problem.handle_rows.size else None
+    return assess_transfer(
+        V_T, F_T, texture_faces, texture_index[b_S], corr.base_points, corr.base_normals, corr.output_ids,
+        asked, patch_diameter,
+        handle_positions=None if handles is None else V_T[texture_index[handles]],
+        handle_targets=problem.handle_targets, base_seam_min_angle=base_min, energy=result.energy,
+    )
+
+
+def _start_offset(start, seed, loop, source_points, target_points) -> int:
+    """Cyclic offset of the texture boundary along the patch boundary ``loop``."""
+    if start == "auto":
+        return best_start_offset(source_points, target_points)
+    if start == "random":
+        return int(np.random.default_rng(seed).integers(loop.size))
+    hits = np.flatnonzero(loop == int(start))
+    if hits.size == 0:
+        raise PatchError(f"start vertex {start} is not on the patch boundary")
+    return int(hits[0])
+
+
+def _planar_loop_length(P) -> float:
+    """Length of a closed polyline projected on its best-fit plane (by its vector area)."""
+    c = P.mean(axis=0)
+    n = np.sum(np.cross(P - c, np.roll(P, -1, axis=0) - c), axis=0)
+    norm = np.linalg.norm(n)
+    if norm == 0:
+        raise TextureError("the texture's boundary encloses no area; it cannot be glued to a patch")
+    n /= norm
+    Q = P - np.outer((P - c) @ n, n)
+    return float(np.linalg.norm(np.roll(Q, -1, axis=0) - Q, axis=1).sum())
 
 
 def _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, chosen, base_normals):

@@ -13,9 +13,22 @@ Each step solves ``(JᵀJ + 2λ SᵀS) p = -∇J`` (the paper's (GN)) with one o
 
 Armijo (42) is used in its standard form ``J(x + αp) ≤ J(x) + β α ∇J·p`` (the paper's
 printed inequality has its sign flipped: read literally it accepts any step), with
-``β = 1e-4`` and halving of ``α``. The stopping rule (43) stops when
-``||x_k - x_{k-1}|| / ||x_k|| < tol`` or ``|J_k - J_{k-1}| / J_k < tol``; we also stop when
-``J`` is exactly zero.
+``β = 1e-4`` and halving of ``α``.
+
+Stopping. Rule (43) as printed, ``||x_k - x_{k-1}|| / ||x_k|| < tol``, depends on where the
+mesh sits in space (moving it by 100 units stops it early). Here the step is measured
+against the size of the problem, ``ℓ`` = the RMS distance of the initial unknowns from
+their centroid, so a rigid motion never changes the result: the solver stops when
+
+* the RMS step ``α ||p|| / sqrt(n) < tol · ℓ`` ("step"), or
+* the relative energy decrease ``|J_k - J_{k-1}| / J_k < tol`` ("energy"), or
+* the gradient ``||∇J|| < tol² · ||∇J_0||`` ("gradient"), or ``J = 0`` ("exact"),
+
+but the first two only count after a step whose linear solve was accurate (CG reached a
+forcing term of at most ``accurate_eta``): a short step from a truncated inner solve says
+nothing about the minimiser. When one of them is met after an inexact step, the next steps
+are solved accurately and the test is made again. A non-finite energy is a failure
+("non_finite"), never a convergence.
 """
 
 from __future__ import annotations
@@ -54,7 +67,10 @@ class PreconditionedCG:
     """CG on the normal equations with a fixed scalar preconditioner ``M⁻¹ ⊗ I₃``.
 
     ``precondition`` maps an ``(n, 3)`` array to ``M⁻¹`` applied column-wise; rows past ``n``
-    (padding) pass through unchanged.
+    (padding) pass through unchanged. The relative tolerance of each solve is the forcing
+    term ``η_k = min(η_max, sqrt(||g_k|| / ||g_0||))``. Once :attr:`accurate` is set (the
+    Gauss-Newton driver sets it to confirm a stop) steps are exact: a sparse Cholesky
+    factorisation of the Gauss-Newton matrix (:class:`DirectStep`), whatever CG would need.
     """
 
     precondition: object
@@ -62,6 +78,7 @@ class PreconditionedCG:
     eta_max: float = 0.1
     eta_min: float = 1e-10
     max_iterations: int = 200
+    accurate: bool = False
 
     def __post_init__(self):
         self._g0 = None
@@ -80,29 +97,37 @@ class PreconditionedCG:
         """``-M⁻¹ g``: a descent direction whatever the Jacobian model."""
         return -self._apply_preconditioner(np.asarray(g))
 
-    def __call__(self, J, Jt, cdiag, g) -> tuple[np.ndarray, int]:
+    def __call__(self, J, Jt, cdiag, g) -> tuple[np.ndarray, int, float]:
+        """The step, the CG iterations, and the relative residual reached (inf if CG broke down)."""
+        if self.accurate:
+            return DirectStep(self.n_unknown)(J, Jt, cdiag, g)
         b = -np.asarray(g)
         bnorm = _norm(b)
         if bnorm == 0:
-            return np.zeros_like(b), 0
+            return np.zeros_like(b), 0, 0.0
         tol = self.tolerance(bnorm) * bnorm
         x = np.zeros_like(b)
         r = b.copy()
         z = self._apply_preconditioner(r)
         p = z.copy()
         rz = _dot(r, z)
+        rnorm = bnorm
         for it in range(1, self.max_iterations + 1):
             Ap = np.asarray(call(mv.normal_matvec_jit, J, Jt, cdiag, jnp.asarray(p)))
-            alpha = rz / _dot(p, Ap)
+            pAp = _dot(p, Ap)
+            if not pAp > 0:  # breakdown: the model is not positive definite along p
+                return x, it, float("inf")
+            alpha = rz / pAp
             x += alpha * p
             r -= alpha * Ap
-            if _norm(r) <= tol:
-                return x, it
+            rnorm = _norm(r)
+            if rnorm <= tol:
+                return x, it, rnorm / bnorm
             z = self._apply_preconditioner(r)
             rz_new = _dot(r, z)
             p = z + (rz_new / rz) * p
             rz = rz_new
-        return x, self.max_iterations
+        return x, self.max_iterations, rnorm / bnorm
 
 
 @dataclass
@@ -110,17 +135,18 @@ class DirectStep:
     """Exact (GN) step by a sparse Cholesky factorisation of ``JᵀJ + 2λ SᵀS`` each step."""
 
     n_unknown: int
+    accurate: bool = True
 
     def fallback(self, g) -> np.ndarray:
         return -np.asarray(g)
 
-    def __call__(self, J, Jt, cdiag, g) -> tuple[np.ndarray, int]:
+    def __call__(self, J, Jt, cdiag, g) -> tuple[np.ndarray, int, float]:
         n = self.n_unknown
         rhs = -np.asarray(g)[:n].T.ravel()
         step = SparseCholesky(gauss_newton_matrix(J, cdiag, n)).solve(rhs).reshape(3, n).T
         out = np.zeros_like(np.asarray(g))
         out[:n] = step
-        return out, 0
+        return out, 0, 0.0
 
 
 def gauss_newton(
@@ -134,6 +160,7 @@ def gauss_newton(
     max_iterations: int = 50,
     armijo: float = 1e-4,
     max_backtracks: int = 30,
+    accurate_eta: float = 1e-6,
     n_unknown: int | None = None,
     method: str = "mve/gauss-newton",
     setup_seconds: float = 0.0,
@@ -146,28 +173,46 @@ def gauss_newton(
     start = time.perf_counter()
     n_unknown = x0.shape[0] if n_unknown is None else n_unknown
     x = jnp.asarray(x0)
-    hist = {"energy": [], "reconstruction": [], "constraint": [], "step": [], "alpha": [], "cg_iterations": []}
+    x0_np = np.asarray(x0)[:n_unknown]
+    # The problem's length scale: invariant under rigid motions, proportional to size.
+    length = float(np.sqrt(np.mean(np.sum((x0_np - x0_np.mean(axis=0)) ** 2, axis=1)))) if n_unknown else 1.0
+    length = length if length > 0 else 1.0
+    hist = {"energy": [], "reconstruction": [], "constraint": [], "step": [], "alpha": [], "cg_iterations": [],
+            "gradient": []}
     with CompileTimer() as ct:
         cdiag = call(mv.constraint_diagonal_jit, x, system)
         R, G = (float(v) for v in call(mv.energy_terms_jit, x, system))
         E = R + G
         hist["energy"].append(E), hist["reconstruction"].append(R), hist["constraint"].append(G)
         converged, reason, it = False, "max_iterations", 0
-        if E == 0.0:
+        g0 = None
+        if not np.isfinite(E):
+            reason = "non_finite"
+            max_iterations = 0
+        elif E == 0.0:
             converged, reason = True, "exact"
         for it in range(1, max_iterations + 1):
             if converged:
-                it -= 1
                 break
             J, Jt, g, _, _ = call(mv.linearize_jit, x, system, jacobian=jacobian, assembly=assembly)
-            p, cg_its = step_solver(J, Jt, cdiag, g)
             g_np = np.asarray(g)
+            gnorm = _norm(g_np)
+            hist["gradient"].append(gnorm)
+            g0 = gnorm if g0 is None else g0
+            if not np.isfinite(gnorm):
+                reason = "non_finite"
+                break
+            if gnorm <= tol * tol * g0 and it > 1:
+                converged, reason = True, "gradient"
+                break
+            p, cg_its, cg_residual = step_solver(J, Jt, cdiag, g)
             slope = _dot(g_np, p)
             if not slope < 0:
                 # An approximate Jacobian model can point uphill; fall back to the
                 # preconditioned gradient, which descends for any SPD preconditioner.
                 p = step_solver.fallback(g_np)
                 slope = _dot(g_np, p)
+                cg_residual = float("inf")
                 hist["fallbacks"] = hist.get("fallbacks", 0) + 1
                 if not slope < 0:
                     reason = "stationary"
@@ -185,8 +230,10 @@ def gauss_newton(
                 break
             x_new = x + alpha * p
             E_new = R_new + G_new
-            x_np = np.asarray(x_new)
-            rel_step = alpha * _norm(np.asarray(p)) / _norm(x_np)
+            if not np.isfinite(E_new):
+                reason = "non_finite"
+                break
+            rel_step = alpha * _norm(np.asarray(p)[:n_unknown]) / np.sqrt(max(n_unknown, 1)) / length
             rel_energy = abs(E - E_new) / E_new if E_new > 0 else 0.0
             x, E = x_new, E_new
             for key, val in (("energy", E), ("reconstruction", R_new), ("constraint", G_new),
@@ -194,12 +241,15 @@ def gauss_newton(
                 hist[key].append(val)
             if progress is not None:
                 progress(f"Gauss-Newton {it}: J = {E:.6e}, step {rel_step:.2e}, CG {cg_its}, alpha {alpha:g}")
+            accurate = cg_residual <= accurate_eta
             if E == 0.0:
                 converged, reason = True, "exact"
-            elif rel_step < tol:
-                converged, reason = True, "step"
-            elif rel_energy < tol:
-                converged, reason = True, "energy"
+            elif rel_step < tol or rel_energy < tol:
+                if accurate:
+                    converged, reason = True, "step" if rel_step < tol else "energy"
+                else:
+                    # Confirm with accurately solved steps before stopping.
+                    step_solver.accurate = True
             if converged:
                 break
     elapsed = time.perf_counter() - start

@@ -1,0 +1,381 @@
+"""Height-map meshes whose outline and boundary vertices match a patch's boundary.
+
+A height map is a rectangle of pixels, a patch is (usually) round. Gluing a square grid's
+boundary onto a round patch boundary bends the grid's corners into folds, and gluing a
+fine texture boundary onto a coarse patch boundary forces slivers into the base along the
+seam. :func:`footprint_mesh` avoids both: it builds the texture mesh on a footprint (the
+inscribed disk, or the whole square) with **exactly one boundary vertex per patch boundary
+vertex**, spaced along the footprint's outline as the patch's are along its boundary (by
+arc length), and grades from that spacing to the pixel grid through a few rings of
+well-shaped triangles. The pixel grid inside keeps its one-vertex-per-pixel layout; the
+base mesh need not be split at all.
+
+All of this happens in the texture's plane (``z`` = height comes last, by bilinear
+interpolation of the map), so every triangle's shape is controlled and checked in 2D.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from ..errors import GTTError, TextureError
+from .topology import boundary_loops
+
+FOOTPRINTS = ("disk", "square")
+
+# Width of the gap between two rings, as a fraction of the coarser ring's spacing: with
+# the coarse-to-fine ratio at most 2, triangles of this height keep angles above ~25°.
+_GAP = 0.55
+
+
+def footprint_radius(shape, footprint: str) -> float:
+    """Half the shorter side of a ``(rows, cols)`` map whose longer side is 1."""
+    rows, cols = shape
+    h = 1.0 / (max(rows, cols) - 1)
+    return 0.5 * h * (min(rows, cols) - 1)
+
+
+def footprint_perimeter(shape, footprint: str) -> float:
+    """Length of the footprint's outline in the map's units (longer side = 1)."""
+    R = footprint_radius(shape, footprint)
+    return 2 * np.pi * R if footprint == "disk" else 8 * R
+
+
+def _outline_radius(phi, R, footprint):
+    """Polar radius of the outline at angle ``phi`` (both footprints are star-shaped)."""
+    if footprint == "disk":
+        return np.full(np.shape(phi), R)
+    return R / np.maximum(np.abs(np.cos(phi)), np.abs(np.sin(phi)))
+
+
+def outline_points(fractions, R, footprint):
+    """Points on the outline at arc-length fractions (the first at angle 0, counter-clockwise)."""
+    s = np.asarray(fractions, dtype=np.float64)
+    if footprint == "disk":
+        phi = 2 * np.pi * s
+        return R * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+    # Square of half-side R, walked from (R, 0) counter-clockwise through its corners: 8R in all.
+    knots = np.array([0.0, 1.0, 3.0, 5.0, 7.0, 8.0]) / 8.0
+    corners = R * np.array([[1.0, 0.0], [1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [1.0, 0.0]])
+    return np.stack([np.interp(s, knots, corners[:, 0]), np.interp(s, knots, corners[:, 1])], axis=1)
+
+
+def _unwrapped_angles(P, start):
+    """Angles of the points of a loop around the origin, increasing from ``start``."""
+    phi = np.arctan2(P[:, 1], P[:, 0])
+    phi = start + np.mod(phi - start, 2 * np.pi)
+    return phi
+
+
+def _inner_region(shape, R, inset, footprint):
+    """Grid cells of the footprint shrunk by ``inset``: faces, boundary loop, vertex mask.
+
+    A cell (two triangles) is kept when its centre lies inside the shrunk footprint. For a
+    disk this can never pinch: of two cells meeting diagonally, one of the two cells beside
+    them has its centre no farther out than theirs.
+    """
+    rows, cols = shape
+    h = 1.0 / (max(rows, cols) - 1)
+    r, c = np.meshgrid(np.arange(rows - 1), np.arange(cols - 1), indexing="ij")
+    cx = (c + 0.5) * h - 0.5 * h * (cols - 1)
+    cy = ((rows - 1 - r) - 0.5) * h - 0.5 * h * (rows - 1)
+    rho = R - inset
+    if footprint == "disk":
+        keep = np.hypot(cx, cy) <= rho
+    else:
+        keep = (np.abs(cx) <= rho) & (np.abs(cy) <= rho)
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    tl, tr = idx[:-1, :-1], idx[:-1, 1:]
+    bl, br = idx[1:, :-1], idx[1:, 1:]
+    flip = ((r + c) % 2).astype(bool)
+    # The same alternating diagonals as heightmap_mesh, counter-clockwise seen from +z.
+    t1 = np.where(flip[..., None], np.stack([bl, br, tl], -1), np.stack([bl, br, tr], -1))
+    t2 = np.where(flip[..., None], np.stack([br, tr, tl], -1), np.stack([bl, tr, tl], -1))
+    F = np.concatenate([t1[keep], t2[keep]])
+    return F
+
+
+def _grid_xy(shape):
+    rows, cols = shape
+    h = 1.0 / (max(rows, cols) - 1)
+    r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    x = c * h - 0.5 * h * (cols - 1)
+    y = (rows - 1 - r) * h - 0.5 * h * (rows - 1)
+    return np.stack([x.ravel(), y.ravel()], axis=1)
+
+
+def _min_angle_2d(P, Q, R):
+    """Smallest corner angle of the triangle PQR (radians); negative when it is clockwise."""
+    e = [Q - P, R - Q, P - R]
+    lengths = [np.hypot(*v) for v in e]
+    area2 = e[0][0] * (-e[2][1]) - e[0][1] * (-e[2][0])
+    if area2 <= 0 or min(lengths) == 0:
+        return -1.0
+    # Smallest angle is opposite the shortest side: sin = 2A / (product of the other two).
+    k = int(np.argmin(lengths))
+    others = [lengths[(k + 1) % 3], lengths[(k + 2) % 3]]
+    return float(np.arcsin(min(1.0, area2 / (others[0] * others[1]))))
+
+
+def _zip_loops(XY, a_ids, b_ids):
+    """Triangulate the strip between an outer loop ``a`` and an inner loop ``b``.
+
+    Both loops run counter-clockwise and start near the same angle. Each step adds one of
+    the two triangles that can follow (the next edge of ``a`` with the current vertex of
+    ``b``, or the reverse): the one with the shorter new diagonal (the classic contour
+    stitching rule), or the other one where that would be clockwise, as it can be where a
+    staircase loop steps in or out.
+    """
+    na, nb = a_ids.size, b_ids.size
+    tris = []
+    i = j = 0
+    while i < na or j < nb:
+        ai, bj = a_ids[i % na], b_ids[j % nb]
+        an, bn = a_ids[(i + 1) % na], b_ids[(j + 1) % nb]
+        # Shortest diagonal first (keeps the two loops in step), unless that triangle would be
+        # clockwise and the other one is not.
+        take_a = j >= nb or (i < na and np.hypot(*(XY[an] - XY[bj])) <= np.hypot(*(XY[bn] - XY[ai])))
+        ok_a = i < na and _min_angle_2d(XY[ai], XY[an], XY[bj]) > 0
+        ok_b = j < nb and _min_angle_2d(XY[bj], XY[ai], XY[bn]) > 0
+        if take_a and not ok_a and ok_b:
+            take_a = False
+        elif not take_a and not ok_b and ok_a:
+            take_a = True
+        qa, qb = (1.0, 0.0) if take_a else (0.0, 1.0)
+        if qa >= qb:
+            tris.append((ai, an, bj))
+            i += 1
+        else:
+            tris.append((bj, ai, bn))
+            j += 1
+    return np.asarray(tris, dtype=np.int64)
+
+
+def _improve_transition(XY, F, free, movable_faces, sweeps: int = 8):
+    """Smooth the transition rings' vertices and flip edges towards Delaunay, in 2D.
+
+    ``free`` marks vertices that may move (the rings strictly between the outline and the
+    pixel grid); each moves to the mean of its neighbours, which evens the rings out. Then
+    Lawson flips over the edges of ``movable_faces``' triangles: an interior edge whose two
+    opposite angles add up to more than π is flipped when the flip keeps both triangles
+    counter-clockwise. The outline and the grid's own positions never move.
+    """
+    F = F.copy()
+    n = XY.shape[0]
+    for _ in range(sweeps):
+        nbr_sum = np.zeros_like(XY)
+        deg = np.zeros(n)
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            np.add.at(nbr_sum, F[:, a], XY[F[:, b]])
+            np.add.at(nbr_sum, F[:, b], XY[F[:, a]])
+            np.add.at(deg, F[:, a], 1)
+            np.add.at(deg, F[:, b], 1)
+        cand = XY.copy()
+        cand[free] = nbr_sum[free] / deg[free, None]
+        a, b, c = cand[F[:, 0]], cand[F[:, 1]], cand[F[:, 2]]
+        area2 = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+        if np.all(area2 > 0):
+            XY = cand
+    faces = set(int(k) for k in np.flatnonzero(movable_faces))
+    for _ in range(20):
+        edge_face = {}
+        for f in faces:
+            for k in range(3):
+                edge_face[(int(F[f, k]), int(F[f, (k + 1) % 3]))] = (f, k)
+        flipped = 0
+        for (u, v), (f, k) in list(edge_face.items()):
+            if u > v or (v, u) not in edge_face:
+                continue
+            g, m = edge_face[(v, u)]
+            p = int(F[f, (k + 2) % 3])  # opposite u -> v in f
+            q = int(F[g, (m + 2) % 3])
+            if p == q:
+                continue
+            ang_p = _corner(XY[p], XY[u], XY[v])
+            ang_q = _corner(XY[q], XY[v], XY[u])
+            if ang_p + ang_q <= np.pi + 1e-12:
+                continue
+            if _area2(XY[p], XY[u], XY[q]) <= 0 or _area2(XY[q], XY[v], XY[p]) <= 0:
+                continue
+            F[f] = (p, u, q)
+            F[g] = (q, v, p)
+            flipped += 1
+            for h in (f, g):
+                for kk in range(3):
+                    edge_face.pop((int(F[h, kk]), int(F[h, (kk + 1) % 3])), None)
+        if flipped == 0:
+            break
+    return XY, F
+
+
+def _corner(P, Q, R):
+    """Angle at ``P`` of the triangle PQR (radians)."""
+    u, w = Q - P, R - P
+    return float(np.arctan2(abs(u[0] * w[1] - u[1] * w[0]), u @ w))
+
+
+def _area2(P, Q, R):
+    return float((Q[0] - P[0]) * (R[1] - P[1]) - (Q[1] - P[1]) * (R[0] - P[0]))
+
+
+def _interp_periodic(s_query, s_knots, values, period):
+    """Piecewise-linear interpolation of a monotone function of ``s`` on [0, 1)."""
+    s_ext = np.concatenate([s_knots, [1.0]])
+    v_ext = np.concatenate([values, [values[0] + period]])
+    return np.interp(s_query, s_ext, v_ext)
+
+
+def footprint_mesh(heights01, footprint: str, boundary_fractions):
+    """The texture mesh of a height map on a footprint, with a prescribed boundary.
+
+    Parameters
+    ----------
+    heights01 : (rows, cols) float
+        Heights already scaled to the wanted unit (any finite values).
+    footprint : ``"disk"`` | ``"square"``
+        The inscribed disk of the map, or the inscribed square (the whole map when it is
+        square).
+    boundary_fractions : (n,) float
+        Arc-length fractions in ``[0, 1)``, increasing, starting at 0: boundary vertex ``k``
+        sits on the outline at this fraction of its length, counter-clockwise from angle 0
+        (the map's ``+x`` direction, to the right). Pass the patch boundary's own fractions.
+
+    Returns
+    -------
+    V : (n_v, 3) float64
+        ``(x, y, height)`` with the footprint centred at the origin and the map's longer
+        side of length 1 (pixel ``(r, c)`` of the grid part at ``x = c h - …``,
+        ``y = (rows - 1 - r) h - …`` as in :func:`~gttjax.geometry.grid.heightmap_mesh`).
+    F : (m, 3) int64
+        Counter-clockwise seen from ``+z``.
+    boundary : (n,) int64
+        The boundary loop; ``boundary[k]`` is at ``boundary_fractions[k]``.
+
+    Raises
+    ------
+    TextureError
+        The map is too small for the footprint's inner grid, or the fractions are invalid.
+    """
+    if footprint not in FOOTPRINTS:
+        raise TextureError(f"unknown footprint {footprint!r}; use one of {FOOTPRINTS}")
+    H = np.asarray(heights01, dtype=np.float64)
+    rows, cols = H.shape
+    s_out = np.asarray(boundary_fractions, dtype=np.float64)
+    if s_out.ndim != 1 or s_out.size < 3 or s_out[0] != 0 or np.any(np.diff(s_out) <= 0) or s_out[-1] >= 1:
+        raise TextureError("boundary fractions must increase from 0 and stay below 1, at least 3 of them")
+    h = 1.0 / (max(rows, cols) - 1)
+    R = footprint_radius(H.shape, footprint)
+    n_o = s_out.size
+    perimeter = footprint_perimeter(H.shape, footprint)
+    s_o = perimeter / n_o  # mean spacing of the outer ring
+
+    # Rings from the outer spacing to the grid's, at most doubling (or halving) each time;
+    # their widths add up to the inset of the inner grid, which fixes the inner ring's size,
+    # which fixes the rings: a fixed point reached in a few rounds.
+    inset = 2 * h
+    for _ in range(4):
+        F_in = _inner_region(H.shape, R, inset, footprint)
+        if F_in.shape[0] < 2:
+            raise TextureError(
+                f"the height map ({rows}x{cols}) is too coarse for a patch boundary of {n_o} vertices; "
+                "raise the resolution"
+            )
+        XY = _grid_xy(H.shape)
+        loops = boundary_loops(F_in, rows * cols)
+        if len(loops) != 1:
+            raise GTTError(f"internal error: the footprint's inner grid has {len(loops)} boundary loops")
+        inner = loops[0]
+        n_i = inner.size
+        gaps = max(1, int(np.ceil(np.log2(max(n_o, n_i) / min(n_o, n_i)) - 1e-9)))
+        counts = np.round(n_o * (n_i / n_o) ** (np.arange(gaps + 1) / gaps)).astype(np.int64)
+        counts[0], counts[-1] = n_o, n_i
+        spacing = perimeter / counts
+        widths = _GAP * np.maximum(spacing[:-1], spacing[1:])
+        widths[-1] = max(widths[-1], 1.2 * h)  # the staircase wanders up to ~0.7 h from a smooth curve
+        new_inset = widths.sum()
+        if abs(new_inset - inset) < 0.25 * h:
+            break
+        inset = new_inset
+    if inset > 0.6 * R:
+        raise TextureError(
+            f"a patch boundary of {n_o} vertices is too coarse for this texture: the transition from its "
+            "spacing to the pixel grid would take most of the footprint; choose a larger patch or a finer base"
+        )
+
+    # Inner loop in polar form, starting at the first vertex at or after angle 0.
+    Pi = XY[inner]
+    phi_i = np.arctan2(Pi[:, 1], Pi[:, 0]) % (2 * np.pi)
+    first = int(np.argmin(phi_i))
+    inner = np.roll(inner, -first)
+    Pi = XY[inner]
+    phi_i = _unwrapped_angles(Pi, np.arctan2(Pi[0, 1], Pi[0, 0]) % (2 * np.pi))
+    if np.any(np.diff(phi_i) <= 0):
+        raise GTTError("internal error: the footprint's inner grid is not star-shaped around its centre")
+    r_i = np.hypot(Pi[:, 0], Pi[:, 1])
+
+    def inner_radius(phi):
+        return np.interp(np.mod(phi - phi_i[0], 2 * np.pi) + phi_i[0],
+                         np.append(phi_i, phi_i[0] + 2 * np.pi), np.append(r_i, r_i[0]))
+
+    # Each ring is a blend, in polar coordinates, of the outline and the inner loop: its
+    # radius and the angular distribution of its vertices move from the outline's (the
+    # patch's own spacing) to the grid's.
+    out_xy = outline_points(s_out, R, footprint)
+    phi_o = _unwrapped_angles(out_xy, 0.0)
+    phi_o[0] = 0.0
+    s_i = np.arange(n_i) / n_i
+    c = np.concatenate([[0.0], np.cumsum(widths)]) / widths.sum()
+    ring_xy, ring_ids = [out_xy], []
+    next_id = rows * cols
+    ring_ids.append(np.arange(next_id, next_id + n_o))
+    next_id += n_o
+    for k in range(1, gaps):
+        s = np.arange(counts[k]) / counts[k]
+        phi = (1 - c[k]) * _interp_periodic(s, s_out, phi_o, 2 * np.pi) + c[k] * _interp_periodic(s, s_i, phi_i, 2 * np.pi)
+        rad = (1 - c[k]) * _outline_radius(phi, R, footprint) + c[k] * inner_radius(phi)
+        ring_xy.append(np.stack([rad * np.cos(phi), rad * np.sin(phi)], axis=1))
+        ring_ids.append(np.arange(next_id, next_id + counts[k]))
+        next_id += counts[k]
+    ring_ids.append(inner)
+
+    XY_all = np.vstack([XY] + ring_xy)
+    strips = [_zip_loops(XY_all, ring_ids[k], ring_ids[k + 1]) for k in range(gaps)]
+    F = np.vstack([F_in] + strips)
+    free = np.zeros(XY_all.shape[0], dtype=bool)
+    for ids in ring_ids[1:-1]:
+        free[ids] = True
+    in_transition = np.zeros(F.shape[0], dtype=bool)
+    in_transition[F_in.shape[0]:] = True
+    XY_all, F = _improve_transition(XY_all, F, free, in_transition)
+
+    # Drop grid vertices outside the inner region and renumber.
+    used = np.zeros(XY_all.shape[0], dtype=bool)
+    used[F.ravel()] = True
+    new_id = np.cumsum(used) - 1
+    XY_all = XY_all[used]
+    F = new_id[F]
+    boundary = new_id[ring_ids[0]]
+
+    a, b, cc = XY_all[F[:, 0]], XY_all[F[:, 1]], XY_all[F[:, 2]]
+    area2 = (b[:, 0] - a[:, 0]) * (cc[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (cc[:, 0] - a[:, 0])
+    if np.any(area2 <= 0):
+        raise GTTError(f"internal error: {int((area2 <= 0).sum())} inverted triangles in the footprint transition")
+
+    # Heights by bilinear interpolation (exact at pixel centres); x, y -> (row, col).
+    col = (XY_all[:, 0] + 0.5 * h * (cols - 1)) / h
+    row = (rows - 1) - (XY_all[:, 1] + 0.5 * h * (rows - 1)) / h
+    z = map_coordinates(H, [np.clip(row, 0, rows - 1), np.clip(col, 0, cols - 1)], order=1, mode="nearest")
+    V = np.column_stack([XY_all, z])
+    return V, F, boundary
+
+
+def footprint_mask(shape, footprint: str) -> np.ndarray:
+    """Pixels inside the footprint (their heights are the ones the mesh samples)."""
+    XY = _grid_xy(shape)
+    R = footprint_radius(shape, footprint)
+    if footprint == "disk":
+        inside = np.hypot(XY[:, 0], XY[:, 1]) <= R + 1e-12
+    else:
+        inside = (np.abs(XY[:, 0]) <= R + 1e-12) & (np.abs(XY[:, 1]) <= R + 1e-12)
+    return inside.reshape(shape)

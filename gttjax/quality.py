@@ -1,0 +1,280 @@
+"""Quality of a textured mesh: folds, self-intersections, face shape, relief achieved.
+
+These are the figures a user needs before trusting an output (preprocessing tier: NumPy,
+SciPy). All of them are computed on the output mesh itself, against the base it came from:
+
+* :func:`flipped_faces` — faces whose normal points against the base surface's normal at
+  the corresponding place (a fold);
+* :func:`self_intersecting_pairs` — pairs of faces that cross each other other than along
+  an edge or a vertex they share;
+* :func:`triangle_angles` — the corner angles (degrees), for slivers;
+* :func:`dihedral_angles` — the angle between the normals of the faces across edges, for a
+  seam's crease.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def face_normals(V, F) -> np.ndarray:
+    """Unit face normals ``(m, 3)`` (zero rows for zero-area faces), by the right-hand rule."""
+    V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def triangle_angles(V, F) -> np.ndarray:
+    """Corner angles ``(m, 3)`` in degrees; corner ``k`` is at vertex ``F[:, k]``."""
+    V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    P = V[F]
+    out = np.empty(F.shape, dtype=np.float64)
+    for k in range(3):
+        u = P[:, (k + 1) % 3] - P[:, k]
+        w = P[:, (k + 2) % 3] - P[:, k]
+        # atan2 of |u x w| and u.w is accurate for tiny and for near-straight angles alike.
+        out[:, k] = np.degrees(np.arctan2(np.linalg.norm(np.cross(u, w), axis=1), np.sum(u * w, axis=1)))
+    return out
+
+
+def flipped_faces(V, F, reference_normals, faces=None) -> np.ndarray:
+    """Ids of faces (among ``faces``, default all) whose normal opposes ``reference_normals``.
+
+    Parameters
+    ----------
+    reference_normals : (len(faces), 3)
+        The base surface's normal at each face's place (e.g. from the disk-map
+        correspondence). A face is flipped when ``n_face · n_ref <= 0``; zero-area faces count
+        as flipped (they have no orientation).
+    """
+    faces = np.arange(np.asarray(F).shape[0]) if faces is None else np.asarray(faces, dtype=np.int64)
+    n = face_normals(V, np.asarray(F)[faces])
+    return faces[np.sum(n * np.asarray(reference_normals), axis=1) <= 0]
+
+
+def dihedral_angles(V, F, edges) -> np.ndarray:
+    """Angle in degrees between the normals of the two faces on each undirected edge.
+
+    0 means the faces are coplanar and consistently oriented, 180 a complete fold.
+    Edges with fewer than two faces get NaN.
+    """
+    V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    n_v = V.shape[0]
+    fn = face_normals(V, F)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    key = np.minimum(e[:, 0], e[:, 1]) * n_v + np.maximum(e[:, 0], e[:, 1])
+    face = np.tile(np.arange(F.shape[0]), 3)
+    order = np.argsort(key, kind="stable")
+    key, face = key[order], face[order]
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    q = np.minimum(edges[:, 0], edges[:, 1]) * n_v + np.maximum(edges[:, 0], edges[:, 1])
+    lo = np.searchsorted(key, q, side="left")
+    hi = np.searchsorted(key, q, side="right")
+    out = np.full(q.size, np.nan)
+    two = hi - lo == 2
+    c = np.clip(np.sum(fn[face[lo[two]]] * fn[face[lo[two] + 1]], axis=1), -1.0, 1.0)
+    out[two] = np.degrees(np.arccos(c))
+    return out
+
+
+def _orient(a, b, c, d) -> np.ndarray:
+    """Six times the signed volume of the tetrahedra ``(a, b, c, d)`` (rows)."""
+    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a)
+
+
+def _segments_cross_triangles(P, Q, A, B, C, tol) -> np.ndarray:
+    """Whether each segment ``PQ`` crosses the interior of triangle ``ABC`` (strictly)."""
+    sp = _orient(A, B, C, P)
+    sq = _orient(A, B, C, Q)
+    straddles = ((sp > tol) & (sq < -tol)) | ((sp < -tol) & (sq > tol))
+    t1 = _orient(P, Q, A, B)
+    t2 = _orient(P, Q, B, C)
+    t3 = _orient(P, Q, C, A)
+    inside = ((t1 > tol) & (t2 > tol) & (t3 > tol)) | ((t1 < -tol) & (t2 < -tol) & (t3 < -tol))
+    return straddles & inside
+
+
+def _candidate_pairs(V, F, query) -> np.ndarray:
+    """Face pairs ``(a, b)``, ``a`` in ``query``, whose bounding spheres overlap.
+
+    Faces are binned by bounding radius into octaves, one KD-tree of centroids per bin, so a
+    few large base faces next to many small texture faces do not inflate every query radius.
+    """
+    P = V[F]
+    centre = P.mean(axis=1)
+    radius = np.linalg.norm(P - centre[:, None, :], axis=2).max(axis=1)
+    level = np.floor(np.log2(np.maximum(radius, 1e-300) / max(radius.max(), 1e-300))).astype(np.int64)
+    level = np.maximum(level, -40)
+    pairs = []
+    for lv in np.unique(level):
+        members = np.flatnonzero(level == lv)
+        tree = cKDTree(centre[members])
+        r_max = radius[members].max()
+        hits = tree.query_ball_point(centre[query], radius[query] + r_max)
+        counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+        if counts.sum() == 0:
+            continue
+        a = np.repeat(query, counts)
+        b = members[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])]
+        near = np.linalg.norm(centre[a] - centre[b], axis=1) <= radius[a] + radius[b]
+        pairs.append(np.stack([a[near], b[near]], axis=1))
+    if not pairs:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = np.concatenate(pairs)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    pairs = np.sort(pairs, axis=1)
+    return np.unique(pairs, axis=0)
+
+
+def self_intersecting_pairs(V, F, faces=None) -> np.ndarray:
+    """Pairs of faces that intersect other than along what they share, ``(k, 2)`` sorted.
+
+    Only pairs with at least one face in ``faces`` (default: all) are tested, so the check
+    of a textured region costs what the region costs. Two faces intersect when an edge of
+    one crosses the other's interior strictly (the exact criterion for triangles that are
+    not coplanar); edges through a vertex the two faces share touch, not cross, and are not
+    counted. Faces sharing an edge are skipped (folds between them are
+    :func:`flipped_faces`' and :func:`dihedral_angles`' business), and so are coplanar
+    overlaps. Vectorised: about 0.3 s for 50k faces on one core.
+    """
+    V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    query = np.arange(F.shape[0]) if faces is None else np.unique(np.asarray(faces, dtype=np.int64))
+    if query.size == 0 or F.shape[0] < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = _candidate_pairs(V, F, query)
+    if pairs.size == 0:
+        return pairs
+    Fa, Fb = F[pairs[:, 0]], F[pairs[:, 1]]
+    shared = (Fa[:, :, None] == Fb[:, None, :]).any(axis=2).sum(axis=1)
+    keep = shared < 2
+    pairs, Fa, Fb = pairs[keep], Fa[keep], Fb[keep]
+    if pairs.size == 0:
+        return pairs
+    edge_len = np.linalg.norm(V[Fa] - V[np.roll(Fa, 1, axis=1)], axis=2).max(axis=1)
+    edge_len = np.maximum(edge_len, np.linalg.norm(V[Fb] - V[np.roll(Fb, 1, axis=1)], axis=2).max(axis=1))
+    # Volumes scale with length cubed; 1e-12 of it is far below any real crossing and far
+    # above the round-off of a vertex lying on the other face's plane.
+    tol = 1e-12 * edge_len**3
+    hit = np.zeros(pairs.shape[0], dtype=bool)
+    for tri_e, tri_f in ((Fa, Fb), (Fb, Fa)):
+        A, B, C = (V[tri_f[:, k]] for k in range(3))
+        for k in range(3):
+            P, Q = V[tri_e[:, k]], V[tri_e[:, (k + 1) % 3]]
+            hit |= _segments_cross_triangles(P, Q, A, B, C, tol)
+    return pairs[hit]
+
+
+# Thresholds of the verdict. A seam face is a face with a vertex on the glued boundary.
+SEAM_MIN_ANGLE = 10.0  # degrees; the issue-8 target for faces the pipeline makes
+BLOW_UP_FACTOR = 3.0  # largest distance from the base, in units of (relief + 10% of the patch size)
+
+
+def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normals, texture_vertices,
+                    requested_offsets, patch_diameter: float, handle_positions=None,
+                    handle_targets=None, base_seam_min_angle: float = 180.0, energy: float = 0.0) -> dict:
+    """Quality figures of a textured mesh and a verdict (``ok``, ``problems``).
+
+    Parameters
+    ----------
+    V, F : the output mesh.
+    texture_faces : (t,) int
+        Output faces that came from the texture (the new region).
+    seam_vertices : (b,) int
+        Output vertices on the glued boundary.
+    base_points, base_normals : (k, 3)
+        For each of ``texture_vertices``, its place on the base patch and the base's unit
+        normal there (from the disk-map correspondence).
+    texture_vertices : (k,) int
+        Output ids of the texture's vertices.
+    requested_offsets : (k,) float
+        The offset along the base normal that each of ``texture_vertices`` was asked for
+        (the heights ε of eq. 27, mesh units); its peak-to-valley is the requested relief.
+    patch_diameter : float
+        The patch's size (boundary length / π).
+    handle_positions, handle_targets : (h, 3), optional
+        Where the handle vertices ended and where they were pulled.
+    base_seam_min_angle : float
+        The base's own smallest angle among the faces it keeps along the seam (a seam
+        face below 10° is only a problem when it is worse than the base there).
+    energy : float
+        The solver's final energy (non-finite is a failure).
+
+    Returns
+    -------
+    dict
+        JSON-serialisable: ``flipped_faces``, ``self_intersections``, ``seam_min_angle``,
+        ``seam_faces_below_10deg``, ``seam_max_crease``, ``relief_requested``,
+        ``relief_measured`` (peak-to-valley of the offsets from the base), ``relief_gain`` (the
+        least-squares slope of the achieved offsets against the requested ones: 1 when the
+        relief is reproduced at its asked-for amplitude; the low-frequency shape error
+        between handles does not bias it), ``max_distance_from_base``, ``handle_residual_max``,
+        ``handle_residual_rms``, ``ok``, ``problems`` (a list of sentences).
+    """
+    V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    texture_faces = np.asarray(texture_faces, dtype=np.int64)
+    on_seam = np.zeros(V.shape[0], dtype=bool)
+    on_seam[np.asarray(seam_vertices, dtype=np.int64)] = True
+    problems = []
+
+    finite = bool(np.isfinite(V).all() and np.isfinite(energy))
+    if not finite:
+        problems.append("the output has non-finite coordinates or the energy is not finite")
+        return {"ok": False, "problems": problems, "finite": False}
+
+    # Folds: the face normal against the base normal at its corners' places.
+    corner_normal = np.zeros((V.shape[0], 3))
+    corner_normal[np.asarray(texture_vertices)] = base_normals
+    ref = corner_normal[F[texture_faces]].sum(axis=1)
+    flipped = flipped_faces(V, F, ref, texture_faces)
+
+    crossing = self_intersecting_pairs(V, F, texture_faces)
+
+    angles = triangle_angles(V, F).min(axis=1)
+    seam_faces = texture_faces[on_seam[F[texture_faces]].any(axis=1)]
+    seam_min = float(angles[seam_faces].min()) if seam_faces.size else 180.0
+    below = int((angles[seam_faces] < SEAM_MIN_ANGLE).sum())
+    seam_edges = np.concatenate([F[seam_faces][:, [0, 1]], F[seam_faces][:, [1, 2]], F[seam_faces][:, [2, 0]]])
+    seam_edges = seam_edges[on_seam[seam_edges].all(axis=1)]
+    crease = dihedral_angles(V, F, seam_edges)
+    seam_crease = float(np.nanmax(crease)) if np.isfinite(crease).any() else 0.0
+
+    offset = np.sum((V[np.asarray(texture_vertices)] - base_points) * base_normals, axis=1)
+    relief_measured = float(offset.max() - offset.min())
+    asked = np.asarray(requested_offsets, dtype=np.float64)
+    relief_requested = float(np.ptp(asked))
+    spread = np.sum((asked - asked.mean()) ** 2)
+    gain = float(np.sum((asked - asked.mean()) * (offset - offset.mean())) / spread) if spread > 0 else float("nan")
+    distance = float(np.abs(offset).max())
+    out = {
+        "finite": True,
+        "flipped_faces": int(flipped.size),
+        "self_intersections": int(crossing.shape[0]),
+        "seam_min_angle": seam_min,
+        "seam_faces_below_10deg": below,
+        "base_seam_min_angle": float(base_seam_min_angle),
+        "seam_max_crease": seam_crease,
+        "relief_requested": float(relief_requested),
+        "relief_measured": relief_measured,
+        "relief_gain": gain,
+        "max_distance_from_base": distance,
+    }
+    if handle_positions is not None and len(handle_positions):
+        res = np.linalg.norm(np.asarray(handle_positions) - np.asarray(handle_targets), axis=1)
+        out["handle_residual_max"] = float(res.max())
+        out["handle_residual_rms"] = float(np.sqrt(np.mean(res**2)))
+
+    if flipped.size:
+        problems.append(f"{flipped.size} texture faces are folded (their normal opposes the base's)")
+    if crossing.shape[0]:
+        problems.append(f"{crossing.shape[0]} pairs of faces intersect each other")
+    if below and seam_min < min(SEAM_MIN_ANGLE, base_seam_min_angle):
+        problems.append(f"{below} seam faces have an angle under {SEAM_MIN_ANGLE:g}° (smallest {seam_min:.2f}°)")
+    bound = BLOW_UP_FACTOR * (relief_requested + 0.1 * patch_diameter)
+    if distance > bound:
+        problems.append(f"the texture strays {distance:.4g} from the base, more than {BLOW_UP_FACTOR:g} x (relief "
+                        f"{relief_requested:.4g} + 10% of the patch size): a blow-up")
+    out["ok"] = not problems
+    out["problems"] = problems
+    return out
