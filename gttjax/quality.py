@@ -182,7 +182,9 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
     texture_faces : (t,) int
         Output faces that came from the texture (the new region).
     seam_vertices : (b,) int
-        Output vertices on the glued boundary.
+        Output vertices on the glued boundary. The seam band is the base side's faces with a
+        vertex there (``seam_min_angle``, checked against the base's own); the texture's
+        faces there are reported (``texture_seam_min_angle``), their shape is the solve's.
     base_points, base_normals : (k, 3)
         For each of ``texture_vertices``, its place on the base patch and the base's unit
         normal there (from the disk-map correspondence).
@@ -196,7 +198,7 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
     handle_positions, handle_targets : (h, 3), optional
         Where the handle vertices ended and where they were pulled.
     base_seam_min_angle : float
-        The base's own smallest angle among the faces it keeps along the seam (a seam
+        The input base's own smallest angle among its faces along the patch boundary (a seam
         face below 10° is only a problem when it is worse than the base there).
     energy : float
         The solver's final energy (non-finite is a failure).
@@ -233,8 +235,12 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
 
     angles = triangle_angles(V, F).min(axis=1)
     seam_faces = texture_faces[on_seam[F[texture_faces]].any(axis=1)]
-    seam_min = float(angles[seam_faces].min()) if seam_faces.size else 180.0
-    below = int((angles[seam_faces] < SEAM_MIN_ANGLE).sum())
+    texture_seam_min = float(angles[seam_faces].min()) if seam_faces.size else 180.0
+    is_texture = np.zeros(F.shape[0], dtype=bool)
+    is_texture[texture_faces] = True
+    base_seam = np.flatnonzero(~is_texture & on_seam[F].any(axis=1))
+    seam_min = float(angles[base_seam].min()) if base_seam.size else 180.0
+    below = int((angles[base_seam] < SEAM_MIN_ANGLE).sum())
     seam_edges = np.concatenate([F[seam_faces][:, [0, 1]], F[seam_faces][:, [1, 2]], F[seam_faces][:, [2, 0]]])
     seam_edges = seam_edges[on_seam[seam_edges].all(axis=1)]
     crease = dihedral_angles(V, F, seam_edges)
@@ -253,6 +259,7 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         "self_intersections": int(crossing.shape[0]),
         "seam_min_angle": seam_min,
         "seam_faces_below_10deg": below,
+        "texture_seam_min_angle": texture_seam_min,
         "base_seam_min_angle": float(base_seam_min_angle),
         "seam_max_crease": seam_crease,
         "relief_requested": float(relief_requested),

@@ -229,6 +229,29 @@ def _interp_periodic(s_query, s_knots, values, period):
 def footprint_mesh(heights01, footprint: str, boundary_fractions):
     """The texture mesh of a height map on a footprint, with a prescribed boundary.
 
+    See :func:`_footprint_mesh_once`; when an irregular boundary spacing (a patch boundary
+    with edges of very different lengths) leaves inverted triangles in the transition, the
+    rings are rebuilt wider, up to three times, before giving up with a :class:`TextureError`.
+    """
+    for widen in (1.0, 1.6, 2.5):
+        try:
+            return _footprint_mesh_once(heights01, footprint, boundary_fractions, widen)
+        except _Inverted as exc:
+            failure = exc
+    raise TextureError(
+        f"cannot grade the texture's boundary to the patch boundary's spacing ({failure}); the patch boundary's "
+        "edges differ too much in length, or the texture is too coarse for it: raise the resolution or choose "
+        "another patch"
+    )
+
+
+class _Inverted(Exception):
+    """The transition rings left inverted triangles."""
+
+
+def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: float):
+    """The texture mesh of a height map on a footprint, with a prescribed boundary.
+
     Parameters
     ----------
     heights01 : (rows, cols) float
@@ -291,7 +314,9 @@ def footprint_mesh(heights01, footprint: str, boundary_fractions):
         counts = np.round(n_o * (n_i / n_o) ** (np.arange(gaps + 1) / gaps)).astype(np.int64)
         counts[0], counts[-1] = n_o, n_i
         spacing = perimeter / counts
-        widths = _GAP * np.maximum(spacing[:-1], spacing[1:])
+        widths = widen * _GAP * np.maximum(spacing[:-1], spacing[1:])
+        # The first gap meets the patch boundary, which zigzags along mesh edges once glued.
+        widths[0] *= 1.5
         widths[-1] = max(widths[-1], 1.2 * h)  # the staircase wanders up to ~0.7 h from a smooth curve
         new_inset = widths.sum()
         if abs(new_inset - inset) < 0.25 * h:
@@ -360,7 +385,7 @@ def footprint_mesh(heights01, footprint: str, boundary_fractions):
     a, b, cc = XY_all[F[:, 0]], XY_all[F[:, 1]], XY_all[F[:, 2]]
     area2 = (b[:, 0] - a[:, 0]) * (cc[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (cc[:, 0] - a[:, 0])
     if np.any(area2 <= 0):
-        raise GTTError(f"internal error: {int((area2 <= 0).sum())} inverted triangles in the footprint transition")
+        raise _Inverted(f"{int((area2 <= 0).sum())} inverted triangles")
 
     # Heights by bilinear interpolation (exact at pixel centres); x, y -> (row, col).
     col = (XY_all[:, 0] + 0.5 * h * (cols - 1)) / h

@@ -174,6 +174,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     say("patch")
     V_I, F_I = _as_base(base)
+    V_base, F_base = V_I, F_I
     P = _as_patch(F_I, patch)
     tex = _as_texture(texture, dict(height=height, relief=relief, resolution=resolution, footprint=footprint,
                                     falloff=falloff))
@@ -288,8 +289,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     say("quality")
     t = time.perf_counter()
-    quality = _assess(V_T, F_T, F_S, texture_index, glued, correspondence, tex, heights, V_S, b_S,
-                      loop_edge_lengths(V_I, b_P_ref).sum() / np.pi, problem, result, in_patch, F_I, V_I)
+    quality = _assess(V_T, F_T, F_S, texture_index, correspondence, heights, V_S, b_S,
+                      loop_edge_lengths(V_I, b_P_ref).sum() / np.pi, problem, result, V_base, F_base, P)
     times["quality"] = time.perf_counter() - t
     times["total"] = time.perf_counter() - t0
     report = {
@@ -331,16 +332,20 @@ class QualityWarning(UserWarning):
     """A transfer produced an output that failed a quality check (see ``report["quality"]``)."""
 
 
-def _assess(V_T, F_T, F_S, texture_index, glued, corr, tex, heights, V_S, b_S, patch_diameter, problem, result,
-            in_patch, F_I, V_I) -> dict:
+def _assess(V_T, F_T, F_S, texture_index, corr, heights, V_S, b_S, patch_diameter, problem, result,
+            V_base, F_base, patch) -> dict:
     """The quality figures of a stitched output (see :func:`gttjax.quality.assess_transfer`)."""
     from ..quality import assess_transfer, triangle_angles
 
+    b_P = patch.vertex_ids[patch.boundary]
+    in_patch_base = np.zeros(F_base.shape[0], dtype=bool)
+    in_patch_base[patch.face_ids] = True
+
     texture_faces = np.arange(F_T.shape[0] - F_S.shape[0], F_T.shape[0])
-    on_seam = np.zeros(V_I.shape[0], dtype=bool)
-    on_seam[glued] = True
-    kept_seam = np.flatnonzero(~in_patch & on_seam[F_I].any(axis=1))
-    base_min = float(triangle_angles(V_I, F_I[kept_seam]).min()) if kept_seam.size else 180.0
+    on_seam = np.zeros(V_base.shape[0], dtype=bool)
+    on_seam[b_P] = True
+    kept_seam = np.flatnonzero(~in_patch_base & on_seam[F_base].any(axis=1))
+    base_min = float(triangle_angles(V_base, F_base[kept_seam]).min()) if kept_seam.size else 180.0
     if heights is not None:
         asked = heights
     else:
