@@ -315,8 +315,6 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
         counts[0], counts[-1] = n_o, n_i
         spacing = perimeter / counts
         widths = widen * _GAP * np.maximum(spacing[:-1], spacing[1:])
-        # The first gap meets the patch boundary, which zigzags along mesh edges once glued.
-        widths[0] *= 1.5
         widths[-1] = max(widths[-1], 1.2 * h)  # the staircase wanders up to ~0.7 h from a smooth curve
         new_inset = widths.sum()
         if abs(new_inset - inset) < 0.25 * h:

@@ -134,7 +134,13 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float) -> Patch:
             raise PatchError(f"centre vertex {source} is not in 0..{V.shape[0] - 1}")
     else:
         c = np.asarray(center, dtype=np.float64).reshape(3)
-        source = int(np.argmin(np.linalg.norm(V - c, axis=1)))
+        if not np.isfinite(c).all():
+            raise PatchError(f"the patch centre must be a finite point, got {c.tolist()}")
+        gaps = np.linalg.norm(V - c, axis=1)
+        source = int(np.argmin(gaps))
+        if radius > 0 and gaps[source] > radius:
+            raise PatchError(f"the patch centre {c.tolist()} is {gaps[source]:.4g} from the nearest vertex, farther "
+                             f"than the radius {radius}: it is not on the surface")
     if not radius > 0:
         raise PatchError(f"the patch radius must be positive, got {radius}")
     dist = igl.exact_geodesic(V, F, np.array([source]), np.array([], dtype=np.int64),
