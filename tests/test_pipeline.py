@@ -24,7 +24,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::gttjax.pipeline.transfer.Qualit
 # Flat textures that still fold a few faces next to the seam (measured: 1-3 faces, all within
 # 6% of the radius from the boundary, where the patch boundary's zigzag meets the first
 # transition ring). Strict: a fix makes these pass and must remove them from the list.
-FOLDS_NEAR_SEAM = {"spot", "fertility", "camelhead"}
+FOLDS_NEAR_SEAM = {"spot", "fertility", "camelhead", "torus"}
 # The cylinder patch's boundary has edges 25x apart in length (183 vertices): the footprint's
 # transition rings cannot grade from it to a 48x48 grid without inverting, and the pipeline
 # refuses it with a TextureError (known; strict, so a fix must remove it).

@@ -190,8 +190,13 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         # One texture boundary vertex per patch boundary vertex, spaced as they are: the
         # base is not split, and the seam's faces are the base's own.
         lengths = loop_edge_lengths(V_I, b_P)
-        outline = tex.outline(np.arange(b_P.size) / b_P.size, lengths.sum())
-        offset = _start_offset(start, seed, b_P, outline, V_I[b_P])
+        if start == "auto" and tex.footprint == "disk":
+            # Every offset fits a circle equally well: a best fit would pick by round-off
+            # (and change with a translation of the input). The first boundary vertex it is.
+            offset = 0
+        else:
+            outline = tex.outline(np.arange(b_P.size) / b_P.size, lengths.sum())
+            offset = _start_offset(start, seed, b_P, outline, V_I[b_P])
         glued = np.roll(b_P, -offset)
         lengths = np.roll(lengths, -offset)
         fractions = np.concatenate([[0.0], np.cumsum(lengths)[:-1]]) / lengths.sum()

@@ -1,0 +1,164 @@
+"""Quality of outputs (issue 8): metrics on closed forms, footprint meshes, the gate, invariance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gttjax
+from gttjax.cli import DEMO_CENTER, DEMO_RADIUS, data_path, main
+from gttjax.geometry import geodesic_disk_patch
+from gttjax.geometry.footprint import footprint_mesh
+from gttjax.pipeline import transfer
+from gttjax.pipeline.texture import read_heightmap
+from gttjax.pipeline.transfer import QualityWarning
+from gttjax.quality import (
+    assess_transfer,
+    dihedral_angles,
+    flipped_faces,
+    self_intersecting_pairs,
+    triangle_angles,
+)
+
+from .conftest import DATA
+
+
+def test_triangle_angles_of_a_right_isosceles_triangle():
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    assert np.allclose(triangle_angles(V, [[0, 1, 2]]), [[90, 45, 45]], atol=1e-12)
+
+
+def test_dihedral_angle_of_a_hinge():
+    # Two triangles on the edge 0-1, the second turned by 60° about it.
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -np.cos(np.pi / 3), np.sin(np.pi / 3)]])
+    F = np.array([[0, 1, 2], [1, 0, 3]])
+    assert np.isclose(dihedral_angles(V, F, [[0, 1]])[0], 60.0)
+
+
+def test_flipped_faces_against_a_reference_normal():
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    F = np.array([[0, 1, 2], [0, 2, 1]])
+    assert flipped_faces(V, F, np.tile([0.0, 0, 1], (2, 1))).tolist() == [1]
+
+
+def test_self_intersections_crossing_touching_and_apart():
+    base = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    # A vertical triangle piercing the first one, one touching it at a shared vertex only,
+    # and one hovering above it.
+    pierce = np.array([[0.2, 0.2, -0.5], [0.3, 0.2, 0.5], [0.2, 0.3, 0.5]])
+    hover = base + [0, 0, 0.1]
+    V = np.vstack([base, pierce, hover, [[0.0, 0, 0]], [[-1.0, 0, 1], [-1.0, 1, 1]]])
+    F = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8], [0, 10, 11]])
+    # The piercing triangle (z from -0.5 to 0.5) crosses both the base and the one hovering
+    # at z = 0.1; the base and the vertex-sharing triangle only touch.
+    assert self_intersecting_pairs(V, F).tolist() == [[0, 1], [1, 2]]
+    assert self_intersecting_pairs(V, F, faces=[3]).size == 0
+
+
+def test_self_intersection_check_is_fast_on_50k_faces():
+    # Smoke check of the complexity (not a benchmark): a 160x160 grid, 50k faces, bent.
+    x, y = np.meshgrid(np.linspace(0, 1, 160), np.linspace(0, 1, 160))
+    V = np.column_stack([x.ravel(), y.ravel(), 0.1 * np.sin(6 * x.ravel())])
+    F = gttjax.heightmap_mesh(np.zeros((160, 160)))[1]
+    assert F.shape[0] > 50_000
+    assert self_intersecting_pairs(V, F).size == 0
+
+
+@pytest.mark.parametrize("footprint", ["disk", "square"])
+def test_footprint_mesh_boundary_follows_the_given_spacing(footprint):
+    rng = np.random.default_rng(0)
+    lengths = rng.uniform(0.7, 1.3, 60)
+    frac = np.concatenate([[0.0], np.cumsum(lengths)[:-1]]) / lengths.sum()
+    V, F, b = footprint_mesh(rng.random((64, 64)), footprint, frac)
+    gttjax.validate_mesh(V, F)
+    assert b.size == 60 and np.array_equal(np.sort(gttjax.geometry.boundary_loops(F, len(V))[0]), np.sort(b))
+    # Boundary arc-length fractions as asked (to the outline's polygonal approximation).
+    P = V[b, :2]
+    seg = np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1)
+    got = np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
+    assert np.abs(got - frac).max() < 0.01
+    # Well-shaped transition, in the plane: measured smallest angle 7.7° (disk) for this
+    # ±30% irregular spacing; a sliver fan would be under 1°.
+    flat = np.column_stack([V[:, :2], np.zeros(len(V))])
+    assert triangle_angles(flat, F).min() > 5.0
+
+
+def test_assess_flags_a_blow_up_and_non_finite_output():
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0.3, 0.3, 0.0]])
+    F = np.array([[0, 1, 3], [1, 2, 3], [2, 0, 3]])
+    n = np.tile([0.0, 0, 1], (4, 1))
+    good = assess_transfer(V, F, [0, 1, 2], [0, 1, 2], V, n, np.arange(4), np.zeros(4), 1.0)
+    assert good["ok"] and good["flipped_faces"] == 0
+    far = V.copy()
+    far[3, 2] = 50.0
+    bad = assess_transfer(far, F, [0, 1, 2], [0, 1, 2], V, n, np.arange(4), np.zeros(4), 1.0)
+    assert not bad["ok"] and any("blow-up" in p for p in bad["problems"])
+    far[3, 2] = np.nan
+    assert not assess_transfer(far, F, [0, 1, 2], [0, 1, 2], V, n, np.arange(4), np.zeros(4), 1.0)["ok"]
+
+
+@pytest.fixture(scope="module")
+def spot_demo():
+    V, F = gttjax.load_mesh(DATA / "spot.obj")
+    patch = geodesic_disk_patch(V, F, np.array(DEMO_CENTER), DEMO_RADIUS)
+    heights = read_heightmap(data_path("gravel_160.png"))
+    return V, F, patch, heights
+
+
+def test_demo_case_has_no_folds_and_the_relief_asked_for(spot_demo):
+    V, F, patch, heights = spot_demo
+    result = transfer((V, F), patch, heights, resolution=64, height=0.025)
+    q = result.quality
+    assert q["ok"] and q["flipped_faces"] == 0 and q["self_intersections"] == 0
+    # The relief is reproduced near the asked amplitude (slope of achieved against requested
+    # offsets). Measured 0.86 here (0.90 at 128²): below the 10% target, see the next test.
+    assert abs(q["relief_gain"] - 1.0) < 0.2
+    # Base seam faces are the base's own (the base is not split).
+    assert q["seam_min_angle"] == pytest.approx(q["base_seam_min_angle"])
+    result.raise_if_bad()
+
+
+@pytest.mark.xfail(strict=True, reason="relief gain measured 0.86 on the demo patch at 64²: 14% short of the asked relief")
+def test_relief_within_ten_percent_of_the_request(spot_demo):
+    V, F, patch, heights = spot_demo
+    q = transfer((V, F), patch, heights, resolution=64, height=0.025).quality
+    assert abs(q["relief_gain"] - 1.0) < 0.1
+
+
+def test_result_does_not_depend_on_where_the_mesh_sits(spot_demo):
+    V, F, patch, heights = spot_demo
+    shift = np.array([100.0, -50.0, 30.0])
+    a = transfer((V, F), patch, heights, resolution=32, height=0.025)
+    b = transfer((V + shift, F), patch, heights, resolution=32, height=0.025)
+    # The stopping rule no longer depends on ||x||: both stop at the same minimiser, to the
+    # solver's tolerance (1e-4 relative step) times the patch size (0.7), with equal energies.
+    assert np.abs((b.vertices - shift) - a.vertices).max() < 1e-4 * 0.7
+    assert b.solve.energy == pytest.approx(a.solve.energy, rel=1e-6)
+
+
+def test_cli_refuses_to_write_a_folded_result_unless_asked(tmp_path, capsys):
+    # A small geodesic disk on the bunny's ear tip with steep gravel folds (measured: dozens
+    # of faces): the CLI must say so, exit 4, and write nothing without --keep-bad-output.
+    V, F = gttjax.load_mesh(DATA / "bunny.off")
+    tip = V[np.argmax(V[:, 1])]
+    out = tmp_path / "out.ply"
+    np.save(tmp_path / "g.npy", np.asarray(__import__("skimage.data").data.gravel(), dtype=float))
+    args = ["transfer", str(DATA / "bunny.off"), "--texture", str(tmp_path / "g.npy"), "--patch-center",
+            *map(str, tip), "--patch-radius", str(0.25 * np.ptp(V, axis=0).max()), "--resolution", "64",
+            "--height", "0.05", "-o", str(out), "-q"]
+    assert main(args) == 4
+    assert "quality checks" in capsys.readouterr().err and not out.exists()
+    assert main(args + ["--keep-bad-output"]) == 4
+    assert out.exists()
+
+
+def test_transfer_warns_on_a_bad_result(spot_demo):
+    V, F = gttjax.load_mesh(DATA / "bunny.off")
+    tip = V[np.argmax(V[:, 1])]
+    patch = geodesic_disk_patch(V, F, tip, 0.25 * np.ptp(V, axis=0).max())
+    from skimage import data as skd
+
+    with pytest.warns(QualityWarning, match="folded"):
+        result = transfer((V, F), patch, skd.gravel(), resolution=64, height=0.05)
+    with pytest.raises(gttjax.errors.QualityError):
+        result.raise_if_bad()
