@@ -32,7 +32,10 @@ def test_demo_writes_mesh_and_report(tmp_path, capsys):
 
 def test_transfer_command(tmp_path):
     heights = tmp_path / "h.npy"
-    np.save(heights, np.random.default_rng(0).random((24, 24)))
+    # Smooth bumps at 48x48: a 24x24 map is now refused as too coarse for this patch's boundary.
+    from gttjax.examples import bumpy_heights
+
+    np.save(heights, bumpy_heights(48, amplitude=1.0, seed=0))
     out, rep = tmp_path / "out.obj", tmp_path / "r.json"
     code = main(["transfer", str(DATA / "bunny.off"), "--texture", str(heights), "--patch-center",
                  "-0.03", "0.13", "0.05", "--patch-radius", "0.03", "-o", str(out), "--report", str(rep), "-q",

@@ -142,7 +142,7 @@ def test_cli_refuses_to_write_a_folded_result_unless_asked(tmp_path, capsys):
     V, F = gttjax.load_mesh(DATA / "bunny.off")
     tip = V[np.argmax(V[:, 1])]
     out = tmp_path / "out.ply"
-    np.save(tmp_path / "g.npy", np.asarray(__import__("skimage.data").data.gravel(), dtype=float))
+    np.save(tmp_path / "g.npy", read_heightmap(data_path("gravel_160.png")))
     args = ["transfer", str(DATA / "bunny.off"), "--texture", str(tmp_path / "g.npy"), "--patch-center",
             *map(str, tip), "--patch-radius", str(0.25 * np.ptp(V, axis=0).max()), "--resolution", "64",
             "--height", "0.05", "-o", str(out), "-q"]
@@ -156,9 +156,7 @@ def test_transfer_warns_on_a_bad_result(spot_demo):
     V, F = gttjax.load_mesh(DATA / "bunny.off")
     tip = V[np.argmax(V[:, 1])]
     patch = geodesic_disk_patch(V, F, tip, 0.25 * np.ptp(V, axis=0).max())
-    from skimage import data as skd
-
     with pytest.warns(QualityWarning, match="folded"):
-        result = transfer((V, F), patch, skd.gravel(), resolution=64, height=0.05)
+        result = transfer((V, F), patch, read_heightmap(data_path("gravel_160.png")), resolution=64, height=0.05)
     with pytest.raises(gttjax.errors.QualityError):
         result.raise_if_bad()
