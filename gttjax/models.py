@@ -43,7 +43,7 @@ from .geometry.dirichlet import DirichletLayout, dirichlet_layout, pad_to_bucket
 from .geometry.validation import validate_mesh
 from .solvers import mve_system as mv
 from .solvers._compile import CompileTimer, call
-from .solvers.gauss_newton import DirectStep, PreconditionedCG, gauss_newton
+from .solvers.gauss_newton import DirectStep, PreconditionedCG, gauss_newton, rms_radius
 from .solvers.linear import DirichletLeastSquares
 from .solvers.result import SolveResult
 
@@ -197,8 +197,7 @@ def solve_ncc(problem: GTTProblem, *, reaim: bool = True, tol: float = 1e-4, max
         signed = np.sum(delta * n_src, axis=1, keepdims=True)
         hist = {"energy": [], "reconstruction": [], "constraint": [], "step": []}
         d, x_prev, E_prev = delta, None, None
-        src_u = problem.source[problem.layout.unknown_ids]
-        length = float(np.sqrt(np.mean(np.sum((src_u - src_u.mean(axis=0)) ** 2, axis=1)))) or 1.0
+        length = rms_radius(problem.source[problem.layout.unknown_ids])
         converged, reason = False, "max_iterations"
         for _ in range(max_iterations):
             rhs = d - fixed_part

@@ -81,7 +81,10 @@ def dihedral_angles(V, F, edges) -> np.ndarray:
 
 def _orient(a, b, c, d) -> np.ndarray:
     """Six times the signed volume of the tetrahedra ``(a, b, c, d)`` (rows)."""
-    return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a)
+    u, v, w = b - a, c - a, d - a
+    return (u[:, 0] * (v[:, 1] * w[:, 2] - v[:, 2] * w[:, 1])
+            - u[:, 1] * (v[:, 0] * w[:, 2] - v[:, 2] * w[:, 0])
+            + u[:, 2] * (v[:, 0] * w[:, 1] - v[:, 1] * w[:, 0]))
 
 
 def _segments_cross_triangles(P, Q, A, B, C, tol) -> np.ndarray:
@@ -97,35 +100,41 @@ def _segments_cross_triangles(P, Q, A, B, C, tol) -> np.ndarray:
 
 
 def _candidate_pairs(V, F, query) -> np.ndarray:
-    """Face pairs ``(a, b)``, ``a`` in ``query``, whose bounding spheres overlap.
+    """Face pairs ``(a, b)``, ``a < b``, one of them in ``query``, whose bounding boxes overlap.
 
     Faces are binned by bounding radius into octaves, one KD-tree of centroids per bin, so a
-    few large base faces next to many small texture faces do not inflate every query radius.
+    few large base faces next to many small texture faces do not inflate every search
+    radius; each pair of bins is searched at once in C (``sparse_distance_matrix``).
     """
     P = V[F]
     centre = P.mean(axis=1)
     radius = np.linalg.norm(P - centre[:, None, :], axis=2).max(axis=1)
     level = np.floor(np.log2(np.maximum(radius, 1e-300) / max(radius.max(), 1e-300))).astype(np.int64)
     level = np.maximum(level, -40)
+    in_query = np.zeros(F.shape[0], dtype=bool)
+    in_query[query] = True
+    bins = [np.flatnonzero(level == lv) for lv in np.unique(level)]
+    q_bins = [b[in_query[b]] for b in bins]
+    trees = [cKDTree(centre[b]) for b in bins]
     pairs = []
-    for lv in np.unique(level):
-        members = np.flatnonzero(level == lv)
-        tree = cKDTree(centre[members])
-        r_max = radius[members].max()
-        hits = tree.query_ball_point(centre[query], radius[query] + r_max)
-        counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
-        if counts.sum() == 0:
+    for i, qb in enumerate(q_bins):
+        if qb.size == 0:
             continue
-        a = np.repeat(query, counts)
-        b = members[np.concatenate([np.asarray(h, dtype=np.int64) for h in hits if h])]
-        near = np.linalg.norm(centre[a] - centre[b], axis=1) <= radius[a] + radius[b]
-        pairs.append(np.stack([a[near], b[near]], axis=1))
+        q_tree = cKDTree(centre[qb])
+        for j, members in enumerate(bins):
+            reach = radius[qb].max() + radius[members].max()
+            hits = q_tree.sparse_distance_matrix(trees[j], reach, output_type="ndarray")
+            if hits.size:
+                pairs.append(np.stack([qb[hits["i"]], members[hits["j"]]], axis=1))
     if not pairs:
         return np.zeros((0, 2), dtype=np.int64)
     pairs = np.concatenate(pairs)
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    pairs = np.sort(pairs, axis=1)
-    return np.unique(pairs, axis=0)
+    a, b = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
+    key = np.unique((a * F.shape[0] + b)[a != b])  # 1-D keys sort far faster than rows
+    pairs = np.stack([key // F.shape[0], key % F.shape[0]], axis=1)
+    lo, hi = P.min(axis=1), P.max(axis=1)
+    overlap = np.all((lo[pairs[:, 0]] <= hi[pairs[:, 1]]) & (lo[pairs[:, 1]] <= hi[pairs[:, 0]]), axis=1)
+    return pairs[overlap]
 
 
 def self_intersecting_pairs(V, F, faces=None) -> np.ndarray:
@@ -137,7 +146,7 @@ def self_intersecting_pairs(V, F, faces=None) -> np.ndarray:
     not coplanar); edges through a vertex the two faces share touch, not cross, and are not
     counted. Faces sharing an edge are skipped (folds between them are
     :func:`flipped_faces`' and :func:`dihedral_angles`' business), and so are coplanar
-    overlaps. Vectorised: about 0.3 s for 50k faces on one core.
+    overlaps. Vectorised; ``benchmarks/quality.py`` times it on 50k faces.
     """
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
     query = np.arange(F.shape[0]) if faces is None else np.unique(np.asarray(faces, dtype=np.int64))
@@ -157,6 +166,14 @@ def self_intersecting_pairs(V, F, faces=None) -> np.ndarray:
     # Volumes scale with length cubed; 1e-12 of it is far below any real crossing and far
     # above the round-off of a vertex lying on the other face's plane.
     tol = 1e-12 * edge_len**3
+    # A triangle entirely on one side of the other's plane (touching it at most) cannot
+    # cross it: most candidate pairs end here, after six volumes instead of thirty.
+    straddle = np.ones(pairs.shape[0], dtype=bool)
+    for tri_e, tri_f in ((Fa, Fb), (Fb, Fa)):
+        A, B, C = (V[tri_f[:, k]] for k in range(3))
+        d = np.stack([_orient(A, B, C, V[tri_e[:, k]]) for k in range(3)], axis=1)
+        straddle &= ~(np.all(d <= tol[:, None], axis=1) | np.all(d >= -tol[:, None], axis=1))
+    pairs, Fa, Fb, tol = pairs[straddle], Fa[straddle], Fb[straddle], tol[straddle]
     hit = np.zeros(pairs.shape[0], dtype=bool)
     for tri_e, tri_f in ((Fa, Fb), (Fb, Fa)):
         A, B, C = (V[tri_f[:, k]] for k in range(3))

@@ -20,6 +20,7 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from ..errors import GTTError, TextureError
+from .grid import heightmap_mesh
 from .topology import boundary_loops
 
 FOOTPRINTS = ("disk", "square")
@@ -68,54 +69,38 @@ def _unwrapped_angles(P, start):
     return phi
 
 
-def _inner_region(shape, R, inset, footprint):
-    """Grid cells of the footprint shrunk by ``inset``: faces, boundary loop, vertex mask.
+def inward_distance(XY, R: float, footprint: str) -> np.ndarray:
+    """How far each point lies inside the outline (negative outside): ``R - |p|`` for the
+    disk, ``R - max(|x|, |y|)`` for the square, with the footprint centred at the origin."""
+    XY = np.asarray(XY, dtype=np.float64)
+    if footprint == "disk":
+        return R - np.hypot(XY[..., 0], XY[..., 1])
+    return R - np.abs(XY).max(axis=-1)
 
-    A cell (two triangles) is kept when its centre lies inside the shrunk footprint. For a
-    disk this can never pinch: of two cells meeting diagonally, one of the two cells beside
-    them has its centre no farther out than theirs.
+
+def grid_xy(shape) -> np.ndarray:
+    """Pixel centres ``(rows*cols, 2)`` of a map whose longer side is 1, centred at the origin
+    (the layout of :func:`~gttjax.geometry.grid.heightmap_mesh`, shifted)."""
+    rows, cols = shape
+    h = 1.0 / (max(rows, cols) - 1)
+    XY = heightmap_mesh(np.zeros(shape), h)[0][:, :2]
+    return XY - 0.5 * h * np.array([cols - 1, rows - 1])
+
+
+def _inner_region(shape, R, inset, footprint):
+    """Faces of the grid cells whose centre lies at least ``inset`` inside the outline.
+
+    Cells keep both triangles of :func:`~gttjax.geometry.grid.heightmap_mesh` (alternating
+    diagonals). For a disk this can never pinch: of two cells meeting diagonally, one of
+    the two cells beside them has its centre no farther out than theirs.
     """
     rows, cols = shape
-    h = 1.0 / (max(rows, cols) - 1)
-    r, c = np.meshgrid(np.arange(rows - 1), np.arange(cols - 1), indexing="ij")
-    cx = (c + 0.5) * h - 0.5 * h * (cols - 1)
-    cy = ((rows - 1 - r) - 0.5) * h - 0.5 * h * (rows - 1)
-    rho = R - inset
-    if footprint == "disk":
-        keep = np.hypot(cx, cy) <= rho
-    else:
-        keep = (np.abs(cx) <= rho) & (np.abs(cy) <= rho)
+    F = heightmap_mesh(np.zeros(shape))[1]  # cell k owns faces k and k + n_cells
     idx = np.arange(rows * cols).reshape(rows, cols)
-    tl, tr = idx[:-1, :-1], idx[:-1, 1:]
-    bl, br = idx[1:, :-1], idx[1:, 1:]
-    flip = ((r + c) % 2).astype(bool)
-    # The same alternating diagonals as heightmap_mesh, counter-clockwise seen from +z.
-    t1 = np.where(flip[..., None], np.stack([bl, br, tl], -1), np.stack([bl, br, tr], -1))
-    t2 = np.where(flip[..., None], np.stack([br, tr, tl], -1), np.stack([bl, tr, tl], -1))
-    F = np.concatenate([t1[keep], t2[keep]])
-    return F
-
-
-def _grid_xy(shape):
-    rows, cols = shape
-    h = 1.0 / (max(rows, cols) - 1)
-    r, c = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
-    x = c * h - 0.5 * h * (cols - 1)
-    y = (rows - 1 - r) * h - 0.5 * h * (rows - 1)
-    return np.stack([x.ravel(), y.ravel()], axis=1)
-
-
-def _min_angle_2d(P, Q, R):
-    """Smallest corner angle of the triangle PQR (radians); negative when it is clockwise."""
-    e = [Q - P, R - Q, P - R]
-    lengths = [np.hypot(*v) for v in e]
-    area2 = e[0][0] * (-e[2][1]) - e[0][1] * (-e[2][0])
-    if area2 <= 0 or min(lengths) == 0:
-        return -1.0
-    # Smallest angle is opposite the shortest side: sin = 2A / (product of the other two).
-    k = int(np.argmin(lengths))
-    others = [lengths[(k + 1) % 3], lengths[(k + 2) % 3]]
-    return float(np.arcsin(min(1.0, area2 / (others[0] * others[1]))))
+    XY = grid_xy(shape)
+    centre = 0.25 * (XY[idx[:-1, :-1]] + XY[idx[:-1, 1:]] + XY[idx[1:, :-1]] + XY[idx[1:, 1:]]).reshape(-1, 2)
+    keep = inward_distance(centre, R, footprint) >= inset
+    return F[np.tile(keep, 2)]
 
 
 def _zip_loops(XY, a_ids, b_ids):
@@ -136,14 +121,13 @@ def _zip_loops(XY, a_ids, b_ids):
         # Shortest diagonal first (keeps the two loops in step), unless that triangle would be
         # clockwise and the other one is not.
         take_a = j >= nb or (i < na and np.hypot(*(XY[an] - XY[bj])) <= np.hypot(*(XY[bn] - XY[ai])))
-        ok_a = i < na and _min_angle_2d(XY[ai], XY[an], XY[bj]) > 0
-        ok_b = j < nb and _min_angle_2d(XY[bj], XY[ai], XY[bn]) > 0
+        ok_a = i < na and _area2(XY[ai], XY[an], XY[bj]) > 0
+        ok_b = j < nb and _area2(XY[bj], XY[ai], XY[bn]) > 0
         if take_a and not ok_a and ok_b:
             take_a = False
         elif not take_a and not ok_b and ok_a:
             take_a = True
-        qa, qb = (1.0, 0.0) if take_a else (0.0, 1.0)
-        if qa >= qb:
+        if take_a:
             tris.append((ai, an, bj))
             i += 1
         else:
@@ -291,7 +275,6 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
     R = footprint_radius(H.shape, footprint)
     n_o = s_out.size
     perimeter = footprint_perimeter(H.shape, footprint)
-    s_o = perimeter / n_o  # mean spacing of the outer ring
 
     # Rings from the outer spacing to the grid's, at most doubling (or halving) each time;
     # their widths add up to the inset of the inner grid, which fixes the inner ring's size,
@@ -304,7 +287,7 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
                 f"the height map ({rows}x{cols}) is too coarse for a patch boundary of {n_o} vertices; "
                 "raise the resolution"
             )
-        XY = _grid_xy(H.shape)
+        XY = grid_xy(H.shape)
         loops = boundary_loops(F_in, rows * cols)
         if len(loops) != 1:
             raise GTTError(f"internal error: the footprint's inner grid has {len(loops)} boundary loops")
@@ -395,10 +378,5 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
 
 def footprint_mask(shape, footprint: str) -> np.ndarray:
     """Pixels inside the footprint (their heights are the ones the mesh samples)."""
-    XY = _grid_xy(shape)
-    R = footprint_radius(shape, footprint)
-    if footprint == "disk":
-        inside = np.hypot(XY[:, 0], XY[:, 1]) <= R + 1e-12
-    else:
-        inside = (np.abs(XY[:, 0]) <= R + 1e-12) & (np.abs(XY[:, 1]) <= R + 1e-12)
-    return inside.reshape(shape)
+    depth = inward_distance(grid_xy(shape), footprint_radius(shape, footprint), footprint)
+    return (depth >= -1e-12).reshape(shape)

@@ -4,13 +4,30 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import PatchError
+from ..errors import PatchError, TextureError
 
 
 def loop_edge_lengths(V, loop) -> np.ndarray:
     """Lengths of the edges ``loop[i] → loop[i+1]`` (cyclic)."""
     P = np.asarray(V)[loop]
     return np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1)
+
+
+def loop_normal(points) -> np.ndarray:
+    """Unit normal of a closed polyline's best-fit plane, by its vector area (right-hand rule).
+
+    Raises
+    ------
+    TextureError
+        The loop encloses no area.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    c = P.mean(axis=0)
+    n = np.sum(np.cross(P - c, np.roll(P, -1, axis=0) - c), axis=0)
+    norm = np.linalg.norm(n)
+    if not norm > 0:
+        raise TextureError("the texture's boundary encloses no area; it cannot be glued to a patch")
+    return n / norm
 
 
 def distribute_by_length(lengths, extra: int) -> np.ndarray:

@@ -199,12 +199,9 @@ def heightmap_texture(heights, *, height: float = 0.05, relief: float | None = N
 
 def _falloff_weights(shape, footprint, width):
     """A C¹ ramp (smoothstep) from 0 on the footprint's outline to 1 at ``width`` inside it."""
-    from ..geometry.footprint import _grid_xy, footprint_radius
+    from ..geometry.footprint import footprint_radius, grid_xy, inward_distance
 
-    XY = _grid_xy(shape)
-    R = footprint_radius(shape, footprint)
-    inward = R - (np.hypot(XY[:, 0], XY[:, 1]) if footprint == "disk" else np.abs(XY).max(axis=1))
-    t = np.clip(inward / width, 0.0, 1.0)
+    t = np.clip(inward_distance(grid_xy(shape), footprint_radius(shape, footprint), footprint) / width, 0.0, 1.0)
     return (t * t * (3 - 2 * t)).reshape(shape)
 
 

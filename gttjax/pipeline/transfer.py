@@ -21,11 +21,12 @@ from .boundary import (
     distribute_by_length,
     flip_boundary_ears,
     loop_edge_lengths,
+    loop_normal,
     rigid_fit,
     split_loop_edges,
 )
 from .constraints import choose_patch_vertices, match_in_disk, tangent_frames
-from .correspondence import Correspondence, disk_correspondence
+from .correspondence import disk_correspondence
 from .parameterization import boundary_angles, harmonic_disk_map
 from .stitch import stitch
 from .texture import Texture, heightmap_texture, load_texture, mesh_texture
@@ -141,8 +142,9 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         first boundary vertex is glued to (for a height map: the point of its footprint's
         outline in the image's ``+x`` direction, so ``start`` turns the texture on the
         patch); ``"auto"`` picks the cyclic offset whose rigid fit of the (scaled) texture
-        boundary onto the patch boundary is best (deterministic); ``"random"`` draws it with
-        ``seed`` as the paper does.
+        boundary onto the patch boundary is best (deterministic) — for a disk footprint every
+        offset fits alike, and ``"auto"`` glues angle 0 to the patch boundary's first vertex;
+        ``"random"`` draws it with ``seed`` as the paper does.
     height, relief, resolution, footprint, falloff
         Passed to :func:`~gttjax.pipeline.texture.heightmap_texture` for image textures:
         the relief as a fraction of the patch diameter (boundary length / π) or in mesh
@@ -153,7 +155,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         their displacement-mapped positions (eq. 1 through the disk-map correspondence), with
         the same λ. Not in the paper and off by default: it raises the seam's smallest angle
         of a flat texture on Spot from 4° to 14°, but on rough textures on curved patches it
-        gave more folds than it removed (``benchmarks/quality.py``).
+        gave more folds than it removed (``benchmarks/quality.py`` compares both).
     solver, jacobian, init, tol, max_iterations
         Passed to :func:`gttjax.models.solve_mve` (``tol`` also to NCC's re-aiming).
     progress : callable, optional
@@ -355,10 +357,7 @@ def _assess(V_T, F_T, F_S, texture_index, corr, heights, V_S, b_S, patch_diamete
         asked = heights
     else:
         # A detail mesh: its offsets along the normal of its boundary's plane.
-        Vb = V_S[b_S]
-        c = Vb.mean(axis=0)
-        n = np.sum(np.cross(Vb - c, np.roll(Vb, -1, axis=0) - c), axis=0)
-        asked = (V_S - c) @ (n / np.linalg.norm(n))
+        asked = (V_S - V_S[b_S].mean(axis=0)) @ loop_normal(V_S[b_S])
     handles = problem.layout.unknown_ids[problem.handle_rows] if problem.handle_rows.size else None
     return assess_transfer(
         V_T, F_T, texture_faces, texture_index[b_S], corr.base_points, corr.base_normals, corr.output_ids,
@@ -381,14 +380,9 @@ def _start_offset(start, seed, loop, source_points, target_points) -> int:
 
 
 def _planar_loop_length(P) -> float:
-    """Length of a closed polyline projected on its best-fit plane (by its vector area)."""
-    c = P.mean(axis=0)
-    n = np.sum(np.cross(P - c, np.roll(P, -1, axis=0) - c), axis=0)
-    norm = np.linalg.norm(n)
-    if norm == 0:
-        raise TextureError("the texture's boundary encloses no area; it cannot be glued to a patch")
-    n /= norm
-    Q = P - np.outer((P - c) @ n, n)
+    """Length of a closed polyline projected on its best-fit plane."""
+    n = loop_normal(P)
+    Q = P - np.outer((P - P.mean(axis=0)) @ n, n)
     return float(np.linalg.norm(np.roll(Q, -1, axis=0) - Q, axis=1).sum())
 
 
@@ -400,10 +394,8 @@ def _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, 
     that plane's frame ``(t_S, b_S, n_S)`` with ``t_S`` along the disk map's ``u`` axis;
     ``(t_k, b_k, ñ_k)`` is the same frame on the patch, from the patch's disk map.
     """
-    Vb = V_S[b_S]
-    c = Vb.mean(axis=0)
-    n_S = np.sum(np.cross(Vb - c, np.roll(Vb, -1, axis=0) - c), axis=0)
-    n_S /= np.linalg.norm(n_S)
+    c = V_S[b_S].mean(axis=0)
+    n_S = loop_normal(V_S[b_S])
     radius = loop_edge_lengths(V_S, b_S).sum() / (2 * np.pi)
     grad = tangent_frames(V_S, F_S, tex_uv, np.broadcast_to(n_S, V_S.shape).copy())[0].mean(axis=0)
     t_S = grad - (grad @ n_S) * n_S

@@ -55,6 +55,16 @@ def _norm(a) -> float:
     return float(np.sqrt(_dot(a, a)))
 
 
+def rms_radius(X) -> float:
+    """RMS distance of points from their centroid: a length scale of a problem that a rigid
+    motion does not change (1 for an empty or degenerate set, so it can divide)."""
+    X = np.asarray(X, dtype=np.float64)
+    if X.shape[0] == 0:
+        return 1.0
+    r = float(np.sqrt(np.mean(np.sum((X - X.mean(axis=0)) ** 2, axis=1))))
+    return r if r > 0 else 1.0
+
+
 def gauss_newton_matrix(J, cdiag, n_unknown: int) -> sp.csc_matrix:
     """``JᵀJ + 2λ SᵀS`` as a sparse ``3n x 3n`` matrix (coordinate-major unknowns)."""
     Js = J.to_scipy(n_unknown)
@@ -173,10 +183,7 @@ def gauss_newton(
     start = time.perf_counter()
     n_unknown = x0.shape[0] if n_unknown is None else n_unknown
     x = jnp.asarray(x0)
-    x0_np = np.asarray(x0)[:n_unknown]
-    # The problem's length scale: invariant under rigid motions, proportional to size.
-    length = float(np.sqrt(np.mean(np.sum((x0_np - x0_np.mean(axis=0)) ** 2, axis=1)))) if n_unknown else 1.0
-    length = length if length > 0 else 1.0
+    length = rms_radius(np.asarray(x0)[:n_unknown])
     hist = {"energy": [], "reconstruction": [], "constraint": [], "step": [], "alpha": [], "cg_iterations": [],
             "gradient": []}
     with CompileTimer() as ct:
@@ -202,7 +209,7 @@ def gauss_newton(
             if not np.isfinite(gnorm):
                 reason = "non_finite"
                 break
-            if gnorm <= tol * tol * g0 and it > 1:
+            if gnorm <= tol * tol * g0:
                 converged, reason = True, "gradient"
                 break
             p, cg_its, cg_residual = step_solver(J, Jt, cdiag, g)
