@@ -107,12 +107,17 @@ def _candidate_pairs(V, F, query) -> np.ndarray:
     radius; each pair of bins is searched at once in C (``sparse_distance_matrix``).
     """
     P = V[F]
-    centre = P.mean(axis=1)
-    radius = np.linalg.norm(P - centre[:, None, :], axis=2).max(axis=1)
+    lo, hi = P.min(axis=1), P.max(axis=1)
+    # Only faces whose box meets the query faces' box can pair with them (a small textured
+    # region of a large base touches few base faces).
+    reach = np.flatnonzero(np.all((lo <= hi[query].max(axis=0)) & (hi >= lo[query].min(axis=0)), axis=1))
+    centre = P[reach].mean(axis=1)
+    radius = np.linalg.norm(P[reach] - centre[:, None, :], axis=2).max(axis=1)
     level = np.floor(np.log2(np.maximum(radius, 1e-300) / max(radius.max(), 1e-300))).astype(np.int64)
     level = np.maximum(level, -40)
     in_query = np.zeros(F.shape[0], dtype=bool)
     in_query[query] = True
+    in_query = in_query[reach]
     bins = [np.flatnonzero(level == lv) for lv in np.unique(level)]
     q_bins = [b[in_query[b]] for b in bins]
     trees = [cKDTree(centre[b]) for b in bins]
@@ -122,17 +127,16 @@ def _candidate_pairs(V, F, query) -> np.ndarray:
             continue
         q_tree = cKDTree(centre[qb])
         for j, members in enumerate(bins):
-            reach = radius[qb].max() + radius[members].max()
-            hits = q_tree.sparse_distance_matrix(trees[j], reach, output_type="ndarray")
+            search = radius[qb].max() + radius[members].max()
+            hits = q_tree.sparse_distance_matrix(trees[j], search, output_type="ndarray")
             if hits.size:
-                pairs.append(np.stack([qb[hits["i"]], members[hits["j"]]], axis=1))
+                pairs.append(np.stack([reach[qb[hits["i"]]], reach[members[hits["j"]]]], axis=1))
     if not pairs:
         return np.zeros((0, 2), dtype=np.int64)
     pairs = np.concatenate(pairs)
     a, b = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
     key = np.unique((a * F.shape[0] + b)[a != b])  # 1-D keys sort far faster than rows
     pairs = np.stack([key // F.shape[0], key % F.shape[0]], axis=1)
-    lo, hi = P.min(axis=1), P.max(axis=1)
     overlap = np.all((lo[pairs[:, 0]] <= hi[pairs[:, 1]]) & (lo[pairs[:, 1]] <= hi[pairs[:, 0]]), axis=1)
     return pairs[overlap]
 

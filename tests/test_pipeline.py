@@ -270,3 +270,23 @@ def test_image_textures_8_and_16_bit_and_colour(tmp_path):
         assert np.abs(z[name] - z["h.npy"]).max() < 0.1 * 2 / 255
     t = gttjax.pipeline.load_texture(tmp_path / "h.npy", resolution=10, footprint="square")
     assert t.heights.shape == (10, 10)
+
+
+@pytest.mark.parametrize("name, frac", [("bunny.off", 0.1), ("spot.obj", 0.3), ("fertility.off", 0.08)])
+def test_geodesic_disk_equals_the_one_from_whole_mesh_geodesics(name, frac):
+    # The patch is computed on the faces near the centre only; it must be the same set of
+    # faces as from exact geodesics over the whole base (holes filled the same way).
+    import igl
+
+    from gttjax.geometry.patch import _fill_holes
+
+    V, F = load(name)
+    r = frac * np.ptp(V, axis=0).max()
+    source = int(np.argmax(V[:, 2]))
+    patch = geodesic_disk_patch(V, F, source, r)
+    d = np.asarray(igl.exact_geodesic(V, F, np.array([source]), np.array([], dtype=np.int64),
+                                      np.arange(len(V)), np.array([], dtype=np.int64))).ravel()
+    faces = np.flatnonzero((d <= r)[F].all(axis=1))
+    comp = gttjax.geometry.patch._face_components(F[faces])
+    faces = faces[comp == comp[np.flatnonzero((F[faces] == source).any(axis=1))[0]]]
+    assert np.array_equal(patch.face_ids, np.unique(_fill_holes(F, faces)))

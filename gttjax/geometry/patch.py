@@ -120,7 +120,9 @@ def patch_from_vertices(F_base, vertex_ids) -> Patch:
 def geodesic_disk_patch(V_base, F_base, center, radius: float) -> Patch:
     """The faces within geodesic distance ``radius`` of ``center`` (a vertex id or a point).
 
-    Distances are exact polyhedral geodesics from the nearest vertex (``igl.exact_geodesic``);
+    Distances are exact polyhedral geodesics from the nearest vertex (``igl.exact_geodesic``),
+    computed on the faces within Euclidean reach of the centre (the disk lies in the
+    Euclidean ball of the same radius), so the cost follows the patch, not the base;
     a face belongs to the patch when all three vertices are within ``radius``. Holes that this
     leaves (faces outside enclosed by the patch) are filled so that the patch is a disk.
     """
@@ -143,9 +145,20 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float) -> Patch:
                              f"than the radius {radius}: it is not on the surface")
     if not radius > 0:
         raise PatchError(f"the patch radius must be positive, got {radius}")
-    dist = igl.exact_geodesic(V, F, np.array([source]), np.array([], dtype=np.int64),
-                              np.arange(V.shape[0]), np.array([], dtype=np.int64))
-    inside = np.asarray(dist).ravel() <= radius
+    # A geodesic disk of radius r lies in the Euclidean ball of radius r around its centre,
+    # and so does every shortest path to its points: exact geodesics on the faces reaching
+    # into that ball give the same distances inside it, at a cost that follows the patch,
+    # not the base.
+    corner = np.linalg.norm(V[F] - V[source], axis=2)
+    near = np.flatnonzero(corner.min(axis=1) <= radius + _longest_edges(V, F))
+    sub_v, sub_f = np.unique(F[near], return_inverse=True)
+    sub_f = np.ascontiguousarray(sub_f.reshape(-1, 3), dtype=np.int64)
+    local = np.array([np.searchsorted(sub_v, source)], dtype=np.int64)
+    none = np.array([], dtype=np.int64)
+    dist = np.full(V.shape[0], np.inf)
+    dist[sub_v] = np.asarray(igl.exact_geodesic(np.ascontiguousarray(V[sub_v]), sub_f, local, none,
+                                                np.arange(sub_v.size, dtype=np.int64), none)).ravel()
+    inside = dist <= radius
     faces = np.flatnonzero(inside[F].all(axis=1))
     if faces.size == 0:
         raise PatchError(f"no face lies within geodesic distance {radius} of vertex {source}; increase the radius")
@@ -154,7 +167,18 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float) -> Patch:
     if touching.any():
         comp = _face_components(F[faces])
         faces = faces[comp == comp[np.flatnonzero(touching)[0]]]
-    return patch_from_faces(F, _fill_holes(F, faces))
+    try:
+        return patch_from_faces(F, _fill_holes_near(F, faces, near))
+    except PatchError:
+        # A hole reaching out of the ball (the patch rings the root of an ear, say): only the
+        # whole base can tell it from the outside.
+        return patch_from_faces(F, _fill_holes(F, faces))
+
+
+def _longest_edges(V, F) -> np.ndarray:
+    """Longest edge of each face: no point of a face is farther than this from its corners."""
+    P = V[F]
+    return np.linalg.norm(P - np.roll(P, 1, axis=1), axis=2).max(axis=1)
 
 
 def _fill_holes(F: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -166,3 +190,33 @@ def _fill_holes(F: np.ndarray, faces: np.ndarray) -> np.ndarray:
     sizes = np.bincount(comp)
     keep_out = outside[comp == np.argmax(sizes)]
     return np.setdiff1d(np.arange(F.shape[0]), keep_out)
+
+
+def _fill_holes_near(F: np.ndarray, faces: np.ndarray, near: np.ndarray) -> np.ndarray:
+    """Add to ``faces`` the holes it encloses, looking only at the ``near`` faces around it.
+
+    The near faces outside the patch split into pieces; a piece that reaches the rest of the
+    base (a vertex shared with a face outside ``near``) or a boundary of the base is outside,
+    every other piece is a hole. Without any such piece (``near`` is the whole closed base)
+    the largest piece is the outside.
+    """
+    others = np.setdiff1d(near, faces)
+    if others.size == 0:
+        return faces
+    rim = np.zeros(int(F.max()) + 1, dtype=bool)
+    far = np.ones(F.shape[0], dtype=bool)
+    far[near] = False
+    rim[F[far].ravel()] = True
+    # Boundary edges of the near faces: a directed edge without its twin (no loop walking,
+    # so pinched vertices at the rim of the near set are no error here).
+    Fn = F[near]
+    n = rim.size
+    src, dst = Fn.ravel(), Fn[:, [1, 2, 0]].ravel()
+    lone = ~np.isin(src * n + dst, dst * n + src)
+    rim[src[lone]] = True
+    rim[dst[lone]] = True
+    comp = _face_components(F[others]) if others.size > 1 else np.zeros(1, dtype=np.int64)
+    open_pieces = np.unique(comp[rim[F[others]].any(axis=1)])
+    if open_pieces.size == 0:
+        open_pieces = np.array([np.argmax(np.bincount(comp))])
+    return np.union1d(faces, others[~np.isin(comp, open_pieces)])

@@ -1,0 +1,215 @@
+"""Output quality on real meshes and real, rough textures (issue 8).
+
+For bundled meshes x textures x methods, runs ``gttjax.pipeline.transfer`` at its defaults
+(disk footprint, MVE λ = 1 / NCC, LAP λ = 10, rate 20, relief 5% of the patch diameter
+unless stated) and prints its quality figures: folded faces, self-intersecting face pairs,
+the smallest angles on both sides of the seam, relief asked vs achieved (``relief_gain``),
+iterations and time. Then
+
+* the seam-handle option against the default on the same cases (the reason it is off);
+* the default MVE solver against ``gn-direct`` (exact steps) at tol 1e-8 on rough textures;
+* the self-intersection check on 50k faces (median of 5);
+* renders of one result, whole and the seam close up, into ``docs/``.
+
+Run: ``pip install ".[bench]" && python benchmarks/quality.py`` (about 5 minutes on 2 cores);
+it prints the tables and rewrites the ``quality`` section of ``RESULTS.md``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+import warnings
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import gttjax  # noqa: E402
+from gttjax.cli import DEMO_CENTER, DEMO_RADIUS, data_path  # noqa: E402
+from gttjax.geometry import geodesic_disk_patch  # noqa: E402
+from gttjax.models import solve_mve  # noqa: E402
+from gttjax.pipeline import mesh_texture, transfer  # noqa: E402
+from gttjax.pipeline.texture import read_heightmap  # noqa: E402
+from gttjax.quality import self_intersecting_pairs  # noqa: E402
+
+from _common import fmt, machine, table, write_section  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data"
+RESOLUTION = 96
+
+# (label, mesh file[@subdivisions], patch centre: a point, a vertex id, "top"/"ztop" for the
+# vertex of largest y/z, or "inner" for the vertex farthest from the mesh's own boundary;
+# geodesic radius as a fraction of the mesh's size, or ("abs", length))
+CASES = [
+    ("spot (demo patch)", "spot.obj", DEMO_CENTER, ("abs", DEMO_RADIUS)),
+    ("spot x4 (subdivided)", "spot.obj@1", DEMO_CENTER, ("abs", DEMO_RADIUS)),
+    ("bunny (back)", "bunny.off", 3310, 0.2),
+    ("bunny (ear tip)", "bunny.off", "top", 0.25),
+    ("teddy (side)", "teddy.obj", 1516, 0.2),
+    ("fertility", "fertility.off", "ztop", 0.08),
+    ("camelhead", "camelhead.off", "inner", 0.15),
+]
+
+
+def textures():
+    from skimage import data as skd
+
+    return {
+        "gravel (bundled)": read_heightmap(data_path("gravel_160.png")),
+        "terrain (USGS DEM)": np.load(DATA / "jacksboro_dem_256.npy").astype(np.float64),
+        "bricks (skimage)": np.asarray(skd.brick(), dtype=np.float64),
+    }
+
+
+def load_case(mesh, centre, radius):
+    name, _, level = mesh.partition("@")
+    V, F = gttjax.load_mesh(DATA / name)
+    if level:
+        import igl
+
+        V, F = igl.upsample(V, F, int(level))
+    size = float(np.ptp(V, axis=0).max())
+    if isinstance(centre, str):
+        if centre in ("top", "ztop"):
+            centre = int(np.argmax(V[:, 1 if centre == "top" else 2]))
+        else:
+            (loop,) = gttjax.geometry.boundary_loops(F, len(V))
+            far = np.min(np.linalg.norm(V[:, None] - V[loop][None], axis=2), axis=1)
+            centre = int(np.argmax(far))
+    r = radius[1] if isinstance(radius, tuple) else radius * size
+    center = np.asarray(centre, dtype=float) if not isinstance(centre, int) else centre
+    return V, F, geodesic_disk_patch(V, F, center, r)
+
+
+def run(V, F, patch, texture, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t = time.perf_counter()
+        result = transfer((V, F), patch, texture, **kw)
+        return result, time.perf_counter() - t
+
+
+def row(label, tname, method, result, seconds):
+    r, q = result.report, result.report["quality"]
+    return [label, tname, method, r["patch_vertices"], r["texture_vertices"], q["flipped_faces"],
+            q["self_intersections"], fmt(q["seam_min_angle"]), fmt(q["texture_seam_min_angle"]),
+            fmt(q["relief_requested"]), fmt(q["relief_gain"]), r["iterations"], r["reason"],
+            "yes" if q["ok"] else "no", fmt(seconds)]
+
+
+HEADER = ["case", "texture", "method", "patch verts", "texture verts", "folds", "self-int.",
+          "seam angle base side (°)", "seam angle texture side (°)", "relief asked", "relief gain",
+          "its", "stop", "ok", "time (s)"]
+
+
+def main():
+    tex = textures()
+    rows, seam_rows, kept = [], [], {}
+    for label, mesh, centre, radius in CASES:
+        V, F, patch = load_case(mesh, centre, radius)
+        for tname, h in tex.items():
+            methods = ("mve", "ncc", "lap") if label.startswith("spot (demo") else ("mve",)
+            for method in methods:
+                result, sec = run(V, F, patch, h, method=method, resolution=RESOLUTION)
+                rows.append(row(label, tname, method, result, sec))
+                print(" | ".join(str(c) for c in rows[-1]), flush=True)
+                if method == "mve":
+                    kept[(label, tname)] = (V, F, patch, result)
+            if label.startswith(("bunny", "teddy", "spot (demo")):
+                with_seam, _ = run(V, F, patch, h, resolution=RESOLUTION, seam_handles=True)
+                a, b = kept[(label, tname)][3].report["quality"], with_seam.report["quality"]
+                seam_rows.append([label, tname, a["flipped_faces"], b["flipped_faces"], a["self_intersections"],
+                                  b["self_intersections"], fmt(a["texture_seam_min_angle"]),
+                                  fmt(b["texture_seam_min_angle"])])
+        if label.startswith("spot (demo"):
+            detail, sec = run(V, F, patch, mesh_texture(*gttjax.load_mesh(DATA / "three_peaks.off")))
+            rows.append(row(label, "three_peaks (3D detail)", "mve", detail, sec))
+            print(" | ".join(str(c) for c in rows[-1]), flush=True)
+
+    # Default (preconditioned CG, inexact Newton) vs exact steps, tol 1e-8, rough textures.
+    solver_rows = []
+    for label, tname in (("spot (demo patch)", "gravel (bundled)"), ("spot (demo patch)", "terrain (USGS DEM)"),
+                         ("bunny (back)", "gravel (bundled)")):
+        problem = kept[(label, tname)][3].problem
+        default = solve_mve(problem, tol=1e-8)
+        direct = solve_mve(problem, tol=1e-8, solver="gn-direct")
+        rel = abs(default.energy - direct.energy) / direct.energy
+        solver_rows.append([label, tname, fmt(default.energy, 10), fmt(direct.energy, 10), fmt(rel, 2),
+                            default.iterations, direct.iterations, default.reason, direct.reason])
+        print(solver_rows[-1], flush=True)
+
+    # The self-intersection check on 50k faces (a bent 160x160 grid; the test suite checks it).
+    x, y = np.meshgrid(np.linspace(0, 1, 160), np.linspace(0, 1, 160))
+    V = np.column_stack([x.ravel(), y.ravel(), 0.1 * np.sin(6 * x.ravel())])
+    F = gttjax.heightmap_mesh(np.zeros((160, 160)))[1]
+    times = []
+    for _ in range(5):
+        t = time.perf_counter()
+        self_intersecting_pairs(V, F)
+        times.append(time.perf_counter() - t)
+    si_time = statistics.median(times)
+    print(f"self-intersection check, {F.shape[0]} faces: median {si_time:.2f} s", flush=True)
+
+    render_notes = render(*kept[("spot (demo patch)", "gravel (bundled)")])
+
+    text = (
+        f"## Output quality (`python benchmarks/quality.py`)\n\n{machine()}. Height maps resampled to "
+        f"{RESOLUTION}² (longer side), relief 5% of the patch diameter (boundary length / π), defaults "
+        "otherwise; detail mesh at its own resolution. *Seam angle base side*: smallest angle of the base "
+        "faces along the seam (the base is not split for height maps, so this is the base's own). *Relief "
+        "gain*: least-squares slope of achieved against requested offsets from the base (1 = the asked "
+        "relief). One run per row.\n\n"
+        + table(HEADER, rows)
+        + "\n\n### Seam handles (`seam_handles=True`) against the default, MVE\n\n"
+        + table(["case", "texture", "folds default", "folds seam handles", "self-int. default",
+                 "self-int. seam handles", "texture seam angle default", "texture seam angle seam handles"],
+                seam_rows)
+        + "\n\n### Default MVE solver vs exact steps (`gn-direct`), tol 1e-8\n\n"
+        + table(["case", "texture", "J default", "J gn-direct", "relative difference", "its default",
+                 "its gn-direct", "stop default", "stop gn-direct"], solver_rows)
+        + f"\n\nSelf-intersection check on a 50,562-face grid: median {si_time:.2f} s of 5.\n\n"
+        + render_notes
+    )
+    print(text)
+    write_section("quality", text)
+
+
+def render(V, F, patch, result):
+    """The spot/gravel result whole and at the seam, into docs/ (needs pyvista)."""
+    try:
+        import pyvista as pv
+    except ImportError:
+        return "Renders skipped (pyvista missing).\n"
+    pv.OFF_SCREEN = True
+    VT, FT = result.vertices, result.faces
+    tex_faces = np.arange(len(FT) - len(result.problem.faces), len(FT))
+    mesh = pv.PolyData(VT, np.hstack([np.full((len(FT), 1), 3), FT]).ravel())
+    colour = np.zeros(len(FT))
+    colour[tex_faces] = 1
+    mesh.cell_data["texture"] = colour
+    seam = result.correspondence.output_ids[result.problem.layout.fixed_ids]
+    centre = VT[FT[tex_faces]].reshape(-1, 3).mean(axis=0)
+    normal = centre - V.mean(axis=0)
+    normal /= np.linalg.norm(normal)
+    extent = np.ptp(VT[FT[tex_faces]].reshape(-1, 3), axis=0).max()
+    up = (0, 0, 1) if abs(normal[2]) < 0.9 else (0, 1, 0)
+    shots = {"quality_spot_gravel.png": (centre, 1.8 * extent), "quality_spot_gravel_seam.png": (VT[seam[0]], 0.35 * extent)}
+    for name, (focus, dist) in shots.items():
+        plotter = pv.Plotter(off_screen=True, window_size=[900, 700])
+        plotter.set_background("white")
+        plotter.add_mesh(mesh, scalars="texture", cmap=["#d0d0d0", "#e3a857"], show_scalar_bar=False,
+                         show_edges=name.endswith("seam.png"), edge_color="#555555", line_width=0.5)
+        plotter.camera_position = [tuple(focus + dist * normal), tuple(focus), up]
+        plotter.screenshot(str(ROOT / "docs" / name))
+        plotter.close()
+    return ("Renders: `docs/quality_spot_gravel.png` (the result) and `docs/quality_spot_gravel_seam.png` "
+            "(the seam close up, edges drawn).\n")
+
+
+if __name__ == "__main__":
+    main()
