@@ -118,7 +118,7 @@ def test_demo_case_has_no_folds_and_the_relief_asked_for(spot_demo):
     result.raise_if_bad()
 
 
-@pytest.mark.xfail(strict=True, reason="relief gain measured 0.86 on the demo patch at 64²: 14% short of the asked relief")
+@pytest.mark.xfail(strict=True, reason="relief gain measured 0.86 on the demo patch at 64² (0.88 at 128²): short of the asked relief")
 def test_relief_within_ten_percent_of_the_request(spot_demo):
     V, F, patch, heights = spot_demo
     q = transfer((V, F), patch, heights, resolution=64, height=0.025).quality
@@ -160,3 +160,32 @@ def test_transfer_warns_on_a_bad_result(spot_demo):
         result = transfer((V, F), patch, read_heightmap(data_path("gravel_160.png")), resolution=64, height=0.05)
     with pytest.raises(gttjax.errors.QualityError):
         result.raise_if_bad()
+
+
+def _bricks():
+    """scikit-image's brick photograph at 64x64 (a rough, real texture; see tests/data/README.md)."""
+    return np.load(DATA / "brick_64.npy").astype(np.float64)
+
+
+@pytest.mark.filterwarnings("ignore::gttjax.pipeline.transfer.QualityWarning")
+def test_ncc_reaiming_settles_with_relaxation_and_explains_when_it_does_not(spot_demo):
+    from gttjax.models import solve_ncc
+
+    V, F, patch, _ = spot_demo
+    problem = transfer((V, F), patch, _bricks(), method="ncc").problem
+    plain = solve_ncc(problem, relaxation=1.0, max_iterations=30)
+    relaxed = solve_ncc(problem, max_iterations=30)
+    assert relaxed.converged, relaxed.reason
+    assert not plain.converged and "did not settle" in plain.reason and "method 'mve'" in plain.reason
+    with pytest.raises(ValueError, match="max_iterations"):
+        solve_ncc(problem, max_iterations=0)
+
+
+@pytest.mark.filterwarnings("ignore::gttjax.pipeline.transfer.QualityWarning")
+def test_displacement_start_reaches_the_same_minimum_sooner():
+    V, F = gttjax.load_mesh(DATA / "teddy.obj")
+    patch = geodesic_disk_patch(V, F, 1516, 0.2 * np.ptp(V, axis=0).max())
+    a = transfer((V, F), patch, _bricks(), resolution=48, init="linearized")
+    b = transfer((V, F), patch, _bricks(), resolution=48)  # auto: the displacement mapping
+    assert b.solve.energy == pytest.approx(a.solve.energy, rel=1e-6)
+    assert b.report["iterations"] < a.report["iterations"]

@@ -117,7 +117,7 @@ def _as_patch(F, patch) -> Patch:
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", falloff: float = 0.0,
-             seam_handles: bool = False, solver: str = "gn", jacobian: str = "full", init="linearized",
+             seam_handles: bool = False, solver: str = "gn", jacobian: str = "full", init="auto",
              tol: float = 1e-4, max_iterations: int = 50, progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
 
@@ -156,7 +156,15 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         the same λ. Not in the paper and off by default: it raises the seam's smallest angle
         of a flat texture on Spot from 4° to 14°, but on rough textures on curved patches it
         gave more folds than it removed (``benchmarks/quality.py`` compares both).
-    solver, jacobian, init, tol, max_iterations
+    init : ``"auto"`` | ``"displacement"`` | str | array
+        MVE's initial guess. ``"displacement"``: the exact displacement mapping (eq. 1) of the
+        height map through the disk-map correspondence, ``p(u) + ε n(u)``, a fold-free start
+        near the texture's intended shape; ``"auto"`` (default) takes it for height maps and
+        ``"linearized"`` for detail meshes; any guess of :func:`gttjax.models.initial_guess`.
+        From the displacement start Gauss-Newton reached lower energies on the rough cases of
+        ``benchmarks/quality.py`` (bricks on fertility: J = 0.21 against 1.56 from
+        ``"linearized"``), with fewer folds.
+    solver, jacobian, tol, max_iterations
         Passed to :func:`gttjax.models.solve_mve` (``tol`` also to NCC's re-aiming).
     progress : callable, optional
         Called with a short message at each stage.
@@ -272,11 +280,17 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     say(f"solve ({method})")
     t = time.perf_counter()
     problem = build_problem(V_S, F_S, b_S, V_I[glued], matched, targets, lam)
+    if isinstance(init, str) and init == "auto":
+        init = "displacement" if heights is not None else "linearized"
+    if isinstance(init, str) and init == "displacement":
+        if heights is None:
+            raise ValueError("init='displacement' needs a height-map texture (a detail mesh has no offsets)")
+        init = corr.displaced(heights)[problem.layout.unknown_ids]
     if method == "mve":
         result = solve_mve(problem, init=init, solver=solver, jacobian=jacobian, tol=tol,
                            max_iterations=max_iterations, progress=progress)
     elif method == "ncc":
-        result = solve_ncc(problem, tol=tol, max_iterations=max_iterations)
+        result = solve_ncc(problem, tol=tol, max_iterations=max_iterations, progress=progress)
     else:
         result = solve_lap(problem)
     times["solve"] = time.perf_counter() - t
