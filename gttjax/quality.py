@@ -135,7 +135,8 @@ def _candidate_pairs(V, F, query) -> np.ndarray:
         return np.zeros((0, 2), dtype=np.int64)
     pairs = np.concatenate(pairs)
     a, b = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
-    key = np.unique((a * F.shape[0] + b)[a != b])  # 1-D keys sort far faster than rows
+    key = np.sort((a * F.shape[0] + b)[a != b])  # 1-D keys sort far faster than rows
+    key = key[np.concatenate([[True], key[1:] != key[:-1]])] if key.size else key
     pairs = np.stack([key // F.shape[0], key % F.shape[0]], axis=1)
     overlap = np.all((lo[pairs[:, 0]] <= hi[pairs[:, 1]]) & (lo[pairs[:, 1]] <= hi[pairs[:, 0]]), axis=1)
     return pairs[overlap]

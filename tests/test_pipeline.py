@@ -290,3 +290,37 @@ def test_geodesic_disk_equals_the_one_from_whole_mesh_geodesics(name, frac):
     comp = gttjax.geometry.patch._face_components(F[faces])
     faces = faces[comp == comp[np.flatnonzero((F[faces] == source).any(axis=1))[0]]]
     assert np.array_equal(patch.face_ids, np.unique(_fill_holes(F, faces)))
+
+
+def test_heat_geodesic_disk_is_close_to_the_exact_one():
+    # The heat method (for large patches) is approximate: measured 2.5-4.5% of the patch's faces
+    # differ from the exact disk on Spot, subdivided once and twice; 10% would mean a wrong
+    # radius or a wrong source, not the heat method's error.
+    import igl
+
+    V, F = load("spot.obj")
+    V, F = igl.upsample(V, F, 1)
+    centre, r = np.array([0.37, -0.15, 0.30]), 0.35
+    exact = geodesic_disk_patch(V, F, centre, r, method="exact")
+    heat = geodesic_disk_patch(V, F, centre, r, method="heat")
+    differ = np.setxor1d(exact.face_ids, heat.face_ids).size
+    assert differ < 0.1 * exact.face_ids.size
+    with pytest.raises(PatchError, match="method"):
+        geodesic_disk_patch(V, F, centre, r, method="dijkstra")
+
+
+def test_output_check_is_local_but_catches_a_hole_or_a_fold_at_the_texture():
+    from gttjax.errors import GTTError
+    from gttjax.pipeline.transfer import _check_output
+
+    result = _flat("spot", "mve")
+    F, n = result.faces, len(result.vertices)
+    touched = result.correspondence.output_ids
+    _check_output(F, n, touched, True)
+    last = len(F) - 1  # a texture face
+    with pytest.raises(GTTError, match="not watertight|unreferenced"):
+        _check_output(np.delete(F, last, axis=0), n, touched, True)
+    flipped = F.copy()
+    flipped[last] = flipped[last, ::-1]
+    with pytest.raises(gttjax.errors.OrientationError):
+        _check_output(flipped, n, touched, True)

@@ -86,6 +86,24 @@ def test_non_manifold_vertex_bowtie():
         validate_mesh(V, F)
 
 
+@pytest.mark.parametrize("second", ["closed", "open"])
+def test_vertex_fans_agree_with_libigl(second):
+    # Two closed octahedra glued at one vertex (two closed fans at vertex 0), or one closed
+    # and one open fan there; our vectorised fan count must flag exactly igl's vertices.
+    import igl
+
+    from gttjax.geometry.validation import _check_vertex_fans
+
+    octa = [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1], [5, 2, 1], [5, 3, 2], [5, 4, 3], [5, 1, 4]]
+    F = np.array(octa + [[0 if v == 0 else v + 5 for v in f] for f in octa[: 8 if second == "closed" else 4]])
+    n = int(F.max()) + 1
+    bad_igl = np.flatnonzero(~np.asarray(igl.is_vertex_manifold(F), dtype=bool))
+    assert bad_igl.tolist() == [0]
+    with pytest.raises(NonManifoldError, match=r"vertices 0 are not manifold"):
+        _check_vertex_fans(F, n, np.ones(n, dtype=bool))
+    _check_vertex_fans(np.array(octa), 6, np.ones(6, dtype=bool))  # one octahedron: fine
+
+
 def test_topology_rejects_two_fans():
     # Two closed cones sharing their apex 0 (combinatorially: two closed fans of 4 faces).
     F = [[0, 1 + k, 1 + (k + 1) % 4] for k in range(4)] + [[0, 5 + k, 5 + (k + 1) % 4] for k in range(4)]

@@ -8,7 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..errors import PatchError
-from .topology import boundary_loops, euler_characteristic
+from .topology import boundary_loops, euler_characteristic, isin_sorted
 
 
 @dataclass(frozen=True)
@@ -117,7 +117,10 @@ def patch_from_vertices(F_base, vertex_ids) -> Patch:
     return patch_from_faces(F_base, faces)
 
 
-def geodesic_disk_patch(V_base, F_base, center, radius: float) -> Patch:
+EXACT_GEODESIC_LIMIT = 20_000  # vertices near the centre above which "auto" uses the heat method
+
+
+def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "auto") -> Patch:
     """The faces within geodesic distance ``radius`` of ``center`` (a vertex id or a point).
 
     Distances are exact polyhedral geodesics from the nearest vertex (``igl.exact_geodesic``),
@@ -125,7 +128,15 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float) -> Patch:
     Euclidean ball of the same radius), so the cost follows the patch, not the base;
     a face belongs to the patch when all three vertices are within ``radius``. Holes that this
     leaves (faces outside enclosed by the patch) are filled so that the patch is a disk.
+
+    ``method``: ``"exact"`` (MMP, ``igl.exact_geodesic``), ``"heat"`` (the heat method,
+    ``igl.heat_geodesics_*``: approximate, its distances within about 3% of the radius of the
+    exact ones on subdivided Spot, so the boundary can move by about an edge), or ``"auto"``
+    (default): exact up to 20,000 vertices near the centre, heat above (exact geodesics take
+    1.6 s at 11k vertices and over 30 s at 41k; heat 0.5 s at 41k; ``benchmarks/large_base.py``).
     """
+    if method not in ("auto", "exact", "heat"):
+        raise PatchError(f"method must be 'auto', 'exact' or 'heat', got {method!r}")
     import igl
 
     V = np.asarray(V_base, dtype=np.float64)
@@ -156,8 +167,14 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float) -> Patch:
     local = np.array([np.searchsorted(sub_v, source)], dtype=np.int64)
     none = np.array([], dtype=np.int64)
     dist = np.full(V.shape[0], np.inf)
-    dist[sub_v] = np.asarray(igl.exact_geodesic(np.ascontiguousarray(V[sub_v]), sub_f, local, none,
-                                                np.arange(sub_v.size, dtype=np.int64), none)).ravel()
+    sub_V = np.ascontiguousarray(V[sub_v])
+    if method == "exact" or (method == "auto" and sub_v.size <= EXACT_GEODESIC_LIMIT):
+        d = igl.exact_geodesic(sub_V, sub_f, local, none, np.arange(sub_v.size, dtype=np.int64), none)
+    else:
+        data = igl.HeatGeodesicsData()
+        igl.heat_geodesics_precompute(sub_V, sub_f, data)
+        d = igl.heat_geodesics_solve(data, local)
+    dist[sub_v] = np.asarray(d).ravel()
     inside = dist <= radius
     faces = np.flatnonzero(inside[F].all(axis=1))
     if faces.size == 0:
@@ -212,7 +229,7 @@ def _fill_holes_near(F: np.ndarray, faces: np.ndarray, near: np.ndarray) -> np.n
     Fn = F[near]
     n = rim.size
     src, dst = Fn.ravel(), Fn[:, [1, 2, 0]].ravel()
-    lone = ~np.isin(src * n + dst, dst * n + src)
+    lone = ~isin_sorted(src * n + dst, dst * n + src)
     rim[src[lone]] = True
     rim[dst[lone]] = True
     comp = _face_components(F[others]) if others.size > 1 else np.zeros(1, dtype=np.int64)

@@ -24,6 +24,21 @@ def valence_bucket(d: int) -> int:
     return max(4, -(-d // 4) * 4)
 
 
+def isin_sorted(a, b) -> np.ndarray:
+    """``np.isin(a, b)`` for integer arrays by sorting both (NumPy 2's hash-based ``isin``
+    took 6 s on the 4.5M half-edges of a 750k-vertex mesh; this takes about 1 s)."""
+    a, b = np.asarray(a).ravel(), np.asarray(b).ravel()
+    if a.size == 0 or b.size == 0:
+        return np.zeros(a.size, dtype=bool)
+    sb = np.sort(b)
+    order = np.argsort(a, kind="stable")
+    sa = a[order]
+    pos = np.minimum(np.searchsorted(sb, sa), sb.size - 1)
+    out = np.empty(a.size, dtype=bool)
+    out[order] = sb[pos] == sa
+    return out
+
+
 def euler_characteristic(F, n_vertices: int) -> int:
     """``V - E + F`` of a triangle mesh (1 for a disk, 2 - 2g for a closed surface of genus g)."""
     F = np.asarray(F, dtype=np.int64)
@@ -51,7 +66,7 @@ def boundary_loops(F: np.ndarray, n_vertices: int) -> tuple[np.ndarray, ...]:
     dst = F[:, [1, 2, 0]].ravel()
     key = src.astype(np.int64) * n_vertices + dst
     twin = dst.astype(np.int64) * n_vertices + src
-    is_bnd = ~np.isin(key, twin)
+    is_bnd = ~isin_sorted(key, twin)
     bs, bd = src[is_bnd], dst[is_bnd]
     if bs.size == 0:
         return ()

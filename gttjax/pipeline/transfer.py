@@ -304,7 +304,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     import trimesh
 
     mesh = trimesh.Trimesh(V_T, F_T, process=False)
-    _check_output(F_T, V_T.shape[0], was_watertight)
+    _check_output(F_T, V_T.shape[0], texture_index, was_watertight)
     correspondence = dataclasses.replace(corr, output_ids=np.asarray(texture_index, dtype=np.int64))
     times["stitch"] = time.perf_counter() - t
 
@@ -427,14 +427,26 @@ def _is_watertight(F) -> bool:
     return not boundary_loops(F, int(F.max()) + 1)
 
 
-def _check_output(F, n_vertices, was_watertight) -> None:
-    """The stitched mesh must be conforming; anything else is a bug, not bad input."""
+def _check_output(F, n_vertices, touched, was_watertight) -> None:
+    """The stitched mesh must be conforming; anything else is a bug, not bad input.
+
+    Only edges at ``touched`` vertices (the texture's, seam included) can have changed, and
+    every face around such an edge touches one of them: the edge checks run on those faces
+    alone, so the cost follows the texture, not the base.
+    """
     from ..geometry.validation import _check_edges
 
     used = np.zeros(n_vertices, dtype=bool)
     used[F.ravel()] = True
     if not used.all():
         raise GTTError(f"internal error: stitched mesh has {int((~used).sum())} unreferenced vertices")
-    _check_edges(F, n_vertices)
-    if was_watertight and not _is_watertight(F):
-        raise GTTError("internal error: the base was watertight but the stitched mesh is not")
+    at = np.zeros(n_vertices, dtype=bool)
+    at[touched] = True
+    local = F[at[F].any(axis=1)]
+    _check_edges(local, n_vertices)
+    if was_watertight:
+        src, dst = local.ravel(), local[:, [1, 2, 0]].ravel()
+        mine = at[src] | at[dst]
+        key = np.minimum(src, dst)[mine].astype(np.int64) * n_vertices + np.maximum(src, dst)[mine]
+        if np.any(np.unique(key, return_counts=True)[1] != 2):
+            raise GTTError("internal error: the base was watertight but the stitched mesh is not")
