@@ -318,7 +318,7 @@ def test_output_check_is_local_but_catches_a_hole_or_a_fold_at_the_texture():
     touched = result.correspondence.output_ids
     _check_output(F, n, touched, True)
     last = len(F) - 1  # a texture face
-    with pytest.raises(GTTError, match="not watertight|unreferenced"):
+    with pytest.raises(GTTError, match="stitched mesh is not|unreferenced"):
         _check_output(np.delete(F, last, axis=0), n, touched, True)
     flipped = F.copy()
     flipped[last] = flipped[last, ::-1]
