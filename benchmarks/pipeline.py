@@ -24,7 +24,7 @@ from gttjax.geometry import geodesic_disk_patch
 from gttjax.pipeline import transfer
 from gttjax.pipeline.texture import read_heightmap
 
-STAGES = ["patch", "boundary", "constraints", "solve", "stitch", "total"]
+STAGES = ["patch", "boundary", "constraints", "solve", "stitch", "quality", "total"]
 
 
 def _runs(kwargs, repeats):

@@ -98,7 +98,7 @@ def row(label, tname, method, result, seconds):
     r, q = result.report, result.report["quality"]
     return [label, tname, method, r["patch_vertices"], r["texture_vertices"], q["flipped_faces"],
             q["self_intersections"], fmt(q["seam_min_angle"]), fmt(q["texture_seam_min_angle"]),
-            fmt(q["relief_requested"]), fmt(q["relief_gain"]), r["iterations"], r["reason"],
+            fmt(q["relief_requested"]), fmt(q["relief_gain"]), r["iterations"], r["reason"].split(":")[0],
             "yes" if q["ok"] else "no", fmt(seconds)]
 
 

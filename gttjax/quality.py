@@ -255,17 +255,19 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
 
     crossing = self_intersecting_pairs(V, F, texture_faces)
 
-    angles = triangle_angles(V, F).min(axis=1)
+    # Only the faces along the seam matter here (a large base has millions of others).
     seam_faces = texture_faces[on_seam[F[texture_faces]].any(axis=1)]
-    texture_seam_min = float(angles[seam_faces].min()) if seam_faces.size else 180.0
     is_texture = np.zeros(F.shape[0], dtype=bool)
     is_texture[texture_faces] = True
     base_seam = np.flatnonzero(~is_texture & on_seam[F].any(axis=1))
-    seam_min = float(angles[base_seam].min()) if base_seam.size else 180.0
-    below = int((angles[base_seam] < SEAM_MIN_ANGLE).sum())
+    tex_angles = triangle_angles(V, F[seam_faces]).min(axis=1)
+    base_angles = triangle_angles(V, F[base_seam]).min(axis=1)
+    texture_seam_min = float(tex_angles.min()) if seam_faces.size else 180.0
+    seam_min = float(base_angles.min()) if base_seam.size else 180.0
+    below = int((base_angles < SEAM_MIN_ANGLE).sum())
     seam_edges = np.concatenate([F[seam_faces][:, [0, 1]], F[seam_faces][:, [1, 2]], F[seam_faces][:, [2, 0]]])
     seam_edges = seam_edges[on_seam[seam_edges].all(axis=1)]
-    crease = dihedral_angles(V, F, seam_edges)
+    crease = dihedral_angles(V, F[np.concatenate([seam_faces, base_seam])], seam_edges)
     seam_crease = float(np.nanmax(crease)) if np.isfinite(crease).any() else 0.0
 
     offset = np.sum((V[np.asarray(texture_vertices)] - base_points) * base_normals, axis=1)
