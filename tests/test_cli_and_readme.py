@@ -105,3 +105,19 @@ def test_readme_setup_commands_and_example(tmp_path, monkeypatch):
     exec(compile(grad_code, "README.md", "exec"), namespace)
     g = np.asarray(namespace["dloss_dheights"])
     assert g.shape == (32 * 32,) and np.isfinite(g).all() and np.abs(g).max() > 0
+
+
+def test_readme_command_line_example_runs_verbatim(tmp_path):
+    # Every line of the README's command-line block, run from the repository's root as a
+    # fresh clone has it; only the output names are sent to a temporary folder.
+    text = (ROOT / "README.md").read_text()
+    block = re.findall(r"```bash\n(.*?)```", text, flags=re.S)[2]
+    exe = shutil.which("gttjax") or str(Path(sys.executable).with_name("gttjax"))
+    for line in block.strip().splitlines():
+        argv = line.split()
+        assert argv[0] == "gttjax"
+        argv = [str(tmp_path / a) if a in ("out.ply", "out.json") else a for a in argv[1:]]
+        res = subprocess.run([exe, *argv, *(["-q"] if "--help" not in argv else [])], cwd=ROOT,
+                             capture_output=True, text=True, timeout=300)
+        assert res.returncode == 0, res.stderr
+    assert (tmp_path / "out.ply").is_file() and json.loads((tmp_path / "out.json").read_text())["quality"]["ok"]
