@@ -7,7 +7,8 @@ the smallest angles on both sides of the seam, relief asked vs achieved (``relie
 iterations and time. Then
 
 * the seam-handle option against the default on the same cases (the reason it is off);
-* the default MVE solver against ``gn-direct`` (exact steps) at tol 1e-8 on rough textures;
+* the default MVE solver against ``gn-direct`` (exact steps) at tol 1e-8 on rough textures,
+  both from the pipeline's start (the displacement mapping);
 * the self-intersection check on 50k faces (median of 5);
 * renders of one result, whole and the seam close up, into ``docs/``.
 
@@ -135,9 +136,11 @@ def main():
     solver_rows = []
     for label, tname in (("spot (demo patch)", "gravel (bundled)"), ("spot (demo patch)", "terrain (USGS DEM)"),
                          ("bunny (back)", "gravel (bundled)")):
-        problem = kept[(label, tname)][3].problem
-        default = solve_mve(problem, tol=1e-8)
-        direct = solve_mve(problem, tol=1e-8, solver="gn-direct")
+        result = kept[(label, tname)][3]
+        problem = result.problem
+        start = result.correspondence.displaced()[problem.layout.unknown_ids]  # the pipeline's own start
+        default = solve_mve(problem, tol=1e-8, init=start)
+        direct = solve_mve(problem, tol=1e-8, init=start, solver="gn-direct")
         rel = abs(default.energy - direct.energy) / direct.energy
         solver_rows.append([label, tname, fmt(default.energy, 10), fmt(direct.energy, 10), fmt(rel, 2),
                             default.iterations, direct.iterations, default.reason, direct.reason])

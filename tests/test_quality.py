@@ -189,3 +189,18 @@ def test_displacement_start_reaches_the_same_minimum_sooner():
     b = transfer((V, F), patch, _bricks(), resolution=48)  # auto: the displacement mapping
     assert b.solve.energy == pytest.approx(a.solve.energy, rel=1e-6)
     assert b.report["iterations"] < a.report["iterations"]
+
+
+def test_correspondence_gives_the_displacement_mapping(spot_demo):
+    # GTT-DM (eq. 1) from the pipeline's own correspondence: base point + asked offset x normal,
+    # for every texture vertex; the glued boundary sits on the base (its points are the base's
+    # boundary vertices, to round-off of the barycentric lookup).
+    V, F, patch, heights = spot_demo
+    result = transfer((V, F), patch, heights, resolution=32, height=0.025)
+    c = result.correspondence
+    dm = c.displaced()
+    assert dm.shape == (c.output_ids.size, 3)
+    assert np.allclose(dm - c.base_points, c.offsets[:, None] * c.base_normals)
+    assert np.allclose(np.linalg.norm(c.base_normals, axis=1), 1.0)
+    b = result.problem.layout.fixed_ids
+    assert np.abs(c.base_points[b] - result.vertices[c.output_ids[b]]).max() < 1e-9

@@ -30,6 +30,9 @@ class Correspondence:
         The corresponding point of the base surface.
     base_normals : (n_S, 3) float64
         The base's unit normal there (area-weighted vertex normals, interpolated).
+    offsets : (n_S,) float64 or None
+        The offsets along the normal that were asked for (a height map's ε of eq. 27, mesh
+        units); None for a detail mesh.
     """
 
     output_ids: np.ndarray
@@ -37,10 +40,15 @@ class Correspondence:
     barycentric: np.ndarray
     base_points: np.ndarray
     base_normals: np.ndarray
+    offsets: np.ndarray | None = None
 
-    def displaced(self, offsets) -> np.ndarray:
-        """Exact displacement mapping (eq. 1): ``p + offset * n`` for each texture vertex."""
-        return self.base_points + np.asarray(offsets, dtype=np.float64)[:, None] * self.base_normals
+    def displaced(self, offsets=None) -> np.ndarray:
+        """Exact displacement mapping (eq. 1): ``p + ε n`` for each texture vertex, with the
+        requested offsets unless others are given (the GTT-DM reference of §7)."""
+        eps = self.offsets if offsets is None else offsets
+        if eps is None:
+            raise ValueError("no offsets: a detail-mesh texture has none; pass them")
+        return self.base_points + np.asarray(eps, dtype=np.float64)[:, None] * self.base_normals
 
 
 def disk_correspondence(texture_uv, patch_uv, patch, V_base, base_normals, output_ids=None) -> Correspondence:

@@ -305,7 +305,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     mesh = trimesh.Trimesh(V_T, F_T, process=False)
     _check_output(F_T, V_T.shape[0], texture_index, was_watertight)
-    correspondence = dataclasses.replace(corr, output_ids=np.asarray(texture_index, dtype=np.int64))
+    correspondence = dataclasses.replace(corr, output_ids=np.asarray(texture_index, dtype=np.int64), offsets=heights)
     times["stitch"] = time.perf_counter() - t
 
     say("quality")
