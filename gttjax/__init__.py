@@ -1,22 +1,19 @@
 """gttjax: geometric texture transfer with LAP, NCC and MVE descriptors in JAX.
 
-Importing gttjax enables JAX's float64 mode (``jax_enable_x64``); see
-:mod:`gttjax._config` for why and for how to opt out.
+gttjax computes in float64 and, like the rest of the JAX ecosystem, leaves JAX's global
+configuration alone: run ``jax.config.update("jax_enable_x64", True)`` once before using it.
+Its entry points raise :class:`~gttjax.errors.PrecisionError` (naming that fix) otherwise.
 """
 
-from ._config import enable_x64_on_import as _enable_x64_on_import
-
-_enable_x64_on_import()
-
-from . import descriptors, errors, geometry  # noqa: E402
-from .descriptors import OneRings, Rings  # noqa: E402
-from .errors import GTTError  # noqa: E402
-from .geometry import build_one_rings, heightmap_mesh, load_mesh, save_mesh, validate_mesh  # noqa: E402
+from . import descriptors, errors, geometry
+from .descriptors import OneRings, Rings
+from .errors import GTTError, PrecisionError
+from .geometry import build_one_rings, heightmap_mesh, load_mesh, save_mesh, validate_mesh
 
 __version__ = "0.1.0"
 
 __all__ = [
     "descriptors", "errors", "geometry",
-    "OneRings", "Rings", "GTTError",
+    "OneRings", "Rings", "GTTError", "PrecisionError",
     "build_one_rings", "heightmap_mesh", "load_mesh", "save_mesh", "validate_mesh",
 ]

@@ -1,38 +1,44 @@
-"""float64 set-up.
+"""float64 check.
 
-gttjax needs float64: the MVE exactness check ``F(V_S) = V_S`` and the Jacobian checks
-hold to round-off only in double precision, and the Gauss-Newton stopping rule (43) is
-meaningless near float32 epsilon. JAX defaults to float32, so **importing gttjax turns on
-``jax_enable_x64``** (JAX's global flag), and logs that it did. Set the environment variable
-``GTTJAX_ENABLE_X64=0`` before importing to leave the flag alone; gttjax's entry points then
-raise :class:`~gttjax.errors.PrecisionError` instead of computing in float32.
+gttjax needs float64: the MVE exactness check ``F(V_S) = V_S`` and the Jacobian checks hold
+to round-off only in double precision, and the Gauss-Newton stopping tests are meaningless
+near float32 epsilon. Following the JAX ecosystem's convention (optimistix, lineax, diffrax),
+**importing gttjax changes no global JAX setting**: every public entry point checks that
+``jax_enable_x64`` is on and raises :class:`~gttjax.errors.PrecisionError`, naming the
+one-line fix, when it is not. The command line (``gttjax ...``) turns float64 on itself.
 """
 
 from __future__ import annotations
 
-import logging
-import os
+import functools
 
 import jax
 
 from .errors import PrecisionError
 
-_log = logging.getLogger("gttjax")
+FIX = 'jax.config.update("jax_enable_x64", True)'
 
 
-def enable_x64_on_import() -> None:
-    """Turn on ``jax_enable_x64`` unless ``GTTJAX_ENABLE_X64=0`` says not to."""
-    if os.environ.get("GTTJAX_ENABLE_X64", "1") == "0":
-        return
-    if not jax.config.jax_enable_x64:
-        jax.config.update("jax_enable_x64", True)
-        _log.info("gttjax enabled jax_enable_x64 (set GTTJAX_ENABLE_X64=0 to opt out)")
-
-
-def require_x64() -> None:
+def require_x64(where: str = "gttjax") -> None:
     """Raise :class:`PrecisionError` when JAX computes in float32."""
     if not jax.config.jax_enable_x64:
         raise PrecisionError(
-            "gttjax needs float64 but jax_enable_x64 is off; unset GTTJAX_ENABLE_X64=0 or call "
-            "jax.config.update('jax_enable_x64', True) before using gttjax"
+            f"{where} needs float64 but JAX is in float32 mode (jax_enable_x64 is off); run "
+            f"{FIX} once, before creating any JAX array (or set JAX_ENABLE_X64=1 in the environment)"
         )
+
+
+def needs_x64(fn):
+    """Decorate a public entry point so that it calls :func:`require_x64` first.
+
+    The check is a Python-level test of a config flag: under ``jax.jit`` it runs once, at
+    trace time, and costs nothing afterwards.
+    """
+    name = f"gttjax {fn.__module__.removeprefix('gttjax.')}.{fn.__qualname__}"
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        require_x64(name)
+        return fn(*args, **kwargs)
+
+    return wrapper

@@ -101,34 +101,74 @@ def _say(quiet):
     return say
 
 
-def _refuse_overwrite(outputs, inputs):
-    ins = {Path(p).resolve() for p in inputs if p}
-    for out in outputs:
-        if out and Path(out).resolve() in ins:
-            raise CLIError(f"refusing to overwrite the input file {out}")
+def _check_outputs(outputs, inputs):
+    """Refuse, before any work, output paths that cannot be written or would clobber something.
+
+    ``outputs`` is a list of ``(option, path, allowed suffixes or None)``; ``inputs`` the input
+    files. Outputs must differ from each other and from every input, must not be folders, and
+    must lie in an existing, writable folder.
+    """
+    import os
+
+    ins = {Path(p).resolve(): p for p in inputs if p}
+    seen: dict[Path, str] = {}
+    for option, path, suffixes in outputs:
+        if not path:
+            continue
+        p = Path(path)
+        r = p.resolve()
+        if r in ins:
+            raise CLIError(f"{option} {path} is the input file {ins[r]}; refusing to overwrite an input")
+        if r in seen:
+            raise CLIError(f"{option} and {seen[r]} name the same file {path}; give each output its own name")
+        seen[r] = option
+        if p.is_dir():
+            raise CLIError(f"{option} {path} is a folder; give a file name")
+        if suffixes and p.suffix.lower() not in suffixes:
+            raise CLIError(f"{option} {path}: unsupported file type {p.suffix or '(none)'!r}; use one of "
+                           f"{', '.join(suffixes)}")
+        folder = r.parent
+        if not folder.is_dir():
+            raise CLIError(f"{option} {path}: the folder {folder} does not exist")
+        if not os.access(folder, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+            raise CLIError(f"{option} {path}: not writable (permission denied)")
+
+
+def _check_demo_folder(folder):
+    import os
+
+    out = Path(folder)
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"-o {folder} is an existing file; the demo writes a folder (give a new or existing folder)")
+    probe = out
+    while not probe.exists():
+        probe = probe.parent
+    if not os.access(probe.resolve(), os.W_OK | os.X_OK):
+        raise CLIError(f"-o {folder}: cannot create or write in {probe.resolve()} (permission denied)")
 
 
 def _write_outputs(result, mesh_path, report_path, render_path, say):
-    from .geometry.io import atomic_write_bytes, save_mesh
+    """Write the mesh, the report and the render: all of them, or (on any error) none."""
+    from .geometry.io import mesh_bytes, write_all_or_nothing
 
-    save_mesh(mesh_path, result.vertices, result.faces)
-    say(f"wrote {mesh_path}")
+    files = {Path(mesh_path): mesh_bytes(mesh_path, result.vertices, result.faces)}
     if report_path:
-        atomic_write_bytes(report_path, (json.dumps(result.report, indent=2) + "\n").encode())
-        say(f"wrote {report_path}")
+        files[Path(report_path)] = (json.dumps(result.report, indent=2) + "\n").encode()
     if render_path:
         if importlib.util.find_spec("pyvista") is None:
             say("pyvista not installed: skipping the render (pip install 'gttjax[viz]')")
-            return
-        from .render import focus_camera, render_mesh
+        else:
+            from .render import focus_camera, render_png
 
-        tex = np.flatnonzero(result.base_index < 0)
-        V = result.vertices
-        centre = V[tex].mean(axis=0)
-        normal = centre - V.mean(axis=0)
-        camera = focus_camera(V, centre, normal, 2.2 * np.ptp(V[tex], axis=0).max() + 1e-12)
-        render_mesh(render_path, V, result.faces, highlight=tex, camera=camera)
-        say(f"wrote {render_path}")
+            tex = np.flatnonzero(result.base_index < 0)
+            V = result.vertices
+            centre = V[tex].mean(axis=0)
+            normal = centre - V.mean(axis=0)
+            camera = focus_camera(V, centre, normal, 2.2 * np.ptp(V[tex], axis=0).max() + 1e-12)
+            files[Path(render_path)] = render_png(V, result.faces, highlight=tex, camera=camera)
+    write_all_or_nothing(files)
+    for path in files:
+        say(f"wrote {path}")
 
 
 class BadResult(Exception):
@@ -185,6 +225,10 @@ def _demo(args) -> int:
 
     say = _say(args.quiet)
     out = Path(args.output)
+    _check_demo_folder(out)
+    if out.is_dir():
+        _check_outputs([("-o", out / "spot_gravel.ply", None), ("-o", out / "report.json", None),
+                        ("-o", out / "demo.png", None)], [])
     say("loading the bundled Spot mesh and gravel height map")
     V, F = gttjax.load_mesh(data_path("spot.obj"))
     patch = geodesic_disk_patch(V, F, np.array(DEMO_CENTER), DEMO_RADIUS)
@@ -207,7 +251,10 @@ def _transfer(args) -> int:
     from .geometry.patch import geodesic_disk_patch, patch_from_faces
 
     say = _say(args.quiet)
-    _refuse_overwrite([args.output, args.report, args.render], [args.base, args.texture, args.patch_faces])
+    from .geometry.io import MESH_SUFFIXES
+
+    _check_outputs([("-o/--output", args.output, MESH_SUFFIXES), ("--report", args.report, None),
+                    ("--render", args.render, (".png",))], [args.base, args.texture, args.patch_faces])
     V, F = gttjax.load_mesh(args.base)
     if args.patch_center is not None:
         if args.patch_radius is None:
@@ -225,9 +272,13 @@ def _transfer(args) -> int:
 
 
 def main(argv=None) -> int:
+    import jax
+
     from .errors import GTTError
 
     args = _parser().parse_args(argv)
+    # The library leaves JAX's configuration to its caller; the command line is the caller.
+    jax.config.update("jax_enable_x64", True)
     try:
         return _demo(args) if args.command == "demo" else _transfer(args)
     except BadResult as exc:
@@ -235,6 +286,10 @@ def main(argv=None) -> int:
         return exc.status
     except (GTTError, CLIError, ValueError) as exc:
         print(f"gttjax: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # e.g. a disk that filled up while writing: nothing was written
+        print(f"gttjax: error: {exc.strerror or exc} ({exc.filename or 'output'}); no output written",
+              file=sys.stderr)
         return 2
 
 

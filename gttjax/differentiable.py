@@ -5,7 +5,7 @@ the GTT energy ``E(x; θ)`` (GTT-MVE (26) or GTT-LAP (24); see :mod:`gttjax.mode
 Gauss-Newton inside ``lax.while_loop``: each step solves ``(JᵀJ + 2λSᵀS) p = -∇E`` by
 conjugate gradients on JVP/VJP products of the residual, preconditioned by a sparse Cholesky
 factor of ``(I - W)ᵀ(I - W) + 2λ SᵀS`` (``W`` the source's weights), factored once per ``θ`` on
-the host (CHOLMOD through ``jax.pure_callback``, cached by content) and reused.
+the host (:mod:`gttjax.solvers.cholesky` through ``jax.pure_callback``) and reused.
 
 The backward pass differentiates the optimality condition ``∇_x E(x*; θ) = 0``: one adjoint
 solve ``H u = x̄`` with the exact Hessian ``H = ∇²_x E(x*; θ)`` (Hessian-vector products,
@@ -26,13 +26,16 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from functools import partial
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Int
 
+from ._args import choice, index_array, integer, real
+from ._config import needs_x64
 from .descriptors.laplacian import cotangent_weights
 from .descriptors.mean_value import ring_difference
 from .descriptors.mve import mve_encoding, mve_residual
@@ -40,6 +43,7 @@ from .descriptors.ncc import ncc_weights
 from .descriptors.rings import Rings
 from .geometry.dirichlet import dirichlet_layout, pad_to_bucket
 from .descriptors.sparse import weight_matrix_from_arrays
+from .errors import ArgumentError
 from .solvers.cg import pcg
 from .solvers.linear import DirichletLeastSquares
 
@@ -57,13 +61,18 @@ class TransferTopology(eqx.Module):
     handle_mask: Array
 
 
+@needs_x64
 def transfer_topology(F_source, n_vertices: int, fixed_ids, handle_ids) -> TransferTopology:
     """Preprocess a texture mesh once (NumPy): rings in the unknown-first layout, handle rows."""
-    F = np.asarray(F_source, dtype=np.int64)
+    n_vertices = integer("n_vertices", n_vertices, low=1)
+    F = index_array("F_source", F_source, n_vertices, what="vertex ids").reshape(-1, 3) if np.size(F_source) % 3 == 0 \
+        else None
+    if F is None or np.ndim(F_source) != 2:
+        raise ArgumentError(f"F_source must be an (m, 3) array of vertex ids, got shape {np.shape(F_source)}")
     layout = dirichlet_layout(F, n_vertices, fixed_ids)
-    local = layout.to_local[np.asarray(handle_ids, dtype=np.int64)]
-    if np.any(local >= layout.n_rows):
-        raise ValueError("handles must not be Dirichlet vertices")
+    local = layout.to_local[index_array("handle_ids", handle_ids, n_vertices, what="vertex ids")]
+    if np.any(local >= layout.n_unknown):
+        raise ArgumentError("handle_ids must not contain Dirichlet (fixed) vertices")
     rows, handle_mask = pad_to_bucket(local)
     unknown = np.zeros(layout.n_rows, dtype=np.int64)
     unknown[: layout.n_unknown] = layout.unknown_ids
@@ -159,12 +168,23 @@ def _preconditioner(topo, data):
     return apply
 
 
+class SolveInfo(NamedTuple):
+    """How a :func:`transfer_solve` ended (arrays: under ``vmap`` one entry per member)."""
+
+    converged: Array  # ||∇E(x)|| <= tol ||∇E(x0)|| at the returned x
+    iterations: Array  # Gauss-Newton steps taken
+    gradient_norm: Array  # ||∇E(x)|| at the returned x
+    initial_gradient_norm: Array  # ||∇E(x0)||
+    line_search_failed: Array  # Armijo found no decrease in 30 halvings: the last step was refused
+
+
 def _gauss_newton(x0, topo, data, method, tol, max_steps, cg_steps):
     precondition = _preconditioner(topo, data)
     cdiag = jnp.zeros(x0.shape[0], x0.dtype).at[topo.handle_rows].add(
         jnp.where(topo.handle_mask, 2.0 * data["lam"], 0.0))
     E = partial(energy, topo=topo, data=data, method=method)
-    g0 = jnp.sqrt(jnp.sum(jax.grad(E)(x0) ** 2))
+    gnorm_of = lambda x: jnp.sqrt(jnp.sum(jax.grad(E)(x) ** 2))
+    g0 = gnorm_of(x0)
 
     def step(x):
         res = lambda y: _residuals(y, topo, data, method)[0]
@@ -183,31 +203,34 @@ def _gauss_newton(x0, topo, data, method, tol, max_steps, cg_steps):
             alpha, k = c
             return (E(x + alpha * p) > e0 + 1e-4 * alpha * slope) & (k < 30)
 
-        alpha, _ = jax.lax.while_loop(ls_cond, lambda c: (0.5 * c[0], c[1] + 1), (jnp.asarray(1.0, x.dtype), 0))
-        return x + alpha * p, jnp.sqrt(jnp.sum(g * g))
+        alpha, k = jax.lax.while_loop(ls_cond, lambda c: (0.5 * c[0], c[1] + 1), (jnp.asarray(1.0, x.dtype), 0))
+        # Armijo's test holds at the final alpha unless the loop ran out: then refuse the step.
+        ok = E(x + alpha * p) <= e0 + 1e-4 * alpha * slope
+        return jnp.where(ok, x + alpha * p, x), ~ok
 
     def cond(c):
-        _, gnorm, k = c
-        return (gnorm > tol * g0) & (k < max_steps)
+        _, gnorm, k, failed = c
+        return (gnorm > tol * g0) & (k < max_steps) & ~failed
 
     def body(c):
-        x, _, k = c
-        x_new, gnorm = step(x)
-        return x_new, gnorm, k + 1
+        x, _, k, _ = c
+        x_new, failed = step(x)
+        return x_new, gnorm_of(x_new), k + 1, failed
 
-    x, gnorm, k = jax.lax.while_loop(cond, body, (x0, g0, jnp.asarray(0)))
-    return x, k, gnorm
+    x, gnorm, k, failed = jax.lax.while_loop(cond, body, (x0, g0, jnp.asarray(0), jnp.asarray(False)))
+    return x, SolveInfo(converged=gnorm <= tol * g0, iterations=k, gradient_norm=gnorm,
+                        initial_gradient_norm=g0, line_search_failed=failed)
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
 def _solve(x0, topo, theta, method, tol, max_steps, cg_steps):
     data = _prepare(topo, theta, method)
-    return _gauss_newton(x0, topo, data, method, tol, max_steps, cg_steps)[0]
+    return _gauss_newton(x0, topo, data, method, tol, max_steps, cg_steps)
 
 
 def _solve_fwd(x0, topo, theta, method, tol, max_steps, cg_steps):
-    x = _solve(x0, topo, theta, method, tol, max_steps, cg_steps)
-    return x, (x, topo, theta)
+    x, info = _solve(x0, topo, theta, method, tol, max_steps, cg_steps)
+    return (x, info), (x, topo, theta)
 
 
 def _zeros_cotangent(tree):
@@ -220,23 +243,59 @@ def _zeros_cotangent(tree):
     return jax.tree.map(z, tree)
 
 
-def _solve_bwd(method, tol, max_steps, cg_steps, res, x_bar):
+ADJOINT_RTOL = 1e-8  # the adjoint CG's target
+ADJOINT_CHECK = 1e-6  # a gradient whose adjoint residual is above this (relative) is an error
+
+
+def _solve_bwd(method, tol, max_steps, cg_steps, res, cotangents):
+    x_bar = cotangents[0]  # the SolveInfo outputs carry no derivative
     x, topo, theta = res
     data = _prepare(topo, theta, method)
     grad_x = lambda y, th: jax.grad(energy)(y, topo, _prepare(topo, th, method), method)
     hvp = lambda v: jax.jvp(lambda y: grad_x(y, theta), (x,), (v,))[1]
-    u, _, _ = pcg(hvp, x_bar, _preconditioner(topo, data), 1e-8, 20 * cg_steps)
+    u, rnorm, _ = pcg(hvp, x_bar, _preconditioner(topo, data), ADJOINT_RTOL, 20 * cg_steps)
     _, pullback = jax.vjp(lambda th: grad_x(x, th), theta)
     (theta_bar,) = pullback(-u)
+    theta_bar = eqx.error_if(
+        theta_bar, rnorm > ADJOINT_CHECK * jnp.sqrt(jnp.sum(x_bar * x_bar)),
+        "gttjax transfer_solve: the adjoint solve of the gradient did not converge (relative residual "
+        f"above {ADJOINT_CHECK:g} after {20 * cg_steps} CG steps; raise cg_steps)")
     return _zeros_cotangent(x), _zeros_cotangent(topo), theta_bar
 
 
 _solve.defvjp(_solve_fwd, _solve_bwd)
 
+# transfer_solve's entry: one module-level jit, so that eager calls (and jax.grad of eager
+# code) run one compiled program per shape bucket instead of dispatching the Gauss-Newton
+# loop op by op (the README's gradient example: 21 s eager, see the commit).
+_solve_jit = jax.jit(_solve, static_argnums=(3, 4, 5, 6))
 
+
+def _is_traced(a) -> bool:
+    return isinstance(a, jax.core.Tracer)
+
+
+def _check_rows(name, a, bucket, mask):
+    """``a`` is (k, 3) with k the real count, or (bucket, 3) padded; checked at runtime if traced."""
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ArgumentError(f"{name} must be a (k, 3) array, got shape {a.shape}")
+    if a.shape[0] > bucket:
+        raise ArgumentError(f"{name} has {a.shape[0]} rows; the topology has {bucket} slots")
+    if a.shape[0] == bucket:
+        return a
+    if _is_traced(mask):
+        return eqx.error_if(a, a.shape[0] != jnp.sum(mask),
+                            f"gttjax transfer_solve: {name} has {a.shape[0]} rows, not one per slot")
+    k = int(np.asarray(mask).sum())
+    if a.shape[0] != k:
+        raise ArgumentError(f"{name} must have {k} rows (one per id) or {bucket} (padded), got {a.shape[0]}")
+    return a
+
+
+@needs_x64
 def transfer_solve(topo: TransferTopology, V_source, fixed_positions, handle_targets, lam, *,
                    method: str = "mve", x0=None, tol: float = 1e-10, max_steps: int = 50,
-                   cg_steps: int = 200) -> Float[Array, "n 3"]:
+                   cg_steps: int = 200, return_info: bool = False):
     """The minimiser ``x*`` (padded unknown rows) of the GTT energy, differentiable in every input.
 
     Parameters
@@ -252,25 +311,55 @@ def transfer_solve(topo: TransferTopology, V_source, fixed_positions, handle_tar
         Handle targets ``v̄``, in the order of ``handle_ids`` (or padded to
         ``topo.handle_mask.shape[0]`` rows).
     lam : scalar
-        λ.
+        λ ≥ 0 (checked: an :class:`~gttjax.errors.ArgumentError`, or under ``jit`` an
+        equinox runtime error naming it).
     method : ``"mve"``, ``"lap"`` or ``"ncc"`` (the single solve (33)).
     x0 : (rows, 3), optional
         Initial guess (default: the source's unknown vertices where they are). Gradients do
         not flow into ``x0``: the minimiser does not depend on it.
     tol : float
         Stop when ``||∇E|| <= tol ||∇E(x0)||``.
+    return_info : bool
+        Also return a :class:`SolveInfo` (converged, iterations, gradient norms, whether the
+        line search failed). Gradients flow through ``x`` only.
 
     Returns
     -------
-    (rows, 3) array; rows past the real unknowns are zero. Use :func:`unknown_rows` to slice.
+    (rows, 3) array (rows past the real unknowns are zero; :func:`unknown_rows` slices them),
+    or ``(x, SolveInfo)`` with ``return_info=True``.
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; use one of {METHODS}")
-    theta = (jnp.asarray(V_source), jnp.asarray(fixed_positions), jnp.asarray(handle_targets), jnp.asarray(lam))
+    method = choice("method", method, METHODS)
+    tol = real("tol", tol, low=0.0, low_open=True)
+    max_steps = integer("max_steps", max_steps, low=1)
+    cg_steps = integer("cg_steps", cg_steps, low=1)
+    if not isinstance(topo, TransferTopology):
+        raise ArgumentError(f"topo must come from transfer_topology(), got {type(topo).__name__}")
+    V_source, fixed_positions, handle_targets, lam = (jnp.asarray(a) for a in (V_source, fixed_positions,
+                                                                                handle_targets, lam))
+    if V_source.ndim != 2 or V_source.shape[1] != 3:
+        raise ArgumentError(f"V_source must be an (n_vertices, 3) array, got shape {V_source.shape}")
+    if lam.ndim != 0:
+        raise ArgumentError(f"lam must be a scalar, got shape {lam.shape}")
+    fixed_positions = _check_rows("fixed_positions", fixed_positions, topo.fixed_mask.shape[0], topo.fixed_mask)
+    handle_targets = _check_rows("handle_targets", handle_targets, topo.handle_mask.shape[0], topo.handle_mask)
+    if _is_traced(lam):
+        lam = eqx.error_if(lam, ~(jnp.isfinite(lam) & (lam >= 0)), "gttjax transfer_solve: lam must be finite and >= 0")
+    elif not (np.isfinite(float(lam)) and float(lam) >= 0):
+        raise ArgumentError(f"lam must be a finite number >= 0, got {float(lam)}")
+    top = jnp.maximum(jnp.max(topo.unknown_ids), jnp.max(topo.fixed_ids))
+    if _is_traced(top):
+        V_source = eqx.error_if(V_source, top >= V_source.shape[0],
+                                "gttjax transfer_solve: V_source has fewer rows than the topology's vertices")
+    elif int(top) >= V_source.shape[0]:
+        raise ArgumentError(f"V_source has {V_source.shape[0]} rows but the topology refers to vertex {int(top)}")
+    theta = (V_source, fixed_positions, handle_targets, lam)
     if x0 is None:
         x0 = jnp.where(topo.rings.row_mask[:, None], theta[0][topo.unknown_ids], 0.0)
     x0 = jax.lax.stop_gradient(jnp.asarray(x0))
-    return _solve(x0, topo, theta, method, float(tol), int(max_steps), int(cg_steps))
+    if x0.shape != (topo.rings.row_mask.shape[0], 3):
+        raise ArgumentError(f"x0 must have shape {(topo.rings.row_mask.shape[0], 3)}, got {x0.shape}")
+    x, info = _solve_jit(x0, topo, theta, method, tol, max_steps, cg_steps)
+    return (x, info) if return_info else x
 
 
 def unknown_rows(topo: TransferTopology, x):
@@ -278,6 +367,7 @@ def unknown_rows(topo: TransferTopology, x):
     return x[: int(np.asarray(topo.rings.row_mask).sum())]
 
 
+@needs_x64
 def heightmap_source(V_flat, heights):
     """Source vertices of a height-map texture: the grid ``V_flat`` with ``z = heights.ravel()``."""
     return jnp.asarray(V_flat).at[:, 2].set(jnp.ravel(heights))

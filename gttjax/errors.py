@@ -19,6 +19,8 @@ __all__ = [
     "ConvergenceError",
     "PrecisionError",
     "QualityError",
+    "ArgumentError",
+    "ResourceError",
 ]
 
 
@@ -64,3 +66,11 @@ class PrecisionError(GTTError, RuntimeError):
 
 class QualityError(GTTError, RuntimeError):
     """An output failed its quality checks: folds, self-intersections, slivers or a blow-up."""
+
+
+class ArgumentError(GTTError, ValueError):
+    """An argument has the wrong type or an invalid value; the message names both."""
+
+
+class ResourceError(GTTError, MemoryError):
+    """A job would exceed a stated size limit or the memory this machine has available."""

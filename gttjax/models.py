@@ -26,7 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._config import require_x64
+from ._args import index_array, real
+from ._config import needs_x64
 from .descriptors import (
     check_mve_encoding,
     check_weights,
@@ -101,6 +102,7 @@ class GTTProblem:
         return self.layout.assemble(x_unknown, self.fixed_positions)
 
 
+@needs_x64
 def build_problem(
     V_source, F_source, fixed_ids, fixed_positions=None, handle_ids=(), handle_targets=None, lam: float = 1.0,
 ) -> GTTProblem:
@@ -123,18 +125,16 @@ def build_problem(
     lam : float
         λ ≥ 0, the handle weight (term ``λ Σ ||v_h - v̄_h||²``).
     """
-    require_x64()
     V, F = validate_mesh(V_source, F_source)
     layout = dirichlet_layout(F, V.shape[0], fixed_ids)
     fixed = V[layout.fixed_ids] if fixed_positions is None else np.asarray(fixed_positions, dtype=np.float64)
     if fixed.shape != (layout.fixed_ids.size, 3) or not np.isfinite(fixed).all():
         raise PatchError(f"fixed_positions must be a finite ({layout.fixed_ids.size}, 3) array")
-    handle_ids = np.asarray(handle_ids, dtype=np.int64).ravel()
+    handle_ids = index_array("handle_ids", handle_ids, V.shape[0], what="vertex ids", error=PatchError)
     targets = np.zeros((0, 3)) if handle_targets is None else np.asarray(handle_targets, dtype=np.float64)
     if targets.shape != (handle_ids.size, 3) or not np.isfinite(targets).all():
         raise PatchError(f"handle_targets must be a finite ({handle_ids.size}, 3) array")
-    if not (np.isfinite(lam) and lam >= 0):
-        raise PatchError(f"λ must be a finite number >= 0, got {lam}")
+    lam = real("lam (λ)", lam, low=0.0)
     local = layout.to_local[handle_ids] if handle_ids.size else handle_ids
     if np.any(local >= layout.n_rows):
         bad = handle_ids[local >= layout.n_rows]

@@ -12,12 +12,19 @@ def render_mesh(path, V, F, *, highlight=None, camera=None, size=(900, 700), tit
 
     The file is written atomically. Returns the path.
     """
+    from .geometry.io import atomic_write_bytes
+
+    path = Path(path)
+    atomic_write_bytes(path, render_png(V, F, highlight=highlight, camera=camera, size=size, title=title))
+    return path
+
+
+def render_png(V, F, *, highlight=None, camera=None, size=(900, 700), title=None) -> bytes:
+    """The PNG bytes of :func:`render_mesh`'s picture."""
     try:
         import pyvista as pv
     except ImportError as exc:  # pragma: no cover - depends on the extra
         raise ImportError("rendering needs the viz extra: pip install 'gttjax[viz]'") from exc
-    from .geometry.io import atomic_write_bytes
-
     pv.OFF_SCREEN = True
     faces = np.hstack([np.full((len(F), 1), 3), np.asarray(F)]).ravel()
     mesh = pv.PolyData(np.asarray(V, dtype=np.float64), faces)
@@ -37,16 +44,15 @@ def render_mesh(path, V, F, *, highlight=None, camera=None, size=(900, 700), tit
         plotter.camera_position = camera
     else:
         plotter.view_isometric()
-    path = Path(path)
     image = plotter.screenshot(return_img=True)
     plotter.close()
-    from PIL import Image
     import io
+
+    from PIL import Image
 
     buf = io.BytesIO()
     Image.fromarray(image).save(buf, format="PNG")
-    atomic_write_bytes(path, buf.getvalue())
-    return path
+    return buf.getvalue()
 
 
 def focus_camera(V, center, normal, distance: float):

@@ -1,11 +1,30 @@
-"""Shared fixtures. Tests run in float64 (gttjax enables it on import) with warnings as errors."""
+"""Shared fixtures. Tests run in float64 (turned on here, as a user would) with warnings as errors."""
 
 from __future__ import annotations
 
+import atexit
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+# A compilation cache for this test session only (empty at the start, deleted at the end).
+# Many tests build their own closures around the same solver loops: XLA then sees identical
+# programs and the cache hands back the executable instead of compiling it again (the
+# subprocesses of the command-line tests share it through the environment). It changes no
+# computed value: a hit returns the executable the same program compiled to.
+_XLA_CACHE = tempfile.mkdtemp(prefix="gttjax-tests-xla-")
+atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
+os.environ["JAX_COMPILATION_CACHE_DIR"] = _XLA_CACHE
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.2"
+jax.config.update("jax_compilation_cache_dir", _XLA_CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
 
 import gttjax
 from gttjax.examples import bumpy_heights

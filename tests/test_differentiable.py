@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,32 +18,58 @@ from gttjax.models import build_problem, solve_lap, solve_mve
 # in the loss, i.e. ~1e-6 / ε... divided by the stencil's 12ε: ~1e-7 relative. A plain
 # 2-point stencil cannot reach 1e-5 on the λ direction (its noise/truncation optimum is ~3e-5
 # here). The issue's bar is 1e-5 relative.
+# λ (= 1) takes a step of 1e-2: its loss is flatter, and at 1e-3 the solves' noise reaches
+# ~1e-5 relative on this problem (measured: 5.8e-8 at 1e-2, 9.4e-7 at 1e-3, 2e-5 at 3e-4).
 EPS, RTOL, TOL = 1e-3, 1e-5, 1e-12
+EPS_LAMBDA = 1e-2
 
 
 @pytest.fixture(scope="module")
 def problem():
-    P = cylinder_problem(14, rate=20, amplitude=0.03)
+    P = cylinder_problem(14, rate=18, amplitude=0.03)  # 25 handles in a bucket of 28
     topo = transfer_topology(P.F_source, len(P.V_source), P.fixed_ids, P.handle_ids)
     return P, topo
 
 
-def _loss(topo, P, method):
-    rng = np.random.default_rng(0)
-    weights = jnp.asarray(rng.standard_normal((topo.rings.row_mask.shape[0], 3)))
+# One compiled solve and one compiled gradient per method for the whole module (a fresh
+# jax.jit per test compiled the same Gauss-Newton loop a dozen times). Inputs are padded to
+# the topology's buckets, so every test below calls them with the same shapes.
+@partial(jax.jit, static_argnames="method")
+def _solve(topo, V_source, fixed, targets, lam, x0, method):
+    return transfer_solve(topo, V_source, fixed, targets, lam, method=method, x0=x0, tol=TOL)
 
-    def loss(V_source, fixed, targets, lam):
-        x = transfer_solve(topo, V_source, fixed, targets, lam, method=method, tol=TOL)
-        return jnp.sum(weights * x) + 0.5 * jnp.sum(x * x)
 
-    return jax.jit(loss)
+def _loss(V_source, fixed, targets, lam, x0, topo, weights, method):
+    x = _solve(topo, V_source, fixed, targets, lam, x0, method)
+    return jnp.sum(weights * x) + 0.5 * jnp.sum(x * x)
+
+
+_loss_jit = jax.jit(_loss, static_argnames="method")
+_grad_jit = jax.jit(jax.grad(_loss, argnums=(0, 1, 2, 3, 4)), static_argnames="method")
+
+
+def _padded_args(P, topo):
+    nf, nh = topo.fixed_mask.shape[0], topo.handle_mask.shape[0]
+    fixed = jnp.zeros((nf, 3)).at[: len(P.fixed_ids)].set(P.fixed_positions)
+    targets = jnp.zeros((nh, 3)).at[: len(P.handle_ids)].set(P.handle_targets)
+    x0 = jnp.where(topo.rings.row_mask[:, None], jnp.asarray(P.V_source)[topo.unknown_ids], 0.0)
+    weights = jnp.asarray(np.random.default_rng(0).standard_normal((topo.rings.row_mask.shape[0], 3)))
+    return [jnp.asarray(P.V_source), fixed, targets, jnp.asarray(1.0), x0], weights
+
+
+@pytest.fixture(scope="module")
+def gradients(problem):
+    """method -> (the five inputs, the loss's weights, its gradient in each input)."""
+    P, topo = problem
+    args, weights = _padded_args(P, topo)
+    return {m: (args, weights, _grad_jit(*args, topo, weights, m)) for m in ("mve", "lap", "ncc")}
 
 
 @pytest.mark.parametrize("method", ["mve", "lap", "ncc"])
 def test_forward_matches_the_reference_solvers(problem, method):
     P, topo = problem
-    x = unknown_rows(topo, transfer_solve(topo, P.V_source, P.fixed_positions, P.handle_targets, 1.0,
-                                          method=method, tol=TOL))
+    args, _ = _padded_args(P, topo)
+    x = unknown_rows(topo, _solve(topo, *args, method))
     prob = build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids,
                          P.handle_targets, lam=1.0)
     if method == "mve":
@@ -57,42 +85,37 @@ def test_forward_matches_the_reference_solvers(problem, method):
 
 @pytest.mark.parametrize("method", ["mve", "lap", "ncc"])
 @pytest.mark.parametrize("wrt", ["heights", "handle_targets", "boundary", "lambda"])
-def test_gradients_match_central_differences(problem, method, wrt):
+def test_gradients_match_central_differences(problem, gradients, method, wrt):
     P, topo = problem
-    loss = _loss(topo, P, method)
-    args = [jnp.asarray(P.V_source), jnp.asarray(P.fixed_positions), jnp.asarray(P.handle_targets), jnp.asarray(1.0)]
+    args, weights, grads = gradients[method]
     index = {"heights": 0, "boundary": 1, "handle_targets": 2, "lambda": 3}[wrt]
-    grad = jax.grad(loss, argnums=index)(*args)
     rng = np.random.default_rng(1)
     direction = rng.standard_normal(np.shape(args[index]))
     if wrt == "heights":
         direction[:, :2] = 0.0  # perturb the heights only
+    elif wrt == "boundary":
+        direction[len(P.fixed_ids):] = 0.0  # the real slots (padding is tested below)
+    elif wrt == "handle_targets":
+        direction[len(P.handle_ids):] = 0.0
     direction = jnp.asarray(direction)
 
     def at(t):
         moved = list(args)
         moved[index] = args[index] + t * direction
-        return float(loss(*moved))
+        return float(_loss_jit(*moved, topo, weights, method))
 
-    fd = (-at(2 * EPS) + 8 * at(EPS) - 8 * at(-EPS) + at(-2 * EPS)) / (12 * EPS)
-    ad = float(jnp.sum(grad * direction))
+    eps = EPS_LAMBDA if wrt == "lambda" else EPS
+    fd = (-at(2 * eps) + 8 * at(eps) - 8 * at(-eps) + at(-2 * eps)) / (12 * eps)
+    ad = float(jnp.sum(grads[index] * direction))
     assert abs(ad - fd) <= RTOL * abs(fd), (ad, fd)
 
 
-def test_gradient_of_an_independent_input_is_exactly_zero():
-    P = cylinder_problem(14, rate=18, amplitude=0.03)  # 25 handles in a bucket of 28
-    topo = transfer_topology(P.F_source, len(P.V_source), P.fixed_ids, P.handle_ids)
+def test_gradient_of_an_independent_input_is_exactly_zero(problem, gradients):
+    P, topo = problem
     nf, nh = topo.fixed_mask.shape[0], topo.handle_mask.shape[0]
     k, m = len(P.fixed_ids), len(P.handle_ids)
     assert nf > k and nh > m  # the buckets have padding slots
-
-    def loss(fixed_padded, targets_padded, x0):
-        x = transfer_solve(topo, P.V_source, fixed_padded, targets_padded, 1.0, x0=x0, tol=TOL)
-        return jnp.sum(x ** 2)
-
-    fixed = jnp.zeros((nf, 3)).at[:k].set(P.fixed_positions)
-    targets = jnp.zeros((nh, 3)).at[:m].set(P.handle_targets)
-    g_fixed, g_targets, g_x0 = jax.grad(loss, argnums=(0, 1, 2))(fixed, targets, jnp.zeros((topo.rings.row_mask.shape[0], 3)))
+    _, _, (_, g_fixed, g_targets, _, g_x0) = gradients["mve"]
     # Padding slots of the inputs do not influence the minimiser: exactly zero, not just small.
     assert np.array_equal(np.asarray(g_fixed[k:]), np.zeros((nf - k, 3)))
     assert np.array_equal(np.asarray(g_targets[m:]), np.zeros((nh - m, 3)))
@@ -104,13 +127,13 @@ def test_gradient_of_an_independent_input_is_exactly_zero():
 
 def test_vmap_over_a_batch_equals_the_loop(problem):
     P, topo = problem
+    args, _ = _padded_args(P, topo)
     V_flat = P.V_source.copy()
     rng = np.random.default_rng(2)
     batch = jnp.asarray(P.V_source[:, 2][None] * rng.uniform(0.5, 1.5, (3, 1)))
 
     def solve(heights):
-        return transfer_solve(topo, heightmap_source(V_flat, heights), P.fixed_positions, P.handle_targets, 1.0,
-                              tol=TOL)
+        return _solve(topo, heightmap_source(V_flat, heights), *args[1:], "mve")
 
     batched = jax.jit(jax.vmap(solve))(batch)
     looped = jnp.stack([solve(h) for h in batch])

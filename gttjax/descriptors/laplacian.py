@@ -12,6 +12,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._config import needs_x64
 from ._safe import safe_divide, safe_norm
 from .mean_value import ring_difference
 from .rings import Rings, gather_ring
@@ -52,6 +53,7 @@ def laplacian_weights(V: Float[Array, "nv 3"], rings: Rings, kind: str = "cotang
     raise ValueError(f"unknown Laplacian weights {kind!r}; use 'cotangent' or 'uniform'")
 
 
+@needs_x64
 def laplacian_coordinates(
     V: Float[Array, "nv 3"], rings: Rings, weights: Float[Array, "rows D"]
 ) -> Float[Array, "rows 3"]:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._config import needs_x64
 from ._safe import normalize
 from .mean_value import mean_value_weights, ring_difference
 from .rings import Rings, gather_ring
@@ -30,6 +31,7 @@ def ncc_weights(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows D"]
     return mean_value_weights(V, rings, vertex_normals(V, rings))
 
 
+@needs_x64
 def ncc_coordinates(
     V: Float[Array, "nv 3"], rings: Rings, weights: Float[Array, "rows D"]
 ) -> Float[Array, "rows 3"]:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..descriptors.rings import OneRings
+from .._args import index_array
 from ..errors import PatchError
 from .topology import build_one_rings, size_bucket
 
@@ -77,11 +78,9 @@ def dirichlet_layout(F, n_vertices: int, fixed_ids) -> DirichletLayout:
         unknown vertex on the mesh boundary (it would have no residual).
     """
     F = np.asarray(F, dtype=np.int64)
-    fixed = np.asarray(fixed_ids, dtype=np.int64).ravel()
+    fixed = index_array("fixed_ids", fixed_ids, n_vertices, what="vertex ids", error=PatchError)
     if fixed.size == 0:
         raise PatchError("a Dirichlet problem needs at least one fixed vertex")
-    if fixed.min() < 0 or fixed.max() >= n_vertices:
-        raise PatchError(f"fixed vertex ids must lie in 0..{n_vertices - 1}")
     if np.unique(fixed).size != fixed.size:
         raise PatchError("fixed vertex ids repeat")
     is_fixed = np.zeros(n_vertices, dtype=bool)

@@ -73,8 +73,33 @@ def atomic_write_bytes(path, data: bytes) -> None:
         raise
 
 
-def save_mesh(path, V, F) -> None:
-    """Write a triangle mesh atomically (format from the suffix); never leaves a partial file."""
+def write_all_or_nothing(files: dict) -> None:
+    """Write ``{path: bytes}``: every file appears, or (on any error) none of them changes.
+
+    Each file goes to a temporary file beside it first; only when all are written are they
+    renamed into place.
+    """
+    staged = []
+    try:
+        for path, data in files.items():
+            path = Path(path)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            staged.append((tmp, path))
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)
+        for tmp, path in staged:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in staged:
+            Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def mesh_bytes(path, V, F) -> bytes:
+    """The bytes :func:`save_mesh` writes to ``path`` (format from the suffix)."""
     import trimesh
 
     path = Path(path)
@@ -83,4 +108,9 @@ def save_mesh(path, V, F) -> None:
         raise MeshIOError(f"unsupported mesh format {suffix!r} for {path}; use one of {MESH_SUFFIXES}")
     mesh = trimesh.Trimesh(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64), process=False)
     data = mesh.export(file_type=suffix[1:])
-    atomic_write_bytes(path, data if isinstance(data, bytes) else data.encode())
+    return data if isinstance(data, bytes) else data.encode()
+
+
+def save_mesh(path, V, F) -> None:
+    """Write a triangle mesh atomically (format from the suffix); never leaves a partial file."""
+    atomic_write_bytes(path, mesh_bytes(path, V, F))

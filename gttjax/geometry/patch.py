@@ -7,8 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .._args import index_array, real
 from ..errors import PatchError
 from .topology import boundary_loops, euler_characteristic, isin_sorted
+from .validation import check_faces_not_degenerate, check_mesh_arrays
 
 
 @dataclass(frozen=True)
@@ -73,11 +75,9 @@ def patch_from_faces(F_base, face_ids) -> Patch:
         vertex pinching the patch; or no interior vertex.
     """
     F_base = np.asarray(F_base, dtype=np.int64)
-    face_ids = np.unique(np.asarray(face_ids, dtype=np.int64).ravel())
+    face_ids = np.unique(index_array("patch face ids", face_ids, F_base.shape[0], what="face ids", error=PatchError))
     if face_ids.size == 0:
         raise PatchError("the patch has no faces")
-    if face_ids[0] < 0 or face_ids[-1] >= F_base.shape[0]:
-        raise PatchError(f"patch face ids must lie in 0..{F_base.shape[0] - 1}")
     vertex_ids, local = np.unique(F_base[face_ids], return_inverse=True)
     faces = local.reshape(-1, 3)
     n_comp = int(_face_components(faces).max()) + 1
@@ -107,9 +107,7 @@ def patch_from_vertices(F_base, vertex_ids) -> Patch:
     """The patch of faces whose three vertices all lie in ``vertex_ids``."""
     F_base = np.asarray(F_base, dtype=np.int64)
     inside = np.zeros(int(F_base.max()) + 1, dtype=bool)
-    vid = np.asarray(vertex_ids, dtype=np.int64).ravel()
-    if vid.size and (vid.min() < 0 or vid.max() >= inside.size):
-        raise PatchError(f"patch vertex ids must lie in 0..{inside.size - 1}")
+    vid = index_array("patch vertex ids", vertex_ids, inside.size, what="vertex ids", error=PatchError)
     inside[vid] = True
     faces = np.flatnonzero(inside[F_base].all(axis=1))
     if faces.size == 0:
@@ -139,14 +137,19 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
         raise PatchError(f"method must be 'auto', 'exact' or 'heat', got {method!r}")
     import igl
 
-    V = np.asarray(V_base, dtype=np.float64)
-    F = np.asarray(F_base, dtype=np.int64)
+    V, F = check_mesh_arrays(V_base, F_base, what="the base mesh")
+    radius = real("radius", radius, low=0.0, low_open=True)
     if np.ndim(center) == 0:
+        if isinstance(center, (bool, np.bool_)) or not isinstance(center, (int, np.integer)):
+            raise PatchError(f"center must be a vertex id (an integer) or a 3D point, got {center!r}")
         source = int(center)
         if not 0 <= source < V.shape[0]:
             raise PatchError(f"centre vertex {source} is not in 0..{V.shape[0] - 1}")
     else:
-        c = np.asarray(center, dtype=np.float64).reshape(3)
+        try:
+            c = np.asarray(center, dtype=np.float64).reshape(3)
+        except (TypeError, ValueError) as exc:
+            raise PatchError(f"center must be a vertex id or a 3D point, got {center!r}") from exc
         if not np.isfinite(c).all():
             raise PatchError(f"the patch centre must be a finite point, got {c.tolist()}")
         gaps = np.linalg.norm(V - c, axis=1)
@@ -168,6 +171,7 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
     none = np.array([], dtype=np.int64)
     dist = np.full(V.shape[0], np.inf)
     sub_V = np.ascontiguousarray(V[sub_v])
+    check_faces_not_degenerate(V, F, near, what="the base mesh near the patch")  # libigl would hang or crash
     if method == "exact" or (method == "auto" and sub_v.size <= EXACT_GEODESIC_LIMIT):
         d = igl.exact_geodesic(sub_V, sub_f, local, none, np.arange(sub_v.size, dtype=np.int64), none)
     else:

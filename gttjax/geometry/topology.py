@@ -7,6 +7,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
+from .._config import needs_x64
 from ..descriptors.rings import OneRings, Rings
 from ..errors import NonManifoldError, OrientationError, PatchError
 
@@ -92,6 +93,7 @@ def boundary_loops(F: np.ndarray, n_vertices: int) -> tuple[np.ndarray, ...]:
     return tuple(loops)
 
 
+@needs_x64
 def build_one_rings(
     F, n_vertices: int | None = None, *, centers=None, vertex_bucket: int | None = None
 ) -> OneRings:

@@ -34,6 +34,42 @@ def as_mesh_arrays(V, F) -> tuple[np.ndarray, np.ndarray]:
     return V, np.ascontiguousarray(F_in.astype(np.int64))
 
 
+def check_mesh_arrays(V, F, *, what: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+    """The cheap part of :func:`validate_mesh`, linear in the mesh's size: shapes, integer
+    indices in range, finite coordinates. Run before any native (libigl) call, which can crash
+    the process on out-of-range indices."""
+    try:
+        V, F = as_mesh_arrays(V, F)
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, MeshValidationError):
+            raise
+        raise MeshValidationError(f"{what}: vertices and faces must be numeric arrays ({exc})") from exc
+    if F.shape[0] == 0:
+        raise MeshValidationError(f"{what} has no faces")
+    if F.min() < 0 or F.max() >= V.shape[0]:
+        bad = np.flatnonzero((F < 0).any(1) | (F >= V.shape[0]).any(1))
+        raise MeshValidationError(f"{what}: faces {_ids(bad)} index vertices outside 0..{V.shape[0] - 1}")
+    finite = np.isfinite(V).all(axis=1)
+    if not finite.all():
+        raise MeshValidationError(f"{what}: vertices {_ids(np.flatnonzero(~finite))} have NaN or inf coordinates")
+    return V, F
+
+
+def check_faces_not_degenerate(V, F, face_ids=None, *, what: str = "mesh") -> None:
+    """Raise :class:`DegenerateGeometryError` if a face (of ``face_ids``) repeats a vertex or has
+    zero area (relative to the mesh's size)."""
+    sub = F if face_ids is None else F[face_ids]
+    ids = np.arange(F.shape[0]) if face_ids is None else np.asarray(face_ids)
+    repeated = (sub[:, 0] == sub[:, 1]) | (sub[:, 1] == sub[:, 2]) | (sub[:, 2] == sub[:, 0])
+    if repeated.any():
+        raise DegenerateGeometryError(f"{what}: faces {_ids(ids[repeated])} repeat a vertex")
+    double_area = np.linalg.norm(np.cross(V[sub[:, 1]] - V[sub[:, 0]], V[sub[:, 2]] - V[sub[:, 0]]), axis=1)
+    scale = max(float(np.ptp(V, axis=0).max()), np.finfo(float).tiny)
+    zero = double_area <= 1e-14 * scale * scale
+    if zero.any():
+        raise DegenerateGeometryError(f"{what}: faces {_ids(ids[zero])} have zero area")
+
+
 def validate_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Check that ``(V, F)`` is a mesh gttjax can work with, and return it as NumPy arrays.
 

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._config import needs_x64
 from ..descriptors._safe import safe_divide, safe_norm
 from ..descriptors.mean_value import project_on_plane
 from ..descriptors.mve import mve_normals, ring_reconstruction
@@ -42,6 +43,7 @@ def _local_jacobian(ring, next_slot, mask, w, b, freeze_normals):
     return jnp.moveaxis(jax.jacrev(F_local)(ring), 1, 0)
 
 
+@needs_x64
 def autodiff_blocks(
     V: Float[Array, "nv 3"], rings: Rings, w, b, freeze_normals: bool = False
 ) -> Float[Array, "rows D 3 3"]:
@@ -68,6 +70,7 @@ def _prop61(w, b, normals, u_hat):
     return w[..., None, None] * (jnp.eye(3, dtype=w.dtype) + outer)
 
 
+@needs_x64
 def prop61_blocks(V: Float[Array, "nv 3"], rings: Rings, w, b) -> Float[Array, "rows D 3 3"]:
     """Closed-form blocks of Prop. 6.1 (eq. 38), normals held constant.
 
@@ -92,6 +95,7 @@ def _cross_matrix(a):
     ], -2)
 
 
+@needs_x64
 def full_analytic_blocks(V: Float[Array, "nv 3"], rings: Rings, w, b) -> Float[Array, "rows D 3 3"]:
     """Closed form of the full Jacobian: Prop. 6.1 plus the derivative of the normal (10).
 
@@ -122,6 +126,7 @@ def block_diagonal(blocks: Float[Array, "rows D 3 3"]) -> Float[Array, "rows D 3
     return blocks * jnp.eye(3, dtype=blocks.dtype)
 
 
+@needs_x64
 def jacobian_blocks(V, rings: Rings, w, b, jacobian: str = "full", assembly: str = "analytic"):
     """Blocks of a Jacobian model (``"full"``, ``"frozen"``, ``"block-diagonal"``), assembled
     from closed forms (``assembly="analytic"``) or by autodiff (``"autodiff"``); both give the

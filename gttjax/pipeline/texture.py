@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import MeshIOError, TextureError
+from ..errors import GTTError, MeshIOError, TextureError
 from ..geometry.footprint import footprint_mesh, footprint_perimeter
 from ..geometry.io import MESH_SUFFIXES, load_mesh
 from ..geometry.topology import boundary_loops, euler_characteristic
@@ -107,20 +108,49 @@ def read_heightmap(path) -> np.ndarray:
     suffix = path.suffix.lower()
     if suffix == ".npy":
         try:
-            return np.asarray(np.load(path, allow_pickle=False), dtype=np.float64)
+            arr = np.load(path, allow_pickle=False)
         except Exception as exc:
             raise MeshIOError(f"cannot read {path}: {exc}") from exc
+        if arr.dtype == bool or not np.issubdtype(arr.dtype, np.number) or np.iscomplexobj(arr):
+            raise TextureError(f"{path}: a height map must hold real numbers, got dtype {arr.dtype}")
+        return np.asarray(arr, dtype=np.float64)
     if suffix not in IMAGE_SUFFIXES:
         raise MeshIOError(f"unsupported height-map format {suffix!r}; use .npy or one of {IMAGE_SUFFIXES}")
     from PIL import Image
 
     try:
         with Image.open(path) as img:
-            arr = np.asarray(img)
+            return _image_heights(img, path)
+    except GTTError:
+        raise
     except Exception as exc:
         raise MeshIOError(f"cannot read image {path}: {exc}") from exc
+
+
+def _image_heights(img, path) -> np.ndarray:
+    """Grey values of a PIL image in any mode: palettes are looked up, alpha is dropped (with a
+    warning when it is not opaque), colour becomes ITU-R 601 luminance."""
+    mode = img.mode
+    if mode in ("P", "PA"):  # palette indices mean nothing as heights: look the colours up
+        img = img.convert("RGBA")
+        mode = "RGBA"
+    elif mode in ("CMYK", "YCbCr", "LAB", "HSV"):
+        img = img.convert("RGB")
+        mode = "RGB"
+    if mode in ("LA", "La", "RGBA", "RGBa"):
+        alpha = np.asarray(img.getchannel("A"))
+        if (alpha < alpha.max()).any() or alpha.max() < 255:
+            warnings.warn(f"{path}: the image's alpha channel is ignored (only grey values are heights)",
+                          UserWarning, stacklevel=4)
+        img = img.getchannel("L") if mode in ("LA", "La") else img.convert("RGB")
+        mode = img.mode
+    arr = np.asarray(img)
     if arr.ndim == 3:
+        if arr.shape[2] < 3:
+            raise TextureError(f"{path}: unsupported image layout {arr.shape} (mode {mode})")
         return arr[..., :3].astype(np.float64) @ np.array([0.299, 0.587, 0.114])
+    if arr.ndim != 2:
+        raise TextureError(f"{path}: unsupported image layout {arr.shape} (mode {mode})")
     return arr.astype(np.float64)
 
 

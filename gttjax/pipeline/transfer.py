@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import _args as A
+from .._config import needs_x64
 from ..errors import GTTError, PatchError, QualityError, TextureError
 from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces
@@ -114,6 +116,7 @@ def _as_patch(F, patch) -> Patch:
     return patch if isinstance(patch, Patch) else patch_from_faces(F, patch)
 
 
+@needs_x64
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", falloff: float = 0.0,
@@ -173,12 +176,30 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     -------
     TransferResult
     """
+    from ..jacobians.blocks import JACOBIANS
+    from ..models import MVE_SOLVERS
+
+    if progress is not None and not callable(progress):
+        raise A.ArgumentError(f"progress must be callable or None, got {type(progress).__name__}")
     say = progress or (lambda msg: None)
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; use one of {METHODS}")
-    if not 0 < rate < 100:
-        raise PatchError(f"rate must lie in (0, 100), got {rate}")
-    lam = DEFAULT_LAMBDA[method] if lam is None else float(lam)
+    method = A.choice("method", method, METHODS)
+    rate = A.real("rate", rate, low=0.0, high=100.0, low_open=True, high_open=True)
+    lam = DEFAULT_LAMBDA[method] if lam is None else A.real("lam", lam, low=0.0)
+    seed = A.integer("seed", seed, low=0)
+    if not (start in ("auto", "random") or (not isinstance(start, (bool, np.bool_))
+                                             and isinstance(start, (int, np.integer)))):
+        raise A.ArgumentError(f"start must be 'auto', 'random' or a base vertex id, got {start!r}")
+    A.real("height", height, low=0.0)
+    A.real("relief", relief, low=0.0, none=True)
+    A.integer("resolution", resolution, low=3, none=True)
+    A.real("falloff", falloff, low=0.0, high=1.0)
+    A.choice("footprint", footprint, ("disk", "square"))
+    if not isinstance(seam_handles, (bool, np.bool_)):
+        raise A.ArgumentError(f"seam_handles must be True or False, got {seam_handles!r}")
+    A.choice("solver", solver, MVE_SOLVERS)
+    A.choice("jacobian", jacobian, JACOBIANS)
+    tol = A.real("tol", tol, low=0.0, low_open=True)
+    max_iterations = A.integer("max_iterations", max_iterations, low=1)
     times = {}
     t0 = time.perf_counter()
 
