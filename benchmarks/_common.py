@@ -9,13 +9,20 @@ import statistics
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
+
+# gttjax leaves JAX's configuration alone; its benchmarks compute in float64.
+jax.config.update("jax_enable_x64", True)
 
 RESULTS = Path(__file__).with_name("RESULTS.md")
 
 
 def machine() -> str:
-    return f"{os.cpu_count()} CPU cores, {platform.machine()}, Python {platform.python_version()}"
+    from gttjax.solvers.cholesky import resolve_backend
+
+    return (f"{os.cpu_count()} CPU cores, {platform.machine()}, Python {platform.python_version()}, "
+            f"factorisation backend {resolve_backend()}")
 
 
 def cylinder(n: int, seed: int = 0):

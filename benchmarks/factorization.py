@@ -1,32 +1,85 @@
-"""Sparse factorisation of the GN preconditioner matrix: CHOLMOD (cvxopt, ours) vs peers.
+"""Sparse SPD factorisation of the GN preconditioner matrix: gttjax's backends vs peers.
 
 The matrix is ``(I - W)ᵀ(I - W) + 2λ SᵀS`` of an n x n quarter-cylinder texture (MVE weights,
-20% handles, λ = 1): a 2-ring stencil, the one our Gauss-Newton factors once per problem.
+20% handles, λ = 1): a 2-ring stencil, the one our Gauss-Newton factors once per problem and
+then applies once per CG iteration (3 right-hand sides: x, y, z).
 
     python benchmarks/factorization.py [--sizes 100 200 300] [--repeats 3]
 
-Peers: cholespy (CHOLMOD with the reference BLAS of its wheel; skipped when not installed)
-and SciPy's SuperLU (``splu``, symmetric-mode ordering).
+gttjax's backends (``gttjax.solvers.cholesky``): SciPy's SuperLU (BSD-3, the default) and
+CHOLMOD through cvxopt (GPL-3, the ``cholmod`` extra, taken when installed). Peers, each
+skipped when not installed: qdldl (Apache-2.0, simplicial LDLᵀ with AMD), cholespy and
+sparsax (BSD-3 wrappers whose wheels bundle CHOLMOD, its GPL Supernodal module included),
+pypardiso (BSD-3 wrapper around Intel MKL's PARDISO, Intel Simplified Software License). Each timing is a median; matrices are perturbed between repeats so that
+no library can return a cached factor.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 
 import numpy as np
-import scipy.sparse.linalg as spla
+import scipy.sparse as sp
 
 from _common import cylinder, fmt, machine, median_time, table, write_section
 from gttjax.models import mve_model
-from gttjax.solvers.cholesky import SparseCholesky
+from gttjax.solvers.cholesky import SparseCholesky, available_backends
 
 
 def _cholespy(M):
     import cholespy
 
     C = M.tocoo()
-    return cholespy.CholeskySolverD(M.shape[0], C.row.astype(np.int32), C.col.astype(np.int32), C.data,
-                                    cholespy.MatrixType.COO)
+    f = cholespy.CholeskySolverD(M.shape[0], C.row.astype(np.int32), C.col.astype(np.int32), C.data,
+                                 cholespy.MatrixType.COO)
+
+    def solve(b):
+        x = np.zeros_like(b)
+        f.solve(np.ascontiguousarray(b), x)
+        return x
+    return solve
+
+
+def _sparsax(M):
+    import jax.numpy as jnp
+    import sparsax
+
+    C = sp.triu(M).tocoo()
+    tok = sparsax.factor(C.row.astype(np.int32), C.col.astype(np.int32), jnp.asarray(C.data), M.shape[0])
+    tok.block_until_ready() if hasattr(tok, "block_until_ready") else None
+    return lambda b: np.asarray(sparsax.solve_factor(tok, jnp.asarray(b)))
+
+
+def _pypardiso(M):
+    from pypardiso import PyPardisoSolver
+
+    s = PyPardisoSolver(mtype=2)  # real symmetric positive definite
+    s.set_phase(12)
+    A = sp.triu(M, format="csr")
+    s.factorize(A)
+    return lambda b: s.solve(A, np.ascontiguousarray(b))
+
+
+def _qdldl(M):
+    import qdldl
+
+    f = qdldl.Solver(sp.triu(M, format="csc"), upper=True)
+    return lambda b: np.stack([f.solve(np.ascontiguousarray(c)) for c in b.T], axis=1)
+
+
+def _ours(backend):
+    def make(M):
+        return SparseCholesky(M, backend=backend).solve
+    return make
+
+
+def _peer_available(name):
+    try:
+        __import__(name)
+        return True
+    except ImportError:
+        return False
 
 
 def main():
@@ -34,34 +87,37 @@ def main():
     p.add_argument("--sizes", type=int, nargs="+", default=[100, 200, 300])
     p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args()
-    try:
-        import cholespy  # noqa: F401
-
-        have_cholespy = True
-    except ImportError:
-        have_cholespy = False
+    methods = {f"{b} (gttjax)": _ours(b) for b in available_backends()}
+    for name, fn in (("qdldl", _qdldl), ("cholespy", _cholespy), ("sparsax", _sparsax), ("pypardiso", _pypardiso)):
+        if _peer_available(name):
+            methods[f"{name} (peer)"] = fn
     rows = []
     for n in args.sizes:
         _, prob = cylinder(n)
-        M = mve_model(prob).lls.normal_matrix
-        b = np.random.default_rng(0).standard_normal((M.shape[0], 3))
-        t_ours, F = median_time(lambda: SparseCholesky(M), args.repeats)
-        t_solve, x = median_time(lambda: F.solve(b), args.repeats)
-        assert np.abs(M @ x - b).max() < 1e-8 * np.abs(b).max()
-        row = [f"{n}²", M.shape[0], M.nnz, fmt(t_ours), fmt(t_solve)]
-        if have_cholespy:
-            row.append(fmt(median_time(lambda: _cholespy(M), args.repeats)[0]))
-        else:
-            row.append("not installed")
-        row.append(fmt(median_time(lambda: spla.splu(M.tocsc(), permc_spec="MMD_AT_PLUS_A"), 1)[0]))
-        rows.append(row)
-        print(row, flush=True)
-    text = table(["texture", "unknowns", "non-zeros", "CHOLMOD via cvxopt: factor (s)", "its 3-RHS solve (s)",
-                  "cholespy: factor (s)", "SciPy splu: factor (s)"], rows)
+        M0 = sp.csc_matrix(mve_model(prob).lls.normal_matrix)
+        b = np.random.default_rng(0).standard_normal((M0.shape[0], 3))
+        for name, make in methods.items():
+            if name.startswith(("superlu", "qdldl")) and n > 200 and args.repeats > 1:
+                reps = 1
+            else:
+                reps = args.repeats
+            count = [0]
+
+            def factor():
+                count[0] += 1
+                return make(M0 * (1.0 + 1e-9 * count[0]))
+            t_f, solve = median_time(factor, reps)
+            t_s, x = median_time(lambda: solve(b), max(reps, 3))
+            err = np.abs(M0 @ x - b).max() / np.abs(b).max()
+            rows.append([f"{n}²", M0.shape[0], name, fmt(t_f), fmt(t_s), f"{err:.0e}"])
+            print(rows[-1], flush=True)
+    text = table(["texture", "unknowns", "backend", "factor (s)", "3-RHS solve (s)", "residual"], rows)
     print(text)
+    threads = os.environ.get("OMP_NUM_THREADS", "unset")
     write_section("factorization", f"## Factorising the preconditioner (`python benchmarks/factorization.py`)\n\n"
-                  f"{machine()}; median of {args.repeats} (splu: 1 run). Why cvxopt's CHOLMOD is a core "
-                  f"dependency.\n\n{text}\n")
+                  f"{machine()}, OMP_NUM_THREADS={threads}; medians of {args.repeats} factorisations "
+                  f"(SuperLU and qdldl above 200²: 1) and of ≥ 3 solves; matrices perturbed between repeats. "
+                  f"Residual: max |Mx - b| / max |b|.\n\n{text}\n")
 
 
 if __name__ == "__main__":

@@ -152,3 +152,38 @@ def test_second_solve_in_the_same_bucket_does_not_recompile():
     res = solve_mve(b)
     assert COMPILE_STATS["count"] == before
     assert res.timings["compile"] == 0.0
+
+
+def test_factorisation_backends_agree_and_are_chosen_as_documented(monkeypatch):
+    import scipy.sparse as sp
+
+    from gttjax.errors import GTTError
+    from gttjax.solvers import cholesky
+
+    rng = np.random.default_rng(0)
+    R = sp.random(300, 300, density=0.02, random_state=1)
+    A = (R @ R.T + sp.eye(300)).tocsc()
+    B = rng.standard_normal((300, 3))
+    solutions = {}
+    for backend in cholesky.available_backends():
+        F = cholesky.SparseCholesky(A, backend=backend)
+        assert F.backend == backend
+        solutions[backend] = F.solve(B)
+        assert np.abs(A @ solutions[backend] - B).max() < 1e-10 * np.abs(B).max()
+        assert F.solve(B[:, 0]).shape == (300,)
+    assert "superlu" in solutions  # the permissive default is always there
+    monkeypatch.setenv(cholesky.ENV, "superlu")
+    assert cholesky.resolve_backend("auto") == "superlu"
+    monkeypatch.delenv(cholesky.ENV)
+    expected = "cholmod" if "cholmod" in cholesky.available_backends() else "superlu"
+    assert cholesky.resolve_backend("auto") == expected
+    with pytest.raises(ValueError, match="factorisation backend must be"):
+        cholesky.resolve_backend("umfpack")
+
+    def missing(name):
+        raise ImportError(f"No module named {name!r}")
+    monkeypatch.setattr(cholesky, "_import", missing)
+    with pytest.raises(GTTError, match=r'pip install "gttjax\[cholmod\]"'):
+        cholesky.resolve_backend("cholmod")
+    with pytest.raises(GTTError, match="non-finite"):
+        cholesky.SparseCholesky(A * np.nan, backend="superlu")

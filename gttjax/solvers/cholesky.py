@@ -1,28 +1,113 @@
-"""Sparse Cholesky factorisation (CHOLMOD, supernodal, from cvxopt's wheels).
+"""Sparse symmetric positive definite factorisations behind one interface, two backends.
 
-Preprocessing-side helper: factor a SciPy SPD matrix once, then solve many right-hand
-sides. cvxopt bundles SuiteSparse with OpenBLAS; on 2 cores it factors the 2-ring normal
-matrix of a 300x300 grid (90k unknowns) in about 0.6 s.
+gttjax factors one SPD matrix per problem (the Gauss-Newton preconditioner
+``(I - W)ᵀ(I - W) + 2λ SᵀS``, the normal matrices of LAP and NCC) and then solves many
+right-hand sides with it. Which library factors it is a choice of licence and speed:
+
+=========== ============================================ ====================== ==========
+backend     library                                      licence                when
+=========== ============================================ ====================== ==========
+``superlu`` SuperLU through ``scipy.sparse.linalg.splu`` BSD-3 (ships in SciPy)  default
+``cholmod`` CHOLMOD, supernodal, from ``cvxopt``          GPL-3 (and CHOLMOD's    when
+            (``pip install "gttjax[cholmod]"``)          Supernodal: GPL-2+)    installed
+=========== ============================================ ====================== ==========
+
+``backend="auto"`` (the default everywhere) takes ``cholmod`` when cvxopt is importable and
+``superlu`` otherwise; the environment variable ``GTTJAX_FACTORIZATION`` (``superlu`` or
+``cholmod``) overrides it. gttjax itself depends only on permissively licensed packages;
+installing the GPL extra is the user's choice. On 2 cores at 300² the CHOLMOD factor is 4.7x
+faster (0.56 s against 2.6 s) and its solves are as fast as SuperLU's: see
+``benchmarks/factorization.py``, which also measures qdldl (Apache-2.0; slower than SuperLU
+here), cholespy and sparsax (BSD-3 wrappers whose wheels bundle CHOLMOD, GPL Supernodal
+module included) and pypardiso (Intel MKL, proprietary licence).
 """
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from ..errors import GTTError
 
+BACKENDS = ("superlu", "cholmod")
+ENV = "GTTJAX_FACTORIZATION"
+
+
+def available_backends() -> tuple[str, ...]:
+    """The backends importable here."""
+    out = []
+    for name in BACKENDS:
+        try:
+            _import(name)
+        except ImportError:
+            continue
+        out.append(name)
+    return tuple(out)
+
+
+def _import(name):
+    if name == "cholmod":
+        from cvxopt import cholmod
+
+        return cholmod
+    return spla
+
+
+def resolve_backend(backend: str | None = "auto") -> str:
+    """The backend ``"auto"`` (or ``None``) stands for, or ``backend`` itself, checked."""
+    if backend is None or backend == "auto":
+        backend = os.environ.get(ENV, "auto") or "auto"
+        if backend == "auto":
+            return "cholmod" if "cholmod" in available_backends() else "superlu"
+    if backend not in BACKENDS:
+        raise ValueError(f"factorisation backend must be 'auto' or one of {BACKENDS}, got {backend!r}")
+    try:
+        _import(backend)
+    except ImportError as exc:
+        raise GTTError(f"factorisation backend {backend!r} is not installed: pip install "
+                       f"\"gttjax[{backend}]\" ({exc})") from exc
+    return backend
+
 
 class SparseCholesky:
-    """``A = P Lᵀ L Pᵀ`` of a symmetric positive definite SciPy matrix."""
+    """A factorisation of a symmetric positive definite SciPy matrix; ``solve`` applies ``A⁻¹``.
 
-    def __init__(self, A: sp.spmatrix):
-        from cvxopt import cholmod, spmatrix
+    Parameters
+    ----------
+    A : (n, n) sparse, symmetric positive definite
+    backend : {"auto", "superlu", "cholmod"}
+        See the module's table. ``"auto"`` honours ``GTTJAX_FACTORIZATION``.
+    """
 
-        A = sp.coo_matrix(A)
+    def __init__(self, A: sp.spmatrix, backend: str | None = "auto"):
+        A = sp.csc_matrix(A, dtype=np.float64)
         if A.shape[0] != A.shape[1]:
             raise ValueError(f"Cholesky needs a square matrix, got {A.shape}")
+        if not np.isfinite(A.data).all():
+            raise GTTError("sparse factorisation: the matrix has non-finite entries")
         self.n = A.shape[0]
+        self.backend = resolve_backend(backend)
+        getattr(self, f"_factor_{self.backend}")(A)
+
+    # -- SuperLU (SciPy): LU with a symmetric ordering and no pivoting (A is SPD) ---------
+    def _factor_superlu(self, A):
+        try:
+            self._f = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                options={"SymmetricMode": True})
+        except RuntimeError as exc:
+            raise GTTError(f"sparse factorisation failed: the matrix is singular ({exc})") from exc
+
+    def _solve_superlu(self, B):
+        return self._f.solve(B)
+
+    # -- CHOLMOD (cvxopt): supernodal Cholesky --------------------------------------------
+    def _factor_cholmod(self, A):
+        from cvxopt import cholmod, spmatrix
+
+        A = A.tocoo()
         lower = A.row >= A.col
         self._cholmod = cholmod
         self._A = spmatrix(A.data[lower], A.row[lower].astype(int), A.col[lower].astype(int), A.shape)
@@ -30,19 +115,23 @@ class SparseCholesky:
         saved = dict(opts)
         opts["supernodal"] = 2
         try:
-            self._factor = cholmod.symbolic(self._A, uplo="L")
-            cholmod.numeric(self._A, self._factor)
+            self._f = cholmod.symbolic(self._A, uplo="L")
+            cholmod.numeric(self._A, self._f)
         except ArithmeticError as exc:
             raise GTTError(f"sparse Cholesky failed: the matrix is not positive definite ({exc})") from exc
         finally:
             opts.clear()
             opts.update(saved)
 
-    def solve(self, B) -> np.ndarray:
-        """``A⁻¹ B`` for ``B`` of shape ``(n,)`` or ``(n, k)``."""
+    def _solve_cholmod(self, B):
         from cvxopt import matrix
 
+        out = matrix(np.ascontiguousarray(B))
+        self._cholmod.solve(self._f, out)
+        return np.asarray(out)
+
+    def solve(self, B) -> np.ndarray:
+        """``A⁻¹ B`` for ``B`` of shape ``(n,)`` or ``(n, k)``."""
         B = np.asarray(B, dtype=np.float64)
-        out = matrix(np.ascontiguousarray(B.reshape(self.n, -1)))
-        self._cholmod.solve(self._factor, out)
-        return np.asarray(out).reshape(B.shape)
+        X = getattr(self, f"_solve_{self.backend}")(B.reshape(self.n, -1))
+        return np.asarray(X).reshape(B.shape)

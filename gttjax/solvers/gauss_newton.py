@@ -9,7 +9,7 @@ Each step solves ``(JᵀJ + 2λ SᵀS) p = -∇J`` (the paper's (GN)) with one o
   tolerance follows an inexact-Newton forcing sequence ``η_k = min(η_max, sqrt(||g_k||/||g_0||))``
   so that early steps are cheap and late steps accurate.
 * :class:`DirectStep`: assemble ``JᵀJ + 2λ SᵀS`` as a sparse matrix and factor it every
-  step (CHOLMOD): the exact reference the iterative path is measured against.
+  step (sparse Cholesky): the exact reference the iterative path is measured against.
 
 Armijo (42) is used in its standard form ``J(x + αp) ≤ J(x) + β α ∇J·p`` (the paper's
 printed inequality has its sign flipped: read literally it accepts any step), with

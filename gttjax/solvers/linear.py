@@ -3,7 +3,7 @@
 Minimises ``J(x) = ½ ||A_u x + A_f X_f - δ||² + λ Σ_h ||x_h - t_h||²`` over the unknowns
 ``x`` (eq. 31-33 with the Dirichlet columns moved to the right-hand side), through the
 normal equations ``(A_uᵀ A_u + 2λ SᵀS) x = A_uᵀ (δ - A_f X_f) + 2λ Sᵀ t``. The matrix is
-factored once (CHOLMOD) and serves all three coordinates, every NCC re-aiming (34), and the
+factored once (:mod:`gttjax.solvers.cholesky`) and serves all three coordinates, every NCC re-aiming (34), and the
 MVE Gauss-Newton preconditioner (the same matrix with MVE weights).
 """
 

@@ -6,7 +6,7 @@ Two pieces make optimistix usable at real sizes:
   product, so optimistix's linearisation never traces the descriptor kernels twice and
   never builds a dense Jacobian;
 * :class:`NormalPCG`, a lineax solver: conjugate gradients on ``AᵀA`` (never formed) with a
-  2-norm relative stopping test and a preconditioner — the same fixed CHOLMOD factor of
+  2-norm relative stopping test and a preconditioner — the same fixed sparse factor of
   ``(I - W)ᵀ(I - W) + 2λSᵀS`` our own Gauss-Newton uses, reached through
   ``jax.pure_callback`` (so this path runs on any JAX backend; the factor lives on the host).
 
