@@ -5,6 +5,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .errors import ArgumentError
+from .geometry.validation import check_mesh_arrays
+
 
 def hausdorff_vertices(VA, VB) -> float:
     """The paper's form of (22): symmetric Hausdorff distance between two vertex sets."""
@@ -16,7 +19,7 @@ def hausdorff_vertices(VA, VB) -> float:
 
 def sample_surface(V, F, n_points: int, seed: int = 0) -> np.ndarray:
     """``n_points`` points uniformly distributed by area on a triangle mesh (plus its vertices)."""
-    V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    V, F = check_mesh_arrays(V, F)
     area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
     rng = np.random.default_rng(seed)
     face = rng.choice(F.shape[0], size=n_points, p=area / area.sum())
@@ -31,8 +34,11 @@ def point_to_surface(points, V, F) -> np.ndarray:
     """Distance from each point to the nearest point of the triangle mesh ``(V, F)``."""
     import igl
 
-    d2, _, _ = igl.point_mesh_squared_distance(np.asarray(points, dtype=np.float64),
-                                               np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64))
+    V, F = check_mesh_arrays(V, F)  # libigl crashes on out-of-range indices
+    points = np.ascontiguousarray(np.asarray(points, dtype=np.float64))
+    if points.ndim != 2 or points.shape[1] != 3 or not np.isfinite(points).all():
+        raise ArgumentError(f"points must be a finite (n, 3) array, got shape {points.shape}")
+    d2, _, _ = igl.point_mesh_squared_distance(points, V, F)
     return np.sqrt(np.asarray(d2))
 
 

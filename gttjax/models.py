@@ -39,7 +39,7 @@ from .descriptors import (
     vertex_normals,
     weight_matrix,
 )
-from .errors import PatchError
+from .errors import ArgumentError, PatchError
 from .geometry.dirichlet import DirichletLayout, dirichlet_layout, pad_to_bucket
 from .geometry.validation import validate_mesh
 from .solvers import mve_system as mv
@@ -135,11 +135,32 @@ def build_problem(
     if targets.shape != (handle_ids.size, 3) or not np.isfinite(targets).all():
         raise PatchError(f"handle_targets must be a finite ({handle_ids.size}, 3) array")
     lam = real("lam (λ)", lam, low=0.0)
+    _check_scale("handle_targets", targets, V, fixed)
     local = layout.to_local[handle_ids] if handle_ids.size else handle_ids
     if np.any(local >= layout.n_rows):
         bad = handle_ids[local >= layout.n_rows]
         raise PatchError(f"handles {bad[:5].tolist()} are Dirichlet vertices; a handle must be free")
     return GTTProblem(layout, V, F, fixed, local, targets, float(lam))
+
+
+# Positions farther than this many problem sizes from the problem are refused: the energies
+# (squared distances) would overflow float64 or lose every significant digit of the texture.
+MAX_SCALE = 1e6
+
+
+def _problem_scale(V, fixed):
+    pts = np.concatenate([V, fixed])
+    return pts.mean(axis=0), max(float(np.ptp(pts, axis=0).max()), np.finfo(float).tiny)
+
+
+def _check_scale(name, X, V, fixed):
+    if X.size == 0:
+        return
+    centre, size = _problem_scale(V, fixed)
+    far = float(np.abs(X - centre).max())
+    if far > MAX_SCALE * size:
+        raise ArgumentError(f"{name} reach {far:.3g} from the problem's centre, {far / size:.3g} times its size "
+                            f"({size:.3g}); positions beyond {MAX_SCALE:g} sizes are refused (a unit mix-up?)")
 
 
 def _linear_model(problem: GTTProblem, weights, method: str):
@@ -177,7 +198,9 @@ def solve_lap(problem: GTTProblem, weights: str = "cotangent") -> SolveResult:
     x = lls.solve(rhs, problem.handle_targets)
     R, G = lls.energy_terms(x, rhs, problem.handle_targets)
     hist = {"energy": [R + G], "reconstruction": [R], "constraint": [G]}
-    return _linear_result(x, f"lap-{weights}/cholesky", True, "exact", hist, setup, ct.seconds, start)
+    ok = bool(np.isfinite(x).all() and np.isfinite(R + G))
+    return _linear_result(x, f"lap-{weights}/cholesky", ok, "exact" if ok else "non_finite", hist, setup,
+                          ct.seconds, start)
 
 
 def solve_ncc(problem: GTTProblem, *, reaim: bool = True, tol: float = 1e-4, max_iterations: int = 50,
@@ -302,6 +325,7 @@ def initial_guess(model: MVEModel, init) -> np.ndarray:
     x0 = np.asarray(init, dtype=np.float64)
     if x0.shape != (problem.n_unknown, 3) or not np.isfinite(x0).all():
         raise ValueError(f"an initial guess must be a finite ({problem.n_unknown}, 3) array")
+    _check_scale("the initial guess", x0, problem.source, problem.fixed_positions)
     return x0
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import GTTError, MeshIOError, TextureError
+from ..errors import GTTError, MeshIOError, ResourceError, TextureError
 from ..geometry.footprint import footprint_mesh, footprint_perimeter
 from ..geometry.io import MESH_SUFFIXES, load_mesh
 from ..geometry.topology import boundary_loops, euler_characteristic
@@ -95,6 +95,67 @@ class Texture:
         return V, F, boundary, scale
 
 
+# Size limits, checked before any work (a too-large job is refused, never started):
+MAX_IMAGE_PIXELS = 64_000_000  # an image file larger than 8000 x 8000 is not decoded
+MAX_TEXTURE_VERTICES = 1024 * 1024  # a texture mesh: 1024² pixels of a square footprint
+# Peak memory of a transfer grows with the texture: measured 1.2 GB at 23k texture vertices
+# and 4.7 GB at 91k (Spot, GTT-MVE, SuperLU), i.e. about 0.25 GB + 52 kB per vertex.
+BASE_BYTES = 250e6
+BYTES_PER_TEXTURE_VERTEX = 52e3
+
+
+def available_memory() -> float | None:
+    """Bytes of memory available to this process (MemAvailable, capped by a cgroup limit)."""
+    avail = None
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    avail = float(line.split()[1]) * 1024
+                    break
+    except OSError:
+        try:
+            import os
+
+            avail = float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+        except (ValueError, OSError, AttributeError):
+            return None
+    for limit_file, usage_file in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+                                   ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                                    "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
+        try:
+            limit = Path(limit_file).read_text().strip()
+            if limit != "max" and float(limit) < 1e18:
+                free = float(limit) - float(Path(usage_file).read_text().strip())
+                avail = free if avail is None else min(avail, free)
+            break
+        except (OSError, ValueError):
+            continue
+    return avail
+
+
+def check_texture_size(n_vertices: int, what: str = "the texture") -> None:
+    """Refuse a texture of more than :data:`MAX_TEXTURE_VERTICES` vertices, or one whose
+    transfer would need more memory than is available (estimate: ``BASE_BYTES +
+    BYTES_PER_TEXTURE_VERTEX * n``). Set ``GTTJAX_MEMORY_CHECK=0`` to skip the memory test."""
+    import os
+
+    if n_vertices > MAX_TEXTURE_VERTICES:
+        raise ResourceError(
+            f"{what} has {n_vertices:,} vertices, over gttjax's limit of {MAX_TEXTURE_VERTICES:,} (1024² "
+            f"pixels); resample it with resolution= (CLI: --resolution), e.g. 512")
+    if os.environ.get("GTTJAX_MEMORY_CHECK", "1") == "0":
+        return
+    need = BASE_BYTES + BYTES_PER_TEXTURE_VERTEX * n_vertices
+    avail = available_memory()
+    if avail is not None and need > 0.9 * avail:
+        fits = max(0, int((0.9 * avail - BASE_BYTES) / BYTES_PER_TEXTURE_VERTEX))
+        raise ResourceError(
+            f"{what} has {n_vertices:,} vertices; its transfer needs about {need / 1e9:.1f} GB of memory and "
+            f"{avail / 1e9:.1f} GB are available. Use a lower resolution (about {fits:,} vertices fit, e.g. "
+            f"resolution={int(np.sqrt(fits / 0.785))} for a disk footprint) or set GTTJAX_MEMORY_CHECK=0")
+
+
 def read_heightmap(path) -> np.ndarray:
     """Read grey values from an image (8/16-bit, grey or colour) or a ``.npy`` array.
 
@@ -111,6 +172,8 @@ def read_heightmap(path) -> np.ndarray:
             arr = np.load(path, allow_pickle=False)
         except Exception as exc:
             raise MeshIOError(f"cannot read {path}: {exc}") from exc
+        if arr.size > MAX_IMAGE_PIXELS:
+            raise ResourceError(f"{path}: {arr.size:,} values, over gttjax's limit of {MAX_IMAGE_PIXELS:,}")
         if arr.dtype == bool or not np.issubdtype(arr.dtype, np.number) or np.iscomplexobj(arr):
             raise TextureError(f"{path}: a height map must hold real numbers, got dtype {arr.dtype}")
         return np.asarray(arr, dtype=np.float64)
@@ -120,6 +183,9 @@ def read_heightmap(path) -> np.ndarray:
 
     try:
         with Image.open(path) as img:
+            if img.width * img.height > MAX_IMAGE_PIXELS:
+                raise ResourceError(f"{path}: {img.width} x {img.height} pixels, over gttjax's limit of "
+                                    f"{MAX_IMAGE_PIXELS:,} pixels; downsample it first")
             return _image_heights(img, path)
     except GTTError:
         raise
@@ -209,12 +275,19 @@ def heightmap_texture(heights, *, height: float = 0.05, relief: float | None = N
     if falloff > 1:
         raise TextureError(f"falloff is a fraction of the footprint's radius, at most 1; got {falloff}")
     if resolution is not None:
+        if isinstance(resolution, (bool, np.bool_)) or not isinstance(resolution, (int, np.integer)):
+            raise TextureError(f"resolution must be an integer, got {resolution!r}")
         if resolution < 3:
             raise TextureError(f"resolution must be at least 3, got {resolution}")
+        rows, cols = h.shape
+        scale = resolution / max(rows, cols)
+        check_texture_size(int(np.pi / 4 * rows * cols * scale * scale) if footprint == "disk"
+                           else int(rows * cols * scale * scale), f"the height map at resolution {resolution}")
         h = _resample(h, int(resolution))
     if min(h.shape) < 3:
         raise TextureError(f"a height map needs at least 3x3 pixels, got {h.shape}")
     inside = footprint_mask(h.shape, footprint)
+    check_texture_size(int(inside.sum()), f"the {h.shape[0]} x {h.shape[1]} height map")
     lo, hi = h[inside].min(), h[inside].max()
     h = np.clip((h - lo) / (hi - lo), 0.0, 1.0) if hi > lo else np.zeros_like(h)
     if falloff > 0:
@@ -231,7 +304,11 @@ def _falloff_weights(shape, footprint, width):
     """A C¹ ramp (smoothstep) from 0 on the footprint's outline to 1 at ``width`` inside it."""
     from ..geometry.footprint import footprint_radius, grid_xy, inward_distance
 
-    t = np.clip(inward_distance(grid_xy(shape), footprint_radius(shape, footprint), footprint) / width, 0.0, 1.0)
+    radius = footprint_radius(shape, footprint)
+    d = inward_distance(grid_xy(shape), radius, footprint)
+    if width <= 1e-9 * radius:  # narrower than any pixel: a step (only the outline itself is flat)
+        return (d > 0).astype(np.float64).reshape(shape)
+    t = np.clip(d / width, 0.0, 1.0)
     return (t * t * (3 - 2 * t)).reshape(shape)
 
 
@@ -240,6 +317,7 @@ def mesh_texture(V, F) -> Texture:
     from ..geometry.validation import validate_mesh
 
     V, F = validate_mesh(V, F)
+    check_texture_size(len(V), "the detail mesh")
     loops = boundary_loops(F, len(V))
     if len(loops) != 1:
         raise TextureError(
