@@ -4,8 +4,8 @@
 the GTT energy ``E(x; θ)`` (GTT-MVE (26) or GTT-LAP (24); see :mod:`gttjax.models`) by
 Gauss-Newton inside ``lax.while_loop``: each step solves ``(JᵀJ + 2λSᵀS) p = -∇E`` by
 conjugate gradients on JVP/VJP products of the residual, preconditioned by a sparse Cholesky
-factor of ``(I - W)ᵀ(I - W) + 2λ SᵀS`` (``W`` the source's weights), factored once per ``θ`` on
-the host (:mod:`gttjax.solvers.cholesky` through ``jax.pure_callback``) and reused.
+factor of ``(I - W)ᵀ(I - W) + 2λ SᵀS`` (``W`` the source's weights), factored once per solve on
+the host and applied by token (:mod:`gttjax.solvers.preconditioner`).
 
 The backward pass differentiates the optimality condition ``∇_x E(x*; θ) = 0``: one adjoint
 solve ``H u = x̄`` with the exact Hessian ``H = ∇²_x E(x*; θ)`` (Hessian-vector products,
@@ -14,8 +14,8 @@ CG with the same preconditioner, to 1e-8 relative residual), then
 iteration is unrolled. The gradient is exact when ``x*`` is an exact minimiser; the forward
 tolerance (``tol`` on the gradient, default 1e-10 relative) bounds its error.
 
-The function is jittable (topology arrays are arguments, not constants) and vmappable
-(``pure_callback`` runs the host factorisation once per batch element).
+The function is jittable (topology arrays are arguments, not constants) and vmappable (one
+host call factors every batch member; one host call per CG iteration applies all factors).
 
 GTT-NCC's re-aiming (34) is an alternating scheme, not the minimiser of one energy; its
 single solve (33) is GTT-LAP's machinery with mean-value weights: ``method="ncc"`` gives
@@ -24,7 +24,6 @@ that, differentiable in the same way.
 
 from __future__ import annotations
 
-from collections import OrderedDict
 from functools import partial
 from typing import NamedTuple
 
@@ -44,6 +43,7 @@ from .descriptors.rings import Rings
 from .geometry.dirichlet import dirichlet_layout, pad_to_bucket
 from .descriptors.sparse import weight_matrix_from_arrays
 from .errors import ArgumentError
+from .solvers import preconditioner
 from .solvers.cg import pcg
 from .solvers.linear import DirichletLeastSquares
 
@@ -131,41 +131,20 @@ def energy(x, topo, data, method):
 
 
 # ---------------------------------------------------------------- host preconditioner
-_FACTORS: OrderedDict = OrderedDict()
-
-
-def _host_factor(w, nbr, mask, row_mask, handle_rows, handle_mask, lam):
-    """The (cached) factor of ``A_uᵀA_u + 2λSᵀS``: the same matrix as :class:`DirichletLeastSquares`."""
+def _build_factor(w, nbr, mask, row_mask, handle_rows, handle_mask, lam):
+    """The factor of ``A_uᵀA_u + 2λSᵀS``: the same matrix as :class:`DirichletLeastSquares`."""
     n = int(row_mask.sum())
-    key = b"".join(np.ascontiguousarray(a).tobytes() for a in (w, nbr, lam, handle_rows, handle_mask))
-    factor = _FACTORS.get(key)
-    if factor is None:
-        A = weight_matrix_from_arrays(np.arange(n), nbr[:n], mask[:n], w[:n], int(nbr.max()) + 1)
-        factor = DirichletLeastSquares(A[:, :n], handle_rows[handle_mask], float(lam)).factor
-        _FACTORS[key] = factor
-        while len(_FACTORS) > 16:
-            _FACTORS.popitem(last=False)
-    return factor, n
-
-
-def _host_precondition(w, nbr, mask, row_mask, handle_rows, handle_mask, lam, r):
-    factor, n = _host_factor(np.asarray(w), np.asarray(nbr), np.asarray(mask), np.asarray(row_mask),
-                             np.asarray(handle_rows), np.asarray(handle_mask), np.asarray(lam))
-    r = np.asarray(r)
-    out = r.copy()
-    out[:n] = factor.solve(r[:n])
-    return out
+    A = weight_matrix_from_arrays(np.arange(n), nbr[:n], mask[:n], w[:n], int(nbr.max()) + 1)
+    factor = DirichletLeastSquares(A[:, :n], handle_rows[handle_mask], float(lam)).factor
+    return factor.solve, n
 
 
 def _preconditioner(topo, data):
-    args = (data["w"], topo.rings.neighbors, topo.rings.mask, topo.rings.row_mask, topo.handle_rows,
-            topo.handle_mask, data["lam"])
-
-    def apply(r):
-        return jax.pure_callback(_host_precondition, jax.ShapeDtypeStruct(r.shape, r.dtype), *args, r,
-                                 vmap_method="sequential")
-
-    return apply
+    """``r -> M⁻¹ r`` for this problem: factored once on the host (one callback that returns a
+    token, :func:`gttjax.solvers.preconditioner.factor_token`), applied by token."""
+    token = preconditioner.factor_token(_build_factor, data["w"], topo.rings.neighbors, topo.rings.mask,
+                                        topo.rings.row_mask, topo.handle_rows, topo.handle_mask, data["lam"])
+    return lambda r: preconditioner.apply(token, r)
 
 
 class SolveInfo(NamedTuple):

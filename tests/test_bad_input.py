@@ -219,7 +219,7 @@ def test_sizes_beyond_the_stated_limits_are_refused_before_any_work(tmp_path, sp
     with _quick(), pytest.raises(ResourceError, match="limit of 1,048,576"):
         transfer((V, F), patch, bumpy_heights(16), resolution=100_000)
     with _quick(), pytest.raises(ResourceError, match="limit of 1,048,576"):
-        heightmap_texture(np.zeros((2000, 2000)))
+        heightmap_texture(np.zeros((2000, 2000)), footprint="square")
     # A 9000 x 9000 PNG (tiny on disk) is refused from its header, before decoding.
     Image.new("1", (9000, 9000)).save(tmp_path / "big.png")
     with _quick(), pytest.raises(ResourceError, match="9000 x 9000 pixels"):

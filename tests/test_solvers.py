@@ -187,3 +187,40 @@ def test_factorisation_backends_agree_and_are_chosen_as_documented(monkeypatch):
         cholesky.resolve_backend("cholmod")
     with pytest.raises(GTTError, match="non-finite"):
         cholesky.SparseCholesky(A * np.nan, backend="superlu")
+
+
+def test_two_solves_in_two_threads_match_the_solves_one_after_the_other():
+    # The preconditioners of jitted solves are named by tokens, not kept in a shared slot.
+    import threading
+
+    import jax.numpy as jnp
+
+    from gttjax.differentiable import transfer_solve, transfer_topology
+
+    a, b = cylinder_problem(12, rate=20, seed=1), cylinder_problem(12, rate=20, seed=1, amplitude=0.08)
+    topo = transfer_topology(a.F_source, len(a.V_source), a.fixed_ids, a.handle_ids)
+    problems = [(a, 1.0), (b, 0.3)]
+
+    def run(P, lam):
+        return np.asarray(transfer_solve(topo, jnp.asarray(P.V_source), P.fixed_positions, P.handle_targets, lam))
+
+    serial = [run(P, lam) for P, lam in problems]
+    mve = {k: build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids,
+                            P.handle_targets, lam=lam) for k, (P, lam) in enumerate(problems)}
+    serial_optx = [solve_mve(mve[k], solver="optimistix-gn", tol=1e-8).vertices for k in range(2)]
+    out, out_optx = [None, None], [None, None]
+
+    def worker(k):
+        for _ in range(2):
+            out[k] = run(*problems[k])
+            out_optx[k] = solve_mve(mve[k], solver="optimistix-gn", tol=1e-8).vertices
+
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not np.allclose(serial[0], serial[1])
+    for k in range(2):
+        assert np.array_equal(out[k], serial[k])
+        assert np.array_equal(out_optx[k], serial_optx[k])

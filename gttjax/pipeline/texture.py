@@ -261,6 +261,8 @@ def heightmap_texture(heights, *, height: float = 0.05, relief: float | None = N
     h = np.asarray(heights)
     if h.ndim != 2:
         raise TextureError(f"a height map must be 2D, got shape {h.shape}")
+    if resolution is None:  # the size check comes first: before any per-pixel work
+        check_texture_size(_footprint_vertices(h.shape, footprint), f"the {h.shape[0]} x {h.shape[1]} height map")
     if not np.isrealobj(h) or not np.issubdtype(h.dtype, np.number) or h.dtype == bool:
         raise TextureError(f"a height map must hold real numbers, got dtype {h.dtype}")
     h = h.astype(np.float64)
@@ -281,13 +283,12 @@ def heightmap_texture(heights, *, height: float = 0.05, relief: float | None = N
             raise TextureError(f"resolution must be at least 3, got {resolution}")
         rows, cols = h.shape
         scale = resolution / max(rows, cols)
-        check_texture_size(int(np.pi / 4 * rows * cols * scale * scale) if footprint == "disk"
-                           else int(rows * cols * scale * scale), f"the height map at resolution {resolution}")
+        check_texture_size(_footprint_vertices((rows * scale, cols * scale), footprint),
+                           f"the height map at resolution {resolution}")
         h = _resample(h, int(resolution))
     if min(h.shape) < 3:
         raise TextureError(f"a height map needs at least 3x3 pixels, got {h.shape}")
     inside = footprint_mask(h.shape, footprint)
-    check_texture_size(int(inside.sum()), f"the {h.shape[0]} x {h.shape[1]} height map")
     lo, hi = h[inside].min(), h[inside].max()
     h = np.clip((h - lo) / (hi - lo), 0.0, 1.0) if hi > lo else np.zeros_like(h)
     if falloff > 0:
@@ -298,6 +299,12 @@ def heightmap_texture(heights, *, height: float = 0.05, relief: float | None = N
     V[:, 2] *= (relief if relief is not None else height * 2 * footprint_radius(h.shape, footprint))
     return Texture(V, F, "heightmap", boundary, heights=h, footprint=footprint, height=float(height),
                    relief=None if relief is None else float(relief))
+
+
+def _footprint_vertices(shape, footprint) -> int:
+    """About how many vertices a footprint mesh of a ``shape`` map has (before building it)."""
+    side = float(min(shape))  # both footprints are inscribed in the map
+    return int(np.pi / 4 * side * side) if footprint == "disk" else int(side * side)
 
 
 def _falloff_weights(shape, footprint, width):

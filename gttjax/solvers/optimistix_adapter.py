@@ -8,7 +8,8 @@ Two pieces make optimistix usable at real sizes:
 * :class:`NormalPCG`, a lineax solver: conjugate gradients on ``AᵀA`` (never formed) with a
   2-norm relative stopping test and a preconditioner — the same fixed sparse factor of
   ``(I - W)ᵀ(I - W) + 2λSᵀS`` our own Gauss-Newton uses, reached through
-  ``jax.pure_callback`` (so this path runs on any JAX backend; the factor lives on the host).
+  ``jax.pure_callback`` by a token (:mod:`gttjax.solvers.preconditioner`: no shared slot,
+  so concurrent solves keep their own factors; the factor lives on the host).
 
 The solve runs optimistix's ``init`` / ``step`` / ``terminate`` in a Python loop around one
 compiled step, which is what lets it report the energy history per iteration.
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import functools
 import time
-from typing import Any, Callable
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -30,40 +31,23 @@ import optimistix as optx
 from ..jacobians.blocks import jacobian_blocks
 from ..jacobians.operator import BlockSparseJacobian
 from . import mve_system as mv
+from . import preconditioner
 from ._compile import CompileTimer, call
 from .cg import pcg, tree_dot
 from .result import SolveResult
 
-# The host-side preconditioner of the solve in progress. A compiled step refers to the fixed
-# function `_host_precondition`, which reads the factor from here, so one compilation serves
-# every problem of a size bucket. Not thread-safe: one optimistix solve at a time.
-_ACTIVE: dict[str, Any] = {"solve": None, "n": 0}
-
-
-def _host_precondition(r):
-    r = np.asarray(r)
-    out = r.copy()
-    n = _ACTIVE["n"]
-    out[:n] = _ACTIVE["solve"](r[:n])
-    return out
-
-
-def precondition(r):
-    """``M⁻¹ r`` with the active factor (identity on padding rows)."""
-    return jax.pure_callback(_host_precondition, jax.ShapeDtypeStruct(r.shape, r.dtype), r)
-
-
 class NormalPCG(lx.AbstractLinearSolver):
     """Preconditioned CG on the normal equations ``AᵀA x = Aᵀb`` of a tall operator.
 
-    Stops when ``||AᵀA x - Aᵀb||₂ ≤ rtol ||Aᵀb||₂`` or after ``max_steps``. ``preconditioner``
-    maps a vector in the operator's input structure to an SPD approximation of
-    ``(AᵀA)⁻¹`` applied to it.
+    Stops when ``||AᵀA x - Aᵀb||₂ ≤ rtol ||Aᵀb||₂`` or after ``max_steps``. The
+    preconditioner is the host factor named by ``token`` (:mod:`gttjax.solvers.preconditioner`):
+    an array, so one compilation serves every problem of a size bucket and concurrent solves
+    keep their own factors.
     """
 
     rtol: float
     max_steps: int
-    preconditioner: Callable = eqx.field(static=True)
+    token: Any
 
     def init(self, operator, options):
         lin = lx.linearise(operator)
@@ -72,7 +56,8 @@ class NormalPCG(lx.AbstractLinearSolver):
     def compute(self, state, vector, options):
         lin, lin_t = state
         b = lin_t.mv(vector)
-        x, rnorm, k = pcg(lambda v: lin_t.mv(lin.mv(v)), b, self.preconditioner, self.rtol, self.max_steps)
+        x, rnorm, k = pcg(lambda v: lin_t.mv(lin.mv(v)), b, lambda r: preconditioner.apply(self.token, r),
+                          self.rtol, self.max_steps)
         ok = (rnorm <= self.rtol * jnp.sqrt(tree_dot(b, b))) | (rnorm == 0)
         result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.max_steps_reached)
         return x, result, {"num_steps": k}
@@ -130,8 +115,8 @@ def _step(fn, solver, y, system, state):
     return y, state, done, result
 
 
-def make_solver(name: str, tol: float, cg_rtol: float, cg_max_steps: int):
-    linear_solver = NormalPCG(rtol=cg_rtol, max_steps=cg_max_steps, preconditioner=precondition)
+def make_solver(name: str, tol: float, cg_rtol: float, cg_max_steps: int, token):
+    linear_solver = NormalPCG(rtol=cg_rtol, max_steps=cg_max_steps, token=token)
     if name == "optimistix-gn":
         return optx.GaussNewton(rtol=tol, atol=tol * 1e-3, linear_solver=linear_solver)
     if name == "optimistix-lm":
@@ -149,17 +134,16 @@ def optimistix_solve(model, x0, *, solver: str, jacobian: str = "full", assembly
     """
     start = time.perf_counter()
     fn = residual_with_block_jvp(jacobian, assembly)
-    opt = make_solver(solver, tol, cg_rtol, cg_max_steps)
     system = model.system
     y = jnp.asarray(x0)
-    _ACTIVE.update(solve=model.lls.factor.solve, n=model.problem.n_unknown)
     hist = {"energy": [], "reconstruction": [], "constraint": []}
 
     def record(y):
         R, G = (float(v) for v in call(mv.energy_terms_jit, y, system))
         hist["energy"].append(R + G), hist["reconstruction"].append(R), hist["constraint"].append(G)
 
-    try:
+    with preconditioner.registered(model.lls.factor.solve, model.problem.n_unknown) as token:
+        opt = make_solver(solver, tol, cg_rtol, cg_max_steps, token)
         with CompileTimer() as ct:
             record(y)
             state = _init(fn, opt, y, system)
@@ -171,8 +155,6 @@ def optimistix_solve(model, x0, *, solver: str, jacobian: str = "full", assembly
                     converged = result == optx.RESULTS.successful
                     reason = "optimistix" if converged else optx.RESULTS[result]
                     break
-    finally:
-        _ACTIVE.update(solve=None, n=0)
     elapsed = time.perf_counter() - start
     # filter_jit compiles inside the first calls; CompileTimer only sees our own AOT cache,
     # so the first-call overhead of _init/_step shows up in "solve" on a cold run.

@@ -1,0 +1,131 @@
+"""Host-side sparse factors as preconditioners of jitted solves: one mechanism, no shared slot.
+
+A jitted Krylov loop applies ``M⁻¹ r`` through ``jax.pure_callback``. The factor lives on the
+host (:class:`~gttjax.solvers.cholesky.SparseCholesky`), and the compiled program must not
+close over it — that would compile once per problem. Instead the program carries a **token**,
+an ``int64`` scalar naming the factor in a registry; the callback looks the token up.
+Concurrent solves (threads, or the members of a ``vmap``) hold different tokens, so they
+never see each other's factors: two solves in two threads give the answers they give one
+after the other (``tests/test_solvers.py``).
+
+Two ways to get a token:
+
+* :func:`registered` — a context manager around a solve whose factor is known on the host
+  (the optimistix path);
+* :func:`factor_token` — inside a jitted function whose matrix is traced data (the
+  differentiable path): the factorisation itself runs in a callback and returns the token.
+
+Under ``vmap`` every callback is called once for the whole batch (``vmap_method=
+"broadcast_all"``): one host call per CG iteration serves all members, and members sharing a
+factor are solved as one multi-right-hand-side solve.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+from collections import OrderedDict
+from contextlib import contextmanager
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import GTTError
+
+# Factors made by factor_token() stay until this many newer ones exist (least recently used
+# first out); registered() factors are released when their block ends.
+CAPACITY = 64
+
+_lock = threading.Lock()
+_factors: OrderedDict[int, tuple[Callable, int, bool]] = OrderedDict()
+_ids = itertools.count(1)
+
+
+def register(solve: Callable, n: int, *, pinned: bool = True) -> int:
+    """Add ``solve`` (applies ``M⁻¹`` to an ``(n, k)`` block) and return its token."""
+    with _lock:
+        token = next(_ids)
+        _factors[token] = (solve, int(n), pinned)
+        unpinned = [t for t, (_, _, p) in _factors.items() if not p]
+        for t in unpinned[: max(0, len(unpinned) - CAPACITY)]:
+            del _factors[t]
+    return token
+
+
+def release(token: int) -> None:
+    with _lock:
+        _factors.pop(int(token), None)
+
+
+@contextmanager
+def registered(solve: Callable, n: int):
+    """``with registered(factor.solve, n) as token:`` — a JAX token for :func:`apply`."""
+    token = register(solve, n)
+    try:
+        yield jnp.asarray(token, dtype=jnp.int64)
+    finally:
+        release(token)
+
+
+def _lookup(token: int):
+    with _lock:
+        entry = _factors.get(int(token))
+        if entry is not None:
+            _factors.move_to_end(int(token))
+    if entry is None:
+        raise GTTError(f"preconditioner token {int(token)} is not registered (released, or evicted after "
+                       f"{CAPACITY} newer factors)")
+    return entry
+
+
+def _apply_host(token, r):
+    token = np.asarray(token)
+    r = np.asarray(r)
+    out = r.copy()
+    if token.ndim == 0:
+        solve, n, _ = _lookup(token)
+        out[:n] = solve(r[:n].reshape(n, -1)).reshape(r[:n].shape)
+        return out
+    # A batch (vmap): flatten its dimensions, then one solve per distinct factor.
+    flat_t = token.reshape(-1)
+    flat_r = r.reshape((flat_t.size,) + r.shape[token.ndim:])
+    flat_o = out.reshape(flat_r.shape)
+    for t in np.unique(flat_t):
+        members = np.flatnonzero(flat_t == t)
+        solve, n, _ = _lookup(t)
+        block = flat_r[members, :n].reshape(members.size, n, -1)  # (members, n, k)
+        k = block.shape[2]
+        rhs = np.moveaxis(block, 0, 1).reshape(n, members.size * k)
+        sol = np.asarray(solve(rhs)).reshape(n, members.size, k)
+        flat_o[members, :n] = np.moveaxis(sol, 1, 0).reshape(flat_r[members, :n].shape)
+    return flat_o.reshape(r.shape)
+
+
+def apply(token, r):
+    """``M⁻¹ r`` on the first ``n`` rows of ``r`` with the factor named by ``token`` (identity on
+    the padding rows below). Jittable and vmappable."""
+    return jax.pure_callback(_apply_host, jax.ShapeDtypeStruct(r.shape, r.dtype), token, r,
+                             vmap_method="broadcast_all")
+
+
+def factor_token(build: Callable, *arrays):
+    """Factor on the host from (traced) ``arrays`` and return the token of the factor.
+
+    ``build(*numpy_arrays)`` returns ``(solve, n)``. Jittable and vmappable (one factor per
+    batch member, in one host call).
+    """
+    def host(*arrays):
+        arrays = [np.asarray(a) for a in arrays]
+        batch = np.broadcast_shapes(*[a.shape[: a.ndim - s] for a, s in zip(arrays, ranks)])
+        if batch == ():
+            return np.asarray(register(*build(*arrays), pinned=False), dtype=np.int64)
+        out = np.empty(batch, dtype=np.int64)
+        for idx in np.ndindex(*batch):
+            member = [a[idx] if a.ndim > s else a for a, s in zip(arrays, ranks)]
+            out[idx] = register(*build(*member), pinned=False)
+        return out
+
+    ranks = [np.ndim(a) for a in arrays]
+    return jax.pure_callback(host, jax.ShapeDtypeStruct((), jnp.int64), *arrays, vmap_method="broadcast_all")
