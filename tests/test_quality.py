@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -204,3 +206,21 @@ def test_correspondence_gives_the_displacement_mapping(spot_demo):
     assert np.allclose(np.linalg.norm(c.base_normals, axis=1), 1.0)
     b = result.problem.layout.fixed_ids
     assert np.abs(c.base_points[b] - result.vertices[c.output_ids[b]]).max() < 1e-9
+
+
+def test_rough_texture_refreshes_the_preconditioner_and_reaches_the_exact_steps_minimum():
+    # Brick relief on Spot's flank: the flat-texture preconditioner is poor here (CG iterations
+    # grow step by step); the solver refactors the Gauss-Newton matrix and still ends where
+    # exact (sparse Cholesky) steps end.
+    V, F = gttjax.load_mesh(DATA / "spot.obj")
+    patch = geodesic_disk_patch(V, F, np.array(DEMO_CENTER), DEMO_RADIUS)
+    bricks = np.load(DATA / "brick_64.npy")
+    runs = {}
+    for solver in ("gn", "gn-direct"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", QualityWarning)
+            runs[solver] = transfer((V, F), patch, bricks, height=0.04, solver=solver, tol=1e-8).report
+    gn, direct = runs["gn"], runs["gn-direct"]
+    assert gn["converged"] and direct["converged"]
+    assert gn["preconditioner_refreshes"] >= 1, gn["cg_iterations"]
+    assert abs(gn["energy"][-1] - direct["energy"][-1]) <= 1e-6 * direct["energy"][-1]

@@ -358,6 +358,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "energy": [float(e) for e in result.history["energy"]],
         "reconstruction": [float(e) for e in result.history["reconstruction"]],
         "constraint": [float(e) for e in result.history["constraint"]],
+        "cg_iterations": [int(k) for k in result.history.get("cg_iterations", [])],
+        "preconditioner_refreshes": int(result.history.get("preconditioner_refreshes", 0)),
         "solver_timings": {k: float(v) for k, v in result.timings.items()},
         "timings": {k: float(v) for k, v in times.items()},
         "quality": quality,

@@ -74,13 +74,21 @@ def gauss_newton_matrix(J, cdiag, n_unknown: int) -> sp.csc_matrix:
 
 @dataclass
 class PreconditionedCG:
-    """CG on the normal equations with a fixed scalar preconditioner ``M⁻¹ ⊗ I₃``.
+    """CG on the normal equations, preconditioned by a sparse factor, refreshed when it is poor.
 
-    ``precondition`` maps an ``(n, 3)`` array to ``M⁻¹`` applied column-wise; rows past ``n``
-    (padding) pass through unchanged. The relative tolerance of each solve is the forcing
-    term ``η_k = min(η_max, sqrt(||g_k|| / ||g_0||))``. Once :attr:`accurate` is set (the
-    Gauss-Newton driver sets it to confirm a stop) steps are exact: a sparse Cholesky
-    factorisation of the Gauss-Newton matrix (:class:`DirectStep`), whatever CG would need.
+    The preconditioner starts as the fixed scalar factor ``M⁻¹ ⊗ I₃`` (``precondition`` maps an
+    ``(n, 3)`` array to ``M⁻¹`` applied column-wise; padding rows pass through). It is
+    excellent for smooth textures and poor for rough ones, whose Gauss-Newton matrix is far
+    from a flat texture's: when a step needs more than ``refresh_after`` CG iterations, the
+    next step factors the Gauss-Newton matrix ``JᵀJ + 2λSᵀS`` at the current iterate (3n x 3n,
+    coordinates coupled) and uses that factor from then on — the first step after a refresh is
+    exact, later ones need few iterations while ``J`` changes little, and a step that again
+    needs many refreshes it again.
+
+    The relative tolerance of each solve is the forcing term
+    ``η_k = min(η_max, sqrt(||g_k|| / ||g_0||))``. Once :attr:`accurate` is set (the
+    Gauss-Newton driver sets it to confirm a stop) steps are solved to ``accurate_rtol`` (CG
+    with the current factor, or an exact solve with a fresh one if CG cannot get there).
     """
 
     precondition: object
@@ -89,9 +97,15 @@ class PreconditionedCG:
     eta_min: float = 1e-10
     max_iterations: int = 200
     accurate: bool = False
+    refresh_after: int = 30
+    accurate_rtol: float = 1e-8
+    backend: str | None = "auto"
 
     def __post_init__(self):
         self._g0 = None
+        self._gn = None  # factor of the Gauss-Newton matrix at some iterate, once refreshed
+        self._refresh = False
+        self.refreshes = 0
 
     def tolerance(self, gnorm: float) -> float:
         if self._g0 is None:
@@ -100,22 +114,42 @@ class PreconditionedCG:
 
     def _apply_preconditioner(self, r):
         z = r.copy()
-        z[: self.n_unknown] = self.precondition(r[: self.n_unknown])
+        n = self.n_unknown
+        if self._gn is not None:
+            z[:n] = self._gn.solve(r[:n].T.ravel()).reshape(3, n).T
+        else:
+            z[:n] = self.precondition(r[:n])
         return z
 
     def fallback(self, g) -> np.ndarray:
         """``-M⁻¹ g``: a descent direction whatever the Jacobian model."""
         return -self._apply_preconditioner(np.asarray(g))
 
+    def _exact(self, J, Jt, cdiag, g):  # noqa: ARG002 (Jt: same signature as the CG path)
+        """Factor the Gauss-Newton matrix here, keep the factor, and solve exactly with it."""
+        n = self.n_unknown
+        self._gn = SparseCholesky(gauss_newton_matrix(J, cdiag, n), backend=self.backend)
+        self._refresh = False
+        self.refreshes += 1
+        return -self._apply_preconditioner(np.asarray(g)), 0, 0.0
+
     def __call__(self, J, Jt, cdiag, g) -> tuple[np.ndarray, int, float]:
         """The step, the CG iterations, and the relative residual reached (inf if CG broke down)."""
-        if self.accurate:
-            return DirectStep(self.n_unknown)(J, Jt, cdiag, g)
         b = -np.asarray(g)
         bnorm = _norm(b)
         if bnorm == 0:
             return np.zeros_like(b), 0, 0.0
-        tol = self.tolerance(bnorm) * bnorm
+        if self._refresh or (self.accurate and self._gn is None):
+            return self._exact(J, Jt, cdiag, g)
+        eta = self.accurate_rtol if self.accurate else self.tolerance(bnorm)
+        x, its, rel = self._cg(J, Jt, cdiag, b, bnorm, eta * bnorm)
+        if its > self.refresh_after:
+            self._refresh = True
+        if self.accurate and not rel <= self.accurate_rtol:
+            return self._exact(J, Jt, cdiag, g)
+        return x, its, rel
+
+    def _cg(self, J, Jt, cdiag, b, bnorm, tol):
         x = np.zeros_like(b)
         r = b.copy()
         z = self._apply_preconditioner(r)
@@ -259,6 +293,7 @@ def gauss_newton(
                     step_solver.accurate = True
             if converged:
                 break
+    hist["preconditioner_refreshes"] = int(getattr(step_solver, "refreshes", 0))
     elapsed = time.perf_counter() - start
     return SolveResult(
         vertices=np.asarray(x)[:n_unknown],
