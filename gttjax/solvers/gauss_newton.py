@@ -87,8 +87,9 @@ class PreconditionedCG:
 
     The relative tolerance of each solve is the forcing term
     ``η_k = min(η_max, sqrt(||g_k|| / ||g_0||))``. Once :attr:`accurate` is set (the
-    Gauss-Newton driver sets it to confirm a stop) steps are solved to ``accurate_rtol`` (CG
-    with the current factor, or an exact solve with a fresh one if CG cannot get there).
+    Gauss-Newton driver sets it to confirm a stop) steps are solved to ``accurate_rtol``: CG
+    with the current factor (at most ``2 * refresh_after`` iterations), or, if CG cannot get
+    there, an exact solve with a fresh factor of the Gauss-Newton matrix.
     """
 
     precondition: object
@@ -139,24 +140,28 @@ class PreconditionedCG:
         bnorm = _norm(b)
         if bnorm == 0:
             return np.zeros_like(b), 0, 0.0
-        if self._refresh or (self.accurate and self._gn is None):
+        if self._refresh:
             return self._exact(J, Jt, cdiag, g)
         eta = self.accurate_rtol if self.accurate else self.tolerance(bnorm)
-        x, its, rel = self._cg(J, Jt, cdiag, b, bnorm, eta * bnorm)
+        # An accurate (confirming) step tries CG first — on smooth textures the flat factor
+        # gets there in a few dozen iterations, far cheaper than factoring the 3n x 3n matrix
+        # (SuperLU: 7 s at 23k unknowns) — and factors only if CG cannot.
+        cap = 2 * self.refresh_after if self.accurate else self.max_iterations
+        x, its, rel = self._cg(J, Jt, cdiag, b, bnorm, eta * bnorm, cap)
         if its > self.refresh_after:
             self._refresh = True
         if self.accurate and not rel <= self.accurate_rtol:
             return self._exact(J, Jt, cdiag, g)
         return x, its, rel
 
-    def _cg(self, J, Jt, cdiag, b, bnorm, tol):
+    def _cg(self, J, Jt, cdiag, b, bnorm, tol, max_iterations):
         x = np.zeros_like(b)
         r = b.copy()
         z = self._apply_preconditioner(r)
         p = z.copy()
         rz = _dot(r, z)
         rnorm = bnorm
-        for it in range(1, self.max_iterations + 1):
+        for it in range(1, max_iterations + 1):
             Ap = np.asarray(call(mv.normal_matvec_jit, J, Jt, cdiag, jnp.asarray(p)))
             pAp = _dot(p, Ap)
             if not pAp > 0:  # breakdown: the model is not positive definite along p
@@ -171,7 +176,7 @@ class PreconditionedCG:
             rz_new = _dot(r, z)
             p = z + (rz_new / rz) * p
             rz = rz_new
-        return x, self.max_iterations, rnorm / bnorm
+        return x, max_iterations, rnorm / bnorm
 
 
 @dataclass
