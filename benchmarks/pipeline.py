@@ -63,7 +63,7 @@ def main():
     write_section("pipeline", f"## Pipeline (`python benchmarks/pipeline.py`)\n\n{machine()}; warm (compiled), "
                   f"median of {args.repeats}. GTT-MVE on the demo patch of Spot (geodesic disk, radius "
                   f"{DEMO_RADIUS}), gravel height map resampled to the size shown. The solve stage's setup is "
-                  f"the encoding and the CHOLMOD factorisation.\n\n{text}\n\n{note}\n")
+                  f"the encoding and the sparse factorisation.\n\n{text}\n\n{note}\n")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 Problems: n x n height maps on a quarter cylinder, 20% handles, λ = 1, all solvers started
 from the same initial guess (`linearized`) and stopped at tolerance 1e-8. Ours: Gauss-Newton
-with CHOLMOD-preconditioned CG (`gn`), with exact sparse-Cholesky steps (`gn-direct`), and
+with sparse-factor-preconditioned CG (`gn`), with exact sparse-Cholesky steps (`gn-direct`), and
 optimistix GaussNewton / LevenbergMarquardt with the preconditioned lineax CG. Peers:
 ``scipy.optimize.least_squares(method="trf", tr_solver="lsmr")`` with the exact sparse
 Jacobian (assembled from our closed-form blocks), the same with finite differences and
@@ -200,7 +200,7 @@ def main():
     write_section("solvers", f"## Solvers (`python benchmarks/solvers.py`)\n\n{machine()}; float64, warm, "
                   f"median of {args.repeats} (FD peer: 1 run). Quarter-cylinder height maps, 20% handles, "
                   f"λ = 1, same start (`linearized`), tolerance {TOL:g}. Every row's time includes the "
-                  f"MVE encoding, the initial guess and (ours) the CHOLMOD factorisation; the exact-J peer "
+                  f"MVE encoding, the initial guess and (ours) the sparse factorisation; the exact-J peer "
                   f"uses our closed-form sparse Jacobian. The speed-up column is best peer time / this "
                   f"time.\n\n{text}\n\n{targets}")
 

@@ -10,9 +10,13 @@ import pytest
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
 
-@pytest.mark.parametrize("name", ["inverse_design.ipynb"])
+# Each notebook at a small size (its own default is the full-size run).
+SIZES = {"inverse_design.ipynb": "16", "quickstart.ipynb": "48"}
+
+
+@pytest.mark.parametrize("name", sorted(SIZES))
 def test_notebook_runs(name, tmp_path, monkeypatch):
-    monkeypatch.setenv("GTTJAX_NOTEBOOK_SIZE", "16")
+    monkeypatch.setenv("GTTJAX_NOTEBOOK_SIZE", SIZES[name])
     monkeypatch.setenv("GTTJAX_NOTEBOOK_FIGURE", str(tmp_path / "figure.png"))
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = json.loads((NOTEBOOKS / name).read_text())
