@@ -42,3 +42,26 @@ def needs_x64(fn):
         return fn(*args, **kwargs)
 
     return wrapper
+
+
+def jitted_entry(*, static_argnames=()):
+    """:func:`needs_x64` plus one module-level ``jax.jit``: an eager call (a notebook, a test)
+    runs one compiled program per shape instead of dispatching every operation on its own.
+    Inside a caller's ``jit`` it is inlined as usual. ``static_argnames`` are Python options
+    (flags, names) that select the program."""
+
+    def decorate(fn):
+        import jax
+
+        jitted = jax.jit(fn, static_argnames=static_argnames)
+        name = f"gttjax {fn.__module__.removeprefix('gttjax.')}.{fn.__qualname__}"
+
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            require_x64(name)
+            return jitted(*args, **kwargs)
+
+        wrapper.__wrapped_jit__ = jitted
+        return wrapper
+
+    return decorate

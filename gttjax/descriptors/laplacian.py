@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._config import needs_x64
+from .._config import jitted_entry
 from ._safe import safe_divide, safe_norm
 from .mean_value import ring_difference
 from .rings import Rings, gather_ring
@@ -24,12 +24,14 @@ def _cot_at(apex, p, q):
     return safe_divide(jnp.sum(a * b, axis=-1), safe_norm(jnp.cross(a, b)))
 
 
+@jitted_entry()
 def uniform_weights(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows D"]:
     """``w_ij = 1 / d_i`` (``V`` only fixes dtype; the weights are purely combinatorial)."""
     m = rings.mask.astype(V.dtype)
     return m / jnp.sum(m, axis=-1, keepdims=True)
 
 
+@jitted_entry()
 def cotangent_weights(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows D"]:
     """Normalised cotangent weights ``w_ij ∝ ½(cot α_ij + cot β_ij)``.
 
@@ -44,6 +46,7 @@ def cotangent_weights(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "ro
     return safe_divide(raw, jnp.sum(raw, axis=-1, keepdims=True))
 
 
+@jitted_entry(static_argnames=('kind',))
 def laplacian_weights(V: Float[Array, "nv 3"], rings: Rings, kind: str = "cotangent"):
     """Row-normalised Laplacian weights, ``kind`` = ``"cotangent"`` or ``"uniform"``."""
     if kind == "cotangent":
@@ -53,7 +56,7 @@ def laplacian_weights(V: Float[Array, "nv 3"], rings: Rings, kind: str = "cotang
     raise ValueError(f"unknown Laplacian weights {kind!r}; use 'cotangent' or 'uniform'")
 
 
-@needs_x64
+@jitted_entry()
 def laplacian_coordinates(
     V: Float[Array, "nv 3"], rings: Rings, weights: Float[Array, "rows D"]
 ) -> Float[Array, "rows 3"]:

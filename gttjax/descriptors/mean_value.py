@@ -12,6 +12,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._config import jitted_entry
 from ._safe import safe_divide, safe_norm
 from .rings import Rings, gather_ring
 
@@ -32,6 +33,7 @@ def _tan_half_angle(a, b, normal):
     return safe_divide(sin_part, cos_part)
 
 
+@jitted_entry()
 def mean_value_weights(
     V: Float[Array, "nv 3"], rings: Rings, normals: Float[Array, "rows 3"]
 ) -> Float[Array, "rows D"]:

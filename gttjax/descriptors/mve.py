@@ -26,12 +26,13 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from .._config import needs_x64
+from .._config import jitted_entry
 from ._safe import normalize, safe_divide, safe_norm
 from .mean_value import mean_value_weights, project_on_plane
 from .rings import Rings, gather_ring
 
 
+@jitted_entry()
 def ring_centroids(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows 3"]:
     """``l``: the mean of each ring's neighbours."""
     m = rings.mask[..., None].astype(V.dtype)
@@ -64,6 +65,7 @@ def ring_reconstruction(ring, ring_next, mask, w, b, freeze_normals: bool = Fals
     return mean + jnp.sum(w * b * safe_norm(u)) * normal
 
 
+@jitted_entry()
 def mve_normals(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows 3"]:
     """The MVE normal of eq. (10) at every ring centre."""
     return jax.vmap(ring_normal)(V[rings.neighbors], V[rings.next], rings.mask)
@@ -76,7 +78,7 @@ def edge_normal_cosines(V, rings: Rings, normals) -> Float[Array, "rows D"]:
     return safe_divide(jnp.sum(e * normals[:, None, :], axis=-1), safe_norm(e))
 
 
-@needs_x64
+@jitted_entry()
 def mve_encoding(V: Float[Array, "nv 3"], rings: Rings):
     """The MVE coefficients ``(w, b)`` of eq. (11)-(12), each of shape ``(rows, D)``.
 
@@ -90,7 +92,7 @@ def mve_encoding(V: Float[Array, "nv 3"], rings: Rings):
     return w, jnp.where(rings.mask, b, 0.0)
 
 
-@needs_x64
+@jitted_entry()
 def mve_coordinates(V: Float[Array, "nv 3"], rings: Rings, w, b) -> Float[Array, "rows 3"]:
     """``δ_M`` of eq. (13): the displacement of ``v_i`` from its projection ``v'_i``.
 
@@ -105,7 +107,7 @@ def mve_coordinates(V: Float[Array, "nv 3"], rings: Rings, w, b) -> Float[Array,
     return jnp.sum(w * (in_plane * b + height), axis=-1)[:, None] * normals
 
 
-@needs_x64
+@jitted_entry(static_argnames=('freeze_normals',))
 def mve_reconstruction(V: Float[Array, "nv 3"], rings: Rings, w, b, freeze_normals: bool = False):
     """``F(V; w, b)`` of eq. (14) at every ring centre.
 
@@ -117,7 +119,7 @@ def mve_reconstruction(V: Float[Array, "nv 3"], rings: Rings, w, b, freeze_norma
     return jax.vmap(kernel)(V[rings.neighbors], V[rings.next], rings.mask, w, b)
 
 
-@needs_x64
+@jitted_entry(static_argnames=('freeze_normals',))
 def mve_residual(V: Float[Array, "nv 3"], rings: Rings, w, b, freeze_normals: bool = False):
     """``r_i(V) = v_i - F_i(V; w, b)`` (eq. 35) at every ring centre."""
     return V[rings.centers] - mve_reconstruction(V, rings, w, b, freeze_normals)

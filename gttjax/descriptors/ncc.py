@@ -12,12 +12,13 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._config import needs_x64
+from .._config import jitted_entry
 from ._safe import normalize
 from .mean_value import mean_value_weights, ring_difference
 from .rings import Rings, gather_ring
 
 
+@jitted_entry()
 def vertex_normals(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows 3"]:
     """Area-weighted unit normals at the ring centres."""
     vc, vn, vnext, _ = gather_ring(V, rings)
@@ -26,12 +27,13 @@ def vertex_normals(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows 
     return normalize(jnp.sum(area_normals, axis=1))
 
 
+@jitted_entry()
 def ncc_weights(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "rows D"]:
     """Mean-value weights of ``v_i`` in its ring projected along the vertex normal (eq. 6)."""
     return mean_value_weights(V, rings, vertex_normals(V, rings))
 
 
-@needs_x64
+@jitted_entry()
 def ncc_coordinates(
     V: Float[Array, "nv 3"], rings: Rings, weights: Float[Array, "rows D"]
 ) -> Float[Array, "rows 3"]:

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._config import needs_x64
+from .._config import jitted_entry, needs_x64
 from ..descriptors._safe import safe_divide, safe_norm
 from ..descriptors.mean_value import project_on_plane
 from ..descriptors.mve import mve_normals, ring_reconstruction
@@ -43,7 +43,7 @@ def _local_jacobian(ring, next_slot, mask, w, b, freeze_normals):
     return jnp.moveaxis(jax.jacrev(F_local)(ring), 1, 0)
 
 
-@needs_x64
+@jitted_entry(static_argnames=('freeze_normals',))
 def autodiff_blocks(
     V: Float[Array, "nv 3"], rings: Rings, w, b, freeze_normals: bool = False
 ) -> Float[Array, "rows D 3 3"]:
@@ -70,7 +70,7 @@ def _prop61(w, b, normals, u_hat):
     return w[..., None, None] * (jnp.eye(3, dtype=w.dtype) + outer)
 
 
-@needs_x64
+@jitted_entry()
 def prop61_blocks(V: Float[Array, "nv 3"], rings: Rings, w, b) -> Float[Array, "rows D 3 3"]:
     """Closed-form blocks of Prop. 6.1 (eq. 38), normals held constant.
 
@@ -95,7 +95,7 @@ def _cross_matrix(a):
     ], -2)
 
 
-@needs_x64
+@jitted_entry()
 def full_analytic_blocks(V: Float[Array, "nv 3"], rings: Rings, w, b) -> Float[Array, "rows D 3 3"]:
     """Closed form of the full Jacobian: Prop. 6.1 plus the derivative of the normal (10).
 
