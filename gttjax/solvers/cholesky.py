@@ -15,8 +15,8 @@ backend     library                                      licence                
 ``backend="auto"`` (the default everywhere) takes ``cholmod`` when cvxopt is importable and
 ``superlu`` otherwise; the environment variable ``GTTJAX_FACTORIZATION`` (``superlu`` or
 ``cholmod``) overrides it. gttjax itself depends only on permissively licensed packages;
-installing the GPL extra is the user's choice. On 2 cores at 300² the CHOLMOD factor is 4.7x
-faster (0.56 s against 2.6 s) and its solves are as fast as SuperLU's: see
+installing the GPL extra is the user's choice. On 2 cores at 300² the CHOLMOD factor is 3.8-4.7x
+faster (0.56-0.76 s against 2.6-2.9 s over two runs) and its solves are as fast as SuperLU's: see
 ``benchmarks/factorization.py``, which also measures qdldl (Apache-2.0; slower than SuperLU
 here), cholespy and sparsax (BSD-3 wrappers whose wheels bundle CHOLMOD, GPL Supernodal
 module included) and pypardiso (Intel MKL, proprietary licence).
