@@ -20,41 +20,43 @@ def _show(value) -> str:
 
 
 def real(name: str, value, *, low: float | None = None, high: float | None = None, low_open: bool = False,
-         high_open: bool = False, none: bool = False) -> float | None:
-    """``value`` as a finite float in the given range (``None`` passes if ``none``)."""
+         high_open: bool = False, none: bool = False, error=ArgumentError) -> float | None:
+    """``value`` as a finite float in the given range (``None`` passes if ``none``); ``error`` is
+    the exception class raised (every checker takes one)."""
     if value is None and none:
         return None
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.ndarray)) or (
             isinstance(value, np.ndarray) and (value.ndim != 0 or not np.issubdtype(value.dtype, np.number)
                                                or np.iscomplexobj(value))):
-        raise ArgumentError(f"{name} must be a real number, got {_show(value)} ({type(value).__name__})")
+        raise error(f"{name} must be a real number, got {_show(value)} ({type(value).__name__})")
     v = float(value)
     if not np.isfinite(v):
-        raise ArgumentError(f"{name} must be finite, got {v}")
+        raise error(f"{name} must be finite, got {v}")
     if low is not None and (v < low or (low_open and v == low)):
-        raise ArgumentError(f"{name} must be {'>' if low_open else '>='} {low}, got {v}")
+        raise error(f"{name} must be {'>' if low_open else '>='} {low}, got {v}")
     if high is not None and (v > high or (high_open and v == high)):
-        raise ArgumentError(f"{name} must be {'<' if high_open else '<='} {high}, got {v}")
+        raise error(f"{name} must be {'<' if high_open else '<='} {high}, got {v}")
     return v
 
 
-def integer(name: str, value, *, low: int | None = None, high: int | None = None, none: bool = False) -> int | None:
+def integer(name: str, value, *, low: int | None = None, high: int | None = None, none: bool = False,
+            error=ArgumentError) -> int | None:
     """``value`` as a Python int in ``[low, high]`` (integral floats are refused: say what you mean)."""
     if value is None and none:
         return None
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)):
-        raise ArgumentError(f"{name} must be an integer, got {_show(value)} ({type(value).__name__})")
+        raise error(f"{name} must be an integer, got {_show(value)} ({type(value).__name__})")
     v = int(value)
     if low is not None and v < low:
-        raise ArgumentError(f"{name} must be >= {low}, got {v}")
+        raise error(f"{name} must be >= {low}, got {v}")
     if high is not None and v > high:
-        raise ArgumentError(f"{name} must be <= {high}, got {v}")
+        raise error(f"{name} must be <= {high}, got {v}")
     return v
 
 
-def choice(name: str, value, options) -> str:
+def choice(name: str, value, options, *, error=ArgumentError) -> str:
     if not isinstance(value, str) or value not in options:
-        raise ArgumentError(f"{name} must be one of {tuple(options)}, got {_show(value)}")
+        raise error(f"{name} must be one of {tuple(options)}, got {_show(value)}")
     return value
 
 
@@ -77,7 +79,6 @@ def index_array(name: str, values, n: int, *, what: str = "ids", error=ArgumentE
         if not np.isfinite(a).all() or (a != np.round(a)).any():
             bad = a[~np.isfinite(a) | (a != np.round(a))][0]
             raise error(f"{name} must hold integer {what}, got the non-integer value {bad}")
-        a = a.astype(np.int64)
     a = a.astype(np.int64, copy=False)
     if a.size and (a.min() < 0 or a.max() >= n):
         bad = a[(a < 0) | (a >= n)][0]

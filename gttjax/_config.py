@@ -51,17 +51,6 @@ def jitted_entry(*, static_argnames=()):
     (flags, names) that select the program."""
 
     def decorate(fn):
-        import jax
-
-        jitted = jax.jit(fn, static_argnames=static_argnames)
-        name = f"gttjax {fn.__module__.removeprefix('gttjax.')}.{fn.__qualname__}"
-
-        @functools.wraps(fn)
-        def wrapper(*args, **kwargs):
-            require_x64(name)
-            return jitted(*args, **kwargs)
-
-        wrapper.__wrapped_jit__ = jitted
-        return wrapper
+        return needs_x64(jax.jit(fn, static_argnames=static_argnames))  # jax.jit keeps the name and docs
 
     return decorate

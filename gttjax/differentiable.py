@@ -65,10 +65,9 @@ class TransferTopology(eqx.Module):
 def transfer_topology(F_source, n_vertices: int, fixed_ids, handle_ids) -> TransferTopology:
     """Preprocess a texture mesh once (NumPy): rings in the unknown-first layout, handle rows."""
     n_vertices = integer("n_vertices", n_vertices, low=1)
-    F = index_array("F_source", F_source, n_vertices, what="vertex ids").reshape(-1, 3) if np.size(F_source) % 3 == 0 \
-        else None
-    if F is None or np.ndim(F_source) != 2:
+    if np.ndim(F_source) != 2 or np.shape(F_source)[1] != 3:
         raise ArgumentError(f"F_source must be an (m, 3) array of vertex ids, got shape {np.shape(F_source)}")
+    F = index_array("F_source", F_source, n_vertices, what="vertex ids").reshape(-1, 3)
     layout = dirichlet_layout(F, n_vertices, fixed_ids)
     local = layout.to_local[index_array("handle_ids", handle_ids, n_vertices, what="vertex ids")]
     if np.any(local >= layout.n_unknown):

@@ -34,7 +34,11 @@ def as_mesh_arrays(V, F) -> tuple[np.ndarray, np.ndarray]:
     return V, np.ascontiguousarray(F_in.astype(np.int64))
 
 
-def check_mesh_arrays(V, F, *, what: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+def _prefix(what: str | None) -> str:
+    return f"{what}: " if what else ""
+
+
+def check_mesh_arrays(V, F, *, what: str | None = "mesh") -> tuple[np.ndarray, np.ndarray]:
     """The cheap part of :func:`validate_mesh`, linear in the mesh's size: shapes, integer
     indices in range, finite coordinates. Run before any native (libigl) call, which can crash
     the process on out-of-range indices."""
@@ -43,31 +47,32 @@ def check_mesh_arrays(V, F, *, what: str = "mesh") -> tuple[np.ndarray, np.ndarr
     except (TypeError, ValueError) as exc:
         if isinstance(exc, MeshValidationError):
             raise
-        raise MeshValidationError(f"{what}: vertices and faces must be numeric arrays ({exc})") from exc
+        raise MeshValidationError(f"{_prefix(what)}vertices and faces must be numeric arrays ({exc})") from exc
     if F.shape[0] == 0:
-        raise MeshValidationError(f"{what} has no faces")
+        raise MeshValidationError(f"{what or 'the mesh'} has no faces")
     if F.min() < 0 or F.max() >= V.shape[0]:
         bad = np.flatnonzero((F < 0).any(1) | (F >= V.shape[0]).any(1))
-        raise MeshValidationError(f"{what}: faces {_ids(bad)} index vertices outside 0..{V.shape[0] - 1}")
+        raise MeshValidationError(f"{_prefix(what)}faces {_ids(bad)} index vertices outside 0..{V.shape[0] - 1}")
     finite = np.isfinite(V).all(axis=1)
     if not finite.all():
-        raise MeshValidationError(f"{what}: vertices {_ids(np.flatnonzero(~finite))} have NaN or inf coordinates")
+        raise MeshValidationError(f"{_prefix(what)}vertices {_ids(np.flatnonzero(~finite))} have NaN or inf "
+                                  "coordinates")
     return V, F
 
 
-def check_faces_not_degenerate(V, F, face_ids=None, *, what: str = "mesh") -> None:
+def check_faces_not_degenerate(V, F, face_ids=None, *, what: str | None = "mesh") -> None:
     """Raise :class:`DegenerateGeometryError` if a face (of ``face_ids``) repeats a vertex or has
     zero area (relative to the mesh's size)."""
     sub = F if face_ids is None else F[face_ids]
     ids = np.arange(F.shape[0]) if face_ids is None else np.asarray(face_ids)
     repeated = (sub[:, 0] == sub[:, 1]) | (sub[:, 1] == sub[:, 2]) | (sub[:, 2] == sub[:, 0])
     if repeated.any():
-        raise DegenerateGeometryError(f"{what}: faces {_ids(ids[repeated])} repeat a vertex")
+        raise DegenerateGeometryError(f"{_prefix(what)}faces {_ids(ids[repeated])} repeat a vertex")
     double_area = np.linalg.norm(np.cross(V[sub[:, 1]] - V[sub[:, 0]], V[sub[:, 2]] - V[sub[:, 0]]), axis=1)
     scale = max(float(np.ptp(V, axis=0).max()), np.finfo(float).tiny)
     zero = double_area <= 1e-14 * scale * scale
     if zero.any():
-        raise DegenerateGeometryError(f"{what}: faces {_ids(ids[zero])} have zero area")
+        raise DegenerateGeometryError(f"{_prefix(what)}faces {_ids(ids[zero])} have zero area")
 
 
 def validate_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -88,27 +93,8 @@ def validate_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarray
     OrientationError
         Two faces traverse a shared edge in the same direction.
     """
-    V, F = as_mesh_arrays(V, F)
-    if F.shape[0] == 0:
-        raise MeshValidationError("the mesh has no faces")
-    if F.min() < 0 or F.max() >= V.shape[0]:
-        bad = np.flatnonzero((F < 0).any(1) | (F >= V.shape[0]).any(1))
-        raise MeshValidationError(
-            f"faces {_ids(bad)} index vertices outside 0..{V.shape[0] - 1}"
-        )
-    finite = np.isfinite(V).all(axis=1)
-    if not finite.all():
-        raise MeshValidationError(f"vertices {_ids(np.flatnonzero(~finite))} have NaN or inf coordinates")
-    repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
-    if repeated.any():
-        raise DegenerateGeometryError(f"faces {_ids(np.flatnonzero(repeated))} repeat a vertex")
-    e1 = V[F[:, 1]] - V[F[:, 0]]
-    e2 = V[F[:, 2]] - V[F[:, 0]]
-    double_area = np.linalg.norm(np.cross(e1, e2), axis=1)
-    scale = max(float(np.ptp(V, axis=0).max()), np.finfo(float).tiny)
-    zero = double_area <= 1e-14 * scale * scale
-    if zero.any():
-        raise DegenerateGeometryError(f"faces {_ids(np.flatnonzero(zero))} have zero area")
+    V, F = check_mesh_arrays(V, F, what=None)
+    check_faces_not_degenerate(V, F, what=None)
     canon = np.sort(F, axis=1)
     n = V.shape[0]
     # One integer per face (exact while n³ fits in int64) sorts far faster than rows.

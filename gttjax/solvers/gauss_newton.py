@@ -65,6 +65,13 @@ def rms_radius(X) -> float:
     return r if r > 0 else 1.0
 
 
+def coupled_solve(factor, R, n_unknown: int) -> np.ndarray:
+    """``M⁻¹`` applied to the first ``n_unknown`` rows of ``R`` (``(rows, 3)``) for a factor of a
+    ``3n x 3n`` matrix in :func:`gauss_newton_matrix`'s coordinate-major layout."""
+    n = n_unknown
+    return factor.solve(np.asarray(R)[:n].T.ravel()).reshape(3, n).T
+
+
 def gauss_newton_matrix(J, cdiag, n_unknown: int) -> sp.csc_matrix:
     """``JᵀJ + 2λ SᵀS`` as a sparse ``3n x 3n`` matrix (coordinate-major unknowns)."""
     Js = J.to_scipy(n_unknown)
@@ -117,7 +124,7 @@ class PreconditionedCG:
         z = r.copy()
         n = self.n_unknown
         if self._gn is not None:
-            z[:n] = self._gn.solve(r[:n].T.ravel()).reshape(3, n).T
+            z[:n] = coupled_solve(self._gn, r, n)
         else:
             z[:n] = self.precondition(r[:n])
         return z
@@ -126,10 +133,9 @@ class PreconditionedCG:
         """``-M⁻¹ g``: a descent direction whatever the Jacobian model."""
         return -self._apply_preconditioner(np.asarray(g))
 
-    def _exact(self, J, Jt, cdiag, g):  # noqa: ARG002 (Jt: same signature as the CG path)
+    def _exact(self, J, cdiag, g):
         """Factor the Gauss-Newton matrix here, keep the factor, and solve exactly with it."""
-        n = self.n_unknown
-        self._gn = SparseCholesky(gauss_newton_matrix(J, cdiag, n), backend=self.backend)
+        self._gn = SparseCholesky(gauss_newton_matrix(J, cdiag, self.n_unknown), backend=self.backend)
         self._refresh = False
         self.refreshes += 1
         return -self._apply_preconditioner(np.asarray(g)), 0, 0.0
@@ -141,7 +147,7 @@ class PreconditionedCG:
         if bnorm == 0:
             return np.zeros_like(b), 0, 0.0
         if self._refresh:
-            return self._exact(J, Jt, cdiag, g)
+            return self._exact(J, cdiag, g)
         eta = self.accurate_rtol if self.accurate else self.tolerance(bnorm)
         # An accurate (confirming) step tries CG first — on smooth textures the flat factor
         # gets there in a few dozen iterations, far cheaper than factoring the 3n x 3n matrix
@@ -151,7 +157,7 @@ class PreconditionedCG:
         if its > self.refresh_after:
             self._refresh = True
         if self.accurate and not rel <= self.accurate_rtol:
-            return self._exact(J, Jt, cdiag, g)
+            return self._exact(J, cdiag, g)
         return x, its, rel
 
     def _cg(self, J, Jt, cdiag, b, bnorm, tol, max_iterations):
@@ -191,10 +197,8 @@ class DirectStep:
 
     def __call__(self, J, Jt, cdiag, g) -> tuple[np.ndarray, int, float]:
         n = self.n_unknown
-        rhs = -np.asarray(g)[:n].T.ravel()
-        step = SparseCholesky(gauss_newton_matrix(J, cdiag, n)).solve(rhs).reshape(3, n).T
         out = np.zeros_like(np.asarray(g))
-        out[:n] = step
+        out[:n] = -coupled_solve(SparseCholesky(gauss_newton_matrix(J, cdiag, n)), g, n)
         return out, 0, 0.0
 
 

@@ -116,6 +116,8 @@ def factor_token(build: Callable, *arrays):
     ``build(*numpy_arrays)`` returns ``(solve, n)``. Jittable and vmappable (one factor per
     batch member, in one host call).
     """
+    ranks = [np.ndim(a) for a in arrays]  # per member: under vmap the host sees batch axes in front
+
     def host(*arrays):
         arrays = [np.asarray(a) for a in arrays]
         batch = np.broadcast_shapes(*[a.shape[: a.ndim - s] for a, s in zip(arrays, ranks)])
@@ -127,5 +129,4 @@ def factor_token(build: Callable, *arrays):
             out[idx] = register(*build(*member), pinned=False)
         return out
 
-    ranks = [np.ndim(a) for a in arrays]
     return jax.pure_callback(host, jax.ShapeDtypeStruct((), jnp.int64), *arrays, vmap_method="broadcast_all")
