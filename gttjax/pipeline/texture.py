@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._args import choice, integer, real
 from ..errors import GTTError, MeshIOError, ResourceError, TextureError
 from ..geometry.footprint import footprint_mesh, footprint_perimeter
 from ..geometry.io import MESH_SUFFIXES, load_mesh
@@ -205,7 +206,7 @@ def _image_heights(img, path) -> np.ndarray:
         mode = "RGB"
     if mode in ("LA", "La", "RGBA", "RGBa"):
         alpha = np.asarray(img.getchannel("A"))
-        if (alpha < alpha.max()).any() or alpha.max() < 255:
+        if alpha.min() < 255:  # not fully opaque
             warnings.warn(f"{path}: the image's alpha channel is ignored (only grey values are heights)",
                           UserWarning, stacklevel=4)
         img = img.getchannel("L") if mode in ("LA", "La") else img.convert("RGB")
@@ -269,18 +270,11 @@ def heightmap_texture(heights, *, height: float = 0.05, relief: float | None = N
     if not np.isfinite(h).all():
         bad = np.argwhere(~np.isfinite(h))[0]
         raise TextureError(f"height map has NaN or inf values (first at row {bad[0]}, column {bad[1]})")
-    for name, value in (("height", height), ("relief", relief), ("falloff", falloff)):
-        if value is not None and not (np.isfinite(value) and value >= 0):
-            raise TextureError(f"{name} must be a finite number >= 0, got {value}")
-    if footprint not in FOOTPRINTS:
-        raise TextureError(f"footprint must be one of {FOOTPRINTS}, got {footprint!r}")
-    if falloff > 1:
-        raise TextureError(f"falloff is a fraction of the footprint's radius, at most 1; got {falloff}")
-    if resolution is not None:
-        if isinstance(resolution, (bool, np.bool_)) or not isinstance(resolution, (int, np.integer)):
-            raise TextureError(f"resolution must be an integer, got {resolution!r}")
-        if resolution < 3:
-            raise TextureError(f"resolution must be at least 3, got {resolution}")
+    height = real("height", height, low=0.0, error=TextureError)
+    relief = real("relief", relief, low=0.0, none=True, error=TextureError)
+    falloff = real("falloff (a fraction of the footprint's radius)", falloff, low=0.0, high=1.0, error=TextureError)
+    choice("footprint", footprint, FOOTPRINTS, error=TextureError)
+    if integer("resolution", resolution, low=3, none=True, error=TextureError) is not None:
         rows, cols = h.shape
         scale = resolution / max(rows, cols)
         check_texture_size(_footprint_vertices((rows * scale, cols * scale), footprint),
