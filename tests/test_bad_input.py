@@ -235,7 +235,7 @@ def test_sizes_beyond_the_stated_limits_are_refused_before_any_work(tmp_path, sp
 
 
 # ------------------------------------------------------------------ honest convergence
-def test_absurd_data_is_refused_and_failures_are_not_convergence(tmp_path, capsys):
+def test_absurd_data_is_refused_and_failures_are_not_convergence(tmp_path, capsys, monkeypatch):
     P = cylinder_problem(12, rate=20)
     base = (P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids)
     for scale in (1e200, 1e150, 1e12):
@@ -246,11 +246,17 @@ def test_absurd_data_is_refused_and_failures_are_not_convergence(tmp_path, capsy
         initial_guess(mve_model(prob), np.full((prob.n_unknown, 3), 1e150))
     with pytest.raises(ValueError, match="finite"):
         initial_guess(mve_model(prob), np.full((prob.n_unknown, 3), np.nan))
-    # A result whose energy is not finite is a failure (models report it, the pipeline flags it).
+    # A result whose energy is not finite is a failure, never a convergence (LAP's one solve too).
+    from gttjax import models
     from gttjax.models import solve_lap
 
     lap = solve_lap(prob)
     assert lap.converged and np.isfinite(lap.energy)
+    real_solve = models.DirichletLeastSquares.solve
+    monkeypatch.setattr(models.DirichletLeastSquares, "solve", lambda self, *a: real_solve(self, *a) * np.nan)
+    broken = solve_lap(prob)
+    assert not broken.converged and broken.reason == "non_finite"
+    monkeypatch.undo()
     # --max-iterations 0 is a clear error naming the option, for every method.
     for method in ("ncc", "mve", "lap"):
         code = main(_cli_transfer(tmp_path, "-o", str(tmp_path / "o.ply"), "--method", method,
