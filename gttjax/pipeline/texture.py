@@ -99,8 +99,9 @@ class Texture:
 # Size limits, checked before any work (a too-large job is refused, never started):
 MAX_IMAGE_PIXELS = 64_000_000  # an image file larger than 8000 x 8000 is not decoded
 MAX_TEXTURE_VERTICES = 1024 * 1024  # a texture mesh: 1024² pixels of a square footprint
-# Peak memory of a transfer grows with the texture: measured 1.2 GB at 23k texture vertices
-# and 4.7 GB at 91k (Spot, GTT-MVE, SuperLU), i.e. about 0.25 GB + 52 kB per vertex.
+# Peak memory of a transfer grows with the texture: `python benchmarks/memory.py` (2 cores,
+# SuperLU, Spot, GTT-MVE) measured 0.60 / 1.28 / 4.93 GB at 6k / 23k / 91k texture vertices,
+# fitted by 0.19 GB + 51.6 kB per vertex; the estimate below rounds both up.
 BASE_BYTES = 250e6
 BYTES_PER_TEXTURE_VERTEX = 52e3
 
