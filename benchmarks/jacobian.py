@@ -55,7 +55,8 @@ def run(sizes, repeats):
             fn = lambda: jax.block_until_ready(call(_blocks_jit, x, model.system, jacobian=jac, assembly=asm))
             fn()
             row.append(fmt(median_time(fn, repeats)[0] * 1e3))
-        J, Jt, _, _, _ = call(mv.linearize_jit, x, model.system, jacobian="full", assembly="analytic")
+        lin = call(mv.linearize_jit, x, model.system, jacobian="full", assembly="analytic")[0]
+        J, Jt = lin.J, lin.Jt
         v = jnp.ones_like(x)
         pair = lambda: jax.block_until_ready(call(_pair_jit, J, Jt, v))
         pair()

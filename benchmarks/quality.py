@@ -138,7 +138,9 @@ def main():
                          ("bunny (back)", "gravel (bundled)")):
         result = kept[(label, tname)][3]
         problem = result.problem
-        start = result.correspondence.displaced()[problem.layout.unknown_ids]  # the pipeline's own start
+        # The pipeline's own start: the displacement mapping, scaled by the fold guard's start_relief.
+        t = result.report["fold_guard"].get("start_relief") or 1.0
+        start = result.correspondence.displaced(t * result.correspondence.offsets)[problem.layout.unknown_ids]
         default = solve_mve(problem, tol=1e-8, init=start)
         direct = solve_mve(problem, tol=1e-8, init=start, solver="gn-direct")
         rel = abs(default.energy - direct.energy) / direct.energy

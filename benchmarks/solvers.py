@@ -56,13 +56,13 @@ class StackedResidual:
         return jnp.asarray(x)
 
     def fun(self, z):
-        r, _ = call(mv.residuals_jit, self.unpack(z), self.model.system)
+        r = call(mv.residuals_jit, self.unpack(z), self.model.system)[0]
         r = np.asarray(r)[: self.n].T.ravel()
         return np.concatenate([r, self.S3 @ z - np.sqrt(2 * self.prob.lam) * self.targets])
 
     def jac(self, z):
-        J, _, _, _, _ = call(mv.linearize_jit, self.unpack(z), self.model.system, jacobian="full", assembly="analytic")
-        return sp.vstack([J.to_scipy(self.n), self.S3]).tocsr()
+        lin = call(mv.linearize_jit, self.unpack(z), self.model.system, jacobian="full", assembly="analytic")[0]
+        return sp.vstack([lin.J.to_scipy(self.n), self.S3]).tocsr()
 
     def sparsity(self, z):
         return (self.jac(z) != 0).astype(np.int8)
@@ -99,7 +99,7 @@ def jaxopt_peer(prob):
 
     def fun(z):
         x = jnp.zeros((rows, 3)).at[:n].set(z.reshape(n, 3))
-        r, c = mv.residuals(x, system)
+        r, c, _ = mv.residuals(x, system)
         return jnp.concatenate([r[:n].ravel(), c.ravel()])
 
     solver = jaxopt.GaussNewton(residual_fun=fun, maxiter=30, tol=TOL)

@@ -81,6 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--resolution", type=int, default=None, help="resample the height map to this many pixels")
     t.add_argument("--seed", type=int, default=0, help="seed for the handle choice (default 0)")
     t.add_argument("--max-iterations", type=int, default=50, help="Gauss-Newton / NCC iteration limit (default 50)")
+    t.add_argument("--no-fold-guard", action="store_true",
+                   help="GTT-MVE: solve the paper's energy alone, without the barrier that keeps faces unfolded")
     t.add_argument("-o", "--output", required=True, help="output mesh (OBJ, PLY, OFF, STL)")
     t.add_argument("--report", help="write a JSON report here")
     t.add_argument("--render", help="write a PNG render here (viz extra)")
@@ -192,7 +194,7 @@ def _run_transfer(base, patch, texture, method, args, say):
                           height=getattr(args, "height", 0.05), relief=getattr(args, "relief", None),
                           footprint=getattr(args, "footprint", "disk"), falloff=getattr(args, "falloff", 0.0),
                           resolution=args.resolution, max_iterations=getattr(args, "max_iterations", 50),
-                          progress=say)
+                          fold_guard=not getattr(args, "no_fold_guard", False), progress=say)
     r = result.report
     q = r["quality"]
     say(f"{r['method']}: {r['texture_vertices']} texture vertices, {r['iterations']} iterations, "

@@ -62,6 +62,38 @@ def _mve_encoding_with_checks(V, rings):
 
 
 _mve_encoding_jit = jax.jit(_mve_encoding_with_checks)
+_fold_measure_jit = jax.jit(mv.fold_measure)
+
+
+@dataclass(frozen=True, eq=False)
+class FoldGuard:
+    """Ask GTT-MVE to keep every face of the texture unfolded (the barrier of
+    :class:`gttjax.solvers.mve_system.FoldBarrier`; not in the paper).
+
+    Attributes
+    ----------
+    normals : (n_faces, 3) float
+        A reference direction per source face (the base's normal where the face lands): a
+        face is folded when its normal turns against it.
+    source_normal : (3,) float
+        The source texture's own up direction (the height map's ``+z``, placed): faces are
+        measured against their area projected on it, and faces that already overhang in the
+        source (projected area under 1% of their area) are not guarded.
+    threshold : float
+        The barrier acts on faces whose projected area falls below this fraction of the
+        source's (0.2: a height map laid on a smooth patch keeps 0.5-1.5).
+    weight : float
+        Barrier weight, times the mean source edge length (so it scales with the mesh).
+    soft : (n_faces,) bool, optional
+        Faces that get a finite penalty instead of the barrier (those folded at the start:
+        a barrier cannot start from a folded face).
+    """
+
+    normals: np.ndarray
+    source_normal: np.ndarray
+    threshold: float = 0.2
+    weight: float = 1.0
+    soft: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,6 +107,7 @@ class GTTProblem:
     handle_rows: np.ndarray
     handle_targets: np.ndarray
     lam: float
+    guard: FoldGuard | None = None
 
     @property
     def n_unknown(self) -> int:
@@ -298,9 +331,57 @@ def mve_model(problem: GTTProblem) -> MVEModel:
         handle_targets=jnp.asarray(targets),
         handle_mask=jnp.asarray(handle_mask),
         lam=jnp.asarray(problem.lam, dtype=jnp.float64),
+        barrier=fold_barrier(problem),
     )
     rhs = A @ np.asarray(src) - A_f @ problem.fixed_positions
     return MVEModel(problem, system, lls, rhs)
+
+
+def fold_barrier(problem: GTTProblem) -> mv.FoldBarrier:
+    """The padded :class:`~gttjax.solvers.mve_system.FoldBarrier` of ``problem.guard``
+    (one that guards nothing when the problem has no guard)."""
+    guard = problem.guard
+    if guard is None:
+        return mv.no_barrier()
+    F, V = problem.faces, problem.source
+    normals = np.asarray(guard.normals, dtype=np.float64)
+    up = np.asarray(guard.source_normal, dtype=np.float64)
+    if normals.shape != F.shape or not np.isfinite(normals).all():
+        raise ArgumentError(f"guard.normals must be a finite ({F.shape[0]}, 3) array, one per face")
+    if up.shape != (3,) or not np.isfinite(up).all() or not np.linalg.norm(up) > 0:
+        raise ArgumentError("guard.source_normal must be a finite non-zero 3-vector")
+    threshold = real("guard.threshold", guard.threshold, low=0.0, high=1.0, low_open=True)
+    weight = real("guard.weight", guard.weight, low=0.0)
+    lengths = np.linalg.norm(normals, axis=1, keepdims=True)
+    if not (lengths > 0).all():
+        raise ArgumentError("guard.normals has zero rows")
+    normals = normals / lengths
+    cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    projected = cross @ (up / np.linalg.norm(up))
+    guarded = projected > 1e-2 * np.linalg.norm(cross, axis=1)
+    edge = float(np.mean(np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2)))
+    faces, mask = pad_to_bucket(problem.layout.to_local[F])
+    mask &= np.concatenate([guarded, np.zeros(mask.size - guarded.size, dtype=bool)])
+    soft = np.zeros(F.shape[0], dtype=bool) if guard.soft is None else np.asarray(guard.soft, dtype=bool)
+    if soft.shape != (F.shape[0],):
+        raise ArgumentError(f"guard.soft must be a ({F.shape[0]},) bool array, one per face")
+    soft, _ = pad_to_bucket(soft)
+    inv_area, _ = pad_to_bucket(np.where(guarded, 1.0 / np.where(guarded, projected, 1.0), 0.0))
+    normals, _ = pad_to_bucket(normals)
+    return mv.FoldBarrier(jnp.asarray(faces), jnp.asarray(normals), jnp.asarray(inv_area), jnp.asarray(mask),
+                          jnp.asarray(soft), jnp.asarray(weight * edge, dtype=jnp.float64), jnp.asarray(threshold, dtype=jnp.float64))
+
+
+def folded_faces(problem: GTTProblem, x_unknown, soft: bool = False) -> np.ndarray:
+    """Source faces that are folded at unknowns ``x`` against ``problem.guard``'s normals: the
+    faces the barrier guards whose projected area is ``<= 0`` (with ``soft``, the softly
+    guarded ones too)."""
+    barrier = fold_barrier(problem)
+    X = problem.target_local(problem.layout.pad_unknowns(x_unknown))
+    m = problem.faces.shape[0]
+    d = np.asarray(call(_fold_measure_jit, X, barrier))[:m]
+    guarded = np.asarray(barrier.mask)[:m] & (soft | ~np.asarray(barrier.soft)[:m])
+    return np.flatnonzero(guarded & (d <= 0))
 
 
 def initial_guess(model: MVEModel, init) -> np.ndarray:
@@ -373,6 +454,12 @@ def solve_mve(
     with CompileTimer() as ct:
         model = mve_model(problem)
         x0 = problem.layout.pad_unknowns(initial_guess(model, init))
+        if problem.guard is not None:
+            folded = folded_faces(problem, x0[: problem.n_unknown])
+            if folded.size:
+                raise ArgumentError(f"the initial guess folds {folded.size} of the faces the fold guard keeps "
+                                    f"unfolded (e.g. faces {folded[:5].tolist()}): the barrier needs an unfolded "
+                                    "start; pass another init or drop the guard")
     setup = time.perf_counter() - start - ct.seconds
     n = problem.n_unknown
     if solver in ("gn", "gn-direct"):

@@ -77,7 +77,7 @@ def _residual(x, system):
 def test_full_jacobian_matches_central_differences_with_second_order_decay(system):
     prob, sys_, x = system
     n = prob.n_unknown
-    J, _, _, _, _ = mv.linearize(x, sys_, "full")
+    J = mv.linearize(x, sys_, "full")[0].J
     rng = np.random.default_rng(4)
     d = np.zeros(x.shape)
     d[:n] = rng.standard_normal((n, 3))
@@ -95,7 +95,7 @@ def test_full_jacobian_matches_central_differences_with_second_order_decay(syste
 
 def test_frozen_jacobian_is_not_the_derivative(system):
     prob, sys_, x = system
-    J, _, _, _, _ = mv.linearize(x, sys_, "frozen")
+    J = mv.linearize(x, sys_, "frozen")[0].J
     d = jnp.zeros_like(x).at[: prob.n_unknown].set(1.0)
     _, exact = jax.jvp(lambda y: _residual(y, sys_), (x,), (d,))
     assert _rel(J.mv(d), exact) > 1e-4  # Prop. 6.1 omits the normals' derivative
@@ -104,7 +104,8 @@ def test_frozen_jacobian_is_not_the_derivative(system):
 @pytest.mark.parametrize("jacobian", ["full"])
 def test_block_sparse_products_match_jvp_and_vjp(system, jacobian):
     prob, sys_, x = system
-    J, Jt, _, _, _ = mv.linearize(x, sys_, jacobian)
+    lin = mv.linearize(x, sys_, jacobian)[0]
+    J, Jt = lin.J, lin.Jt
     rng = np.random.default_rng(5)
     v = np.zeros(x.shape)
     v[: prob.n_unknown] = rng.standard_normal((prob.n_unknown, 3))
@@ -130,7 +131,7 @@ def test_diagonal_blocks_are_identity(system):
 def test_scipy_assembly_matches_matvec(system):
     prob, sys_, x = system
     n = prob.n_unknown
-    J, _, _, _, _ = mv.linearize(x, sys_, "full")
+    J = mv.linearize(x, sys_, "full")[0].J
     Js = J.to_scipy(n)
     v = np.random.default_rng(6).standard_normal((n, 3))
     vp = np.zeros(x.shape)

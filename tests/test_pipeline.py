@@ -21,10 +21,6 @@ from .conftest import load
 # test_quality.py; the other tests check other properties of outputs that may fail it.
 pytestmark = pytest.mark.filterwarnings("ignore::gttjax.pipeline.transfer.QualityWarning")
 
-# Flat textures that still fold a few faces next to the seam (measured: 1-3 faces, all within
-# 6% of the radius from the boundary, where the patch boundary's zigzag meets the first
-# transition ring). Strict: a fix makes these pass and must remove them from the list.
-FOLDS_NEAR_SEAM = {"spot", "fertility", "camelhead", "torus"}
 # The cylinder patch's boundary has edges 25x apart in length (183 vertices): the footprint's
 # transition rings cannot grade from it to a 48x48 grid without inverting, and the pipeline
 # refuses it with a TextureError (known; strict, so a fix must remove it).
@@ -116,7 +112,7 @@ def _sagitta(V, patch):
     return np.abs((V[patch.vertex_ids] - c) @ normal).max()
 
 
-@pytest.mark.parametrize("key", _known(FOLDS_NEAR_SEAM | UNGRADABLE, "folds next to the seam / ungradable boundary"))
+@pytest.mark.parametrize("key", _known(UNGRADABLE, "boundary too irregular for the transition rings"))
 def test_flat_texture_does_not_fold_or_self_intersect(key):
     q = _flat(key, "mve").report["quality"]
     assert q["flipped_faces"] == 0 and q["self_intersections"] == 0, q["problems"]

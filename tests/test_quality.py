@@ -139,15 +139,16 @@ def test_result_does_not_depend_on_where_the_mesh_sits(spot_demo):
 
 
 def test_cli_refuses_to_write_a_folded_result_unless_asked(tmp_path, capsys):
-    # A small geodesic disk on the bunny's ear tip with steep gravel folds (measured: dozens
-    # of faces): the CLI must say so, exit 4, and write nothing without --keep-bad-output.
+    # A small geodesic disk on the bunny's ear tip with steep gravel folds without the fold
+    # guard (measured: 19 faces, 28 crossing pairs): the CLI must say so, exit 4, and write
+    # nothing without --keep-bad-output.
     V, F = gttjax.load_mesh(DATA / "bunny.off")
     tip = V[np.argmax(V[:, 1])]
     out = tmp_path / "out.ply"
     np.save(tmp_path / "g.npy", read_heightmap(data_path("gravel_160.png")))
     args = ["transfer", str(DATA / "bunny.off"), "--texture", str(tmp_path / "g.npy"), "--patch-center",
             *map(str, tip), "--patch-radius", str(0.25 * np.ptp(V, axis=0).max()), "--resolution", "64",
-            "--height", "0.05", "-o", str(out), "-q"]
+            "--height", "0.05", "--no-fold-guard", "-o", str(out), "-q"]
     assert main(args) == 4
     assert "quality checks" in capsys.readouterr().err and not out.exists()
     assert main(args + ["--keep-bad-output"]) == 4
@@ -158,8 +159,10 @@ def test_transfer_warns_on_a_bad_result(spot_demo):
     V, F = gttjax.load_mesh(DATA / "bunny.off")
     tip = V[np.argmax(V[:, 1])]
     patch = geodesic_disk_patch(V, F, tip, 0.25 * np.ptp(V, axis=0).max())
+    # Provoked: the paper's energy alone (no fold guard) folds 19 faces here.
     with pytest.warns(QualityWarning, match="folded"):
-        result = transfer((V, F), patch, read_heightmap(data_path("gravel_160.png")), resolution=64, height=0.05)
+        result = transfer((V, F), patch, read_heightmap(data_path("gravel_160.png")), resolution=64, height=0.05,
+                          fold_guard=False)
     with pytest.raises(gttjax.errors.QualityError):
         result.raise_if_bad()
 
@@ -187,8 +190,9 @@ def test_ncc_reaiming_settles_with_relaxation_and_explains_when_it_does_not(spot
 def test_displacement_start_reaches_the_same_minimum_sooner():
     V, F = gttjax.load_mesh(DATA / "teddy.obj")
     patch = geodesic_disk_patch(V, F, 1516, 0.2 * np.ptp(V, axis=0).max())
-    a = transfer((V, F), patch, _bricks(), resolution=48, init="linearized")
-    b = transfer((V, F), patch, _bricks(), resolution=48)  # auto: the displacement mapping
+    # The paper's energy (no fold guard, which only the displacement start can feed).
+    a = transfer((V, F), patch, _bricks(), resolution=48, init="linearized", fold_guard=False)
+    b = transfer((V, F), patch, _bricks(), resolution=48, fold_guard=False)  # auto: the displacement mapping
     assert b.solve.energy == pytest.approx(a.solve.energy, rel=1e-6)
     assert b.report["iterations"] < a.report["iterations"]
 

@@ -82,9 +82,9 @@ def test_mve_solution_satisfies_first_order_optimality(reference, small):
     _, prob = small
     model = mve_model(prob)
     x = jnp.asarray(prob.layout.pad_unknowns(reference.vertices))
-    _, _, g, R, G = mv.linearize(x, model.system, "full")
+    _, g, _ = mv.linearize(x, model.system, "full")
     g0 = jnp.asarray(prob.layout.pad_unknowns(prob.source[prob.layout.unknown_ids]))
-    _, _, g_start, _, _ = mv.linearize(g0, model.system, "full")
+    _, g_start, _ = mv.linearize(g0, model.system, "full")
     assert float(jnp.linalg.norm(g)) < 1e-7 * float(jnp.linalg.norm(g_start))
 
 

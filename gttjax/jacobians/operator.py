@@ -66,3 +66,38 @@ class BlockSparseJacobian(eqx.Module):
             shape=(3 * n_unknown, 3 * n_unknown),
         )
         return (eye + B).tocsr()
+
+
+class FaceJacobian(eqx.Module):
+    """The Jacobian of one scalar residual per face, each a function of its three corners.
+
+    ``grads[f, c] = ∂q_f/∂v_{faces[f, c]}``; corners with local id ``>= rows`` are fixed and
+    drop out, as in :class:`BlockSparseJacobian`. Used for the fold barrier of
+    :mod:`gttjax.solvers.mve_system`, whose rows are zero on every face far from folding.
+    """
+
+    grads: Float[Array, "nf 3 3"]
+    faces: Int[Array, "nf 3"]
+
+    def _unknown(self, rows):
+        return (self.faces < rows)[..., None]
+
+    def mv(self, v: Float[Array, "rows 3"]) -> Float[Array, " nf"]:
+        """``J_q v``."""
+        rows = v.shape[0]
+        vals = v[jnp.minimum(self.faces, rows - 1)]
+        return jnp.sum(jnp.where(self._unknown(rows), self.grads * vals, 0.0), axis=(1, 2))
+
+    def rmv(self, u: Float[Array, " nf"], rows: int) -> Float[Array, "rows 3"]:
+        """``J_qᵀ u`` on the ``rows`` unknowns."""
+        contrib = jnp.where(self._unknown(rows), u[:, None, None] * self.grads, 0.0)
+        return jnp.zeros((rows, 3), self.grads.dtype).at[jnp.minimum(self.faces, rows - 1)].add(contrib)
+
+    def to_scipy(self, n_unknown: int) -> sp.csr_matrix:
+        """``(nf, 3n)`` in the coordinate-major layout of :meth:`BlockSparseJacobian.to_scipy`
+        (rows of inactive faces are empty)."""
+        grads, faces = np.asarray(self.grads), np.asarray(self.faces)
+        keep = (faces < n_unknown)[..., None] & (grads != 0)
+        f, c, a = np.nonzero(keep)
+        cols = a * n_unknown + faces[f, c]
+        return sp.csr_matrix((grads[f, c, a], (f, cols)), shape=(faces.shape[0], 3 * n_unknown))

@@ -120,7 +120,8 @@ def _as_patch(F, patch) -> Patch:
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", falloff: float = 0.0,
-             seam_handles: bool = False, solver: str = "gn", jacobian: str = "full", init="auto",
+             seam_handles: bool = False, fold_guard: bool = True, solver: str = "gn", jacobian: str = "full",
+             init="auto",
              tol: float = 1e-4, max_iterations: int = 50, progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
 
@@ -196,6 +197,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     A.choice("footprint", footprint, ("disk", "square"))
     if not isinstance(seam_handles, (bool, np.bool_)):
         raise A.ArgumentError(f"seam_handles must be True or False, got {seam_handles!r}")
+    if not isinstance(fold_guard, (bool, np.bool_)):
+        raise A.ArgumentError(f"fold_guard must be True or False, got {fold_guard!r}")
     A.choice("solver", solver, MVE_SOLVERS)
     A.choice("jacobian", jacobian, JACOBIANS)
     tol = A.real("tol", tol, low=0.0, low_open=True)
@@ -301,12 +304,15 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     say(f"solve ({method})")
     t = time.perf_counter()
     problem = build_problem(V_S, F_S, b_S, V_I[glued], matched, targets, lam)
+    guard_report = {"enabled": False, "start_relief": None}
     if isinstance(init, str) and init == "auto":
         init = "displacement" if heights is not None else "linearized"
     if isinstance(init, str) and init == "displacement":
         if heights is None:
             raise ValueError("init='displacement' needs a height-map texture (a detail mesh has no offsets)")
         init = corr.displaced(heights)[problem.layout.unknown_ids]
+        if method == "mve" and fold_guard:
+            problem, init, guard_report = _guarded(problem, corr, heights, F_S, R @ np.array([0.0, 0.0, 1.0]))
     if method == "mve":
         result = solve_mve(problem, init=init, solver=solver, jacobian=jacobian, tol=tol,
                            max_iterations=max_iterations, progress=progress)
@@ -363,6 +369,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "solver_timings": {k: float(v) for k, v in result.timings.items()},
         "timings": {k: float(v) for k, v in times.items()},
         "quality": quality,
+        "fold_guard": guard_report,
     }
     out = TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index, problem=problem,
                          correspondence=correspondence)
@@ -402,6 +409,54 @@ def _assess(V_T, F_T, F_S, texture_index, corr, heights, V_S, b_S, patch_diamete
         handle_positions=None if handles is None else V_T[texture_index[handles]],
         handle_targets=problem.handle_targets, base_seam_min_angle=base_min, energy=result.energy,
     )
+
+
+def _guarded(problem, corr, heights, F_S, up):
+    """Put the fold guard on an MVE problem and find an unfolded start for it.
+
+    The start is the displacement mapping ``p + t ε n`` with the largest ``t`` in ``[0, 1]``
+    (bisection) at which every face keeps at least half of the projected area it has (up to
+    the guard's threshold) laid flat: on a base whose curvature radius is below the relief
+    somewhere, the full displacement folds there (offset lines cross), and the barrier needs
+    an unfolded start, with a margin (Gauss-Newton crawls on a barrier it starts against).
+    ``t = 0`` is the texture laid flat on the patch through the disk map; the few faces that
+    fold even then (measured: 0-3 per patch, next to the seam, where a texture face spans
+    several coarse base faces) get the guard's finite penalty instead of its barrier.
+    """
+    from ..models import FoldGuard, fold_barrier
+    from ..solvers import mve_system as mv
+
+    ref = corr.base_normals[F_S].sum(axis=1)
+    guard = FoldGuard(ref, up)
+    guarded = dataclasses.replace(problem, guard=guard)
+    ids = problem.layout.unknown_ids
+    barrier = fold_barrier(guarded)
+    mask = np.asarray(barrier.mask)[: F_S.shape[0]]
+
+    def start(t):
+        return (corr.base_points + (t * heights)[:, None] * corr.base_normals)[ids]
+
+    def measure(t):
+        X = guarded.target_local(guarded.layout.pad_unknowns(start(t)))
+        return np.asarray(mv.fold_measure(X, barrier))[: F_S.shape[0]]
+
+    flat = measure(0.0)
+    soft = mask & (flat <= 0)
+    need = 0.5 * np.minimum(flat, guard.threshold)
+
+    def ok(t):
+        return not np.any(mask & ~soft & (measure(t) < need))
+
+    if soft.any():
+        guarded = dataclasses.replace(problem, guard=dataclasses.replace(guard, soft=soft))
+    if ok(1.0):
+        lo = 1.0
+    else:
+        lo, hi = 0.0, 1.0
+        for _ in range(6):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return guarded, start(lo), {"enabled": True, "start_relief": lo, "soft_faces": int(soft.sum())}
 
 
 def _start_offset(start, seed, loop, source_points, target_points) -> int:

@@ -20,7 +20,9 @@ mesh sits in space (moving it by 100 units stops it early). Here the step is mea
 against the size of the problem, ``ℓ`` = the RMS distance of the initial unknowns from
 their centroid, so a rigid motion never changes the result: the solver stops when
 
-* the RMS step ``α ||p|| / sqrt(n) < tol · ℓ`` ("step"), or
+* the RMS Gauss-Newton step ``||p|| / sqrt(n) < tol · ℓ`` ("step"; the full step, not the
+  accepted ``α p``, which the line search may have cut short far from a minimiser) while the
+  energy fell by less than ``sqrt(tol)`` relative in that step, or
 * the relative energy decrease ``|J_k - J_{k-1}| / J_k < tol`` ("energy"), or
 * the gradient ``||∇J|| < tol² · ||∇J_0||`` ("gradient"), or ``J = 0`` ("exact"),
 
@@ -72,11 +74,12 @@ def coupled_solve(factor, R, n_unknown: int) -> np.ndarray:
     return factor.solve(np.asarray(R)[:n].T.ravel()).reshape(3, n).T
 
 
-def gauss_newton_matrix(J, cdiag, n_unknown: int) -> sp.csc_matrix:
-    """``JᵀJ + 2λ SᵀS`` as a sparse ``3n x 3n`` matrix (coordinate-major unknowns)."""
-    Js = J.to_scipy(n_unknown)
-    d = np.tile(np.asarray(cdiag)[:n_unknown], 3)
-    return (Js.T @ Js + sp.diags(d)).tocsc()
+def gauss_newton_matrix(lin: mv.Linearization, n_unknown: int) -> sp.csc_matrix:
+    """``JᵀJ + J_qᵀJ_q + 2λ SᵀS`` as a sparse ``3n x 3n`` matrix (coordinate-major unknowns)."""
+    Js = lin.J.to_scipy(n_unknown)
+    Jq = lin.Jq.to_scipy(n_unknown)
+    d = np.tile(np.asarray(lin.cdiag)[:n_unknown], 3)
+    return (Js.T @ Js + Jq.T @ Jq + sp.diags(d)).tocsc()
 
 
 @dataclass
@@ -133,34 +136,34 @@ class PreconditionedCG:
         """``-M⁻¹ g``: a descent direction whatever the Jacobian model."""
         return -self._apply_preconditioner(np.asarray(g))
 
-    def _exact(self, J, cdiag, g):
+    def _exact(self, lin, g):
         """Factor the Gauss-Newton matrix here, keep the factor, and solve exactly with it."""
-        self._gn = SparseCholesky(gauss_newton_matrix(J, cdiag, self.n_unknown), backend=self.backend)
+        self._gn = SparseCholesky(gauss_newton_matrix(lin, self.n_unknown), backend=self.backend)
         self._refresh = False
         self.refreshes += 1
         return -self._apply_preconditioner(np.asarray(g)), 0, 0.0
 
-    def __call__(self, J, Jt, cdiag, g) -> tuple[np.ndarray, int, float]:
+    def __call__(self, lin: mv.Linearization, g) -> tuple[np.ndarray, int, float]:
         """The step, the CG iterations, and the relative residual reached (inf if CG broke down)."""
         b = -np.asarray(g)
         bnorm = _norm(b)
         if bnorm == 0:
             return np.zeros_like(b), 0, 0.0
         if self._refresh:
-            return self._exact(J, cdiag, g)
+            return self._exact(lin, g)
         eta = self.accurate_rtol if self.accurate else self.tolerance(bnorm)
         # An accurate (confirming) step tries CG first — on smooth textures the flat factor
         # gets there in a few dozen iterations, far cheaper than factoring the 3n x 3n matrix
         # (SuperLU: 7 s at 23k unknowns) — and factors only if CG cannot.
         cap = 2 * self.refresh_after if self.accurate else self.max_iterations
-        x, its, rel = self._cg(J, Jt, cdiag, b, bnorm, eta * bnorm, cap)
+        x, its, rel = self._cg(lin, b, bnorm, eta * bnorm, cap)
         if its > self.refresh_after:
             self._refresh = True
         if self.accurate and not rel <= self.accurate_rtol:
-            return self._exact(J, cdiag, g)
+            return self._exact(lin, g)
         return x, its, rel
 
-    def _cg(self, J, Jt, cdiag, b, bnorm, tol, max_iterations):
+    def _cg(self, lin, b, bnorm, tol, max_iterations):
         x = np.zeros_like(b)
         r = b.copy()
         z = self._apply_preconditioner(r)
@@ -168,7 +171,7 @@ class PreconditionedCG:
         rz = _dot(r, z)
         rnorm = bnorm
         for it in range(1, max_iterations + 1):
-            Ap = np.asarray(call(mv.normal_matvec_jit, J, Jt, cdiag, jnp.asarray(p)))
+            Ap = np.asarray(call(mv.normal_matvec_jit, lin, jnp.asarray(p)))
             pAp = _dot(p, Ap)
             if not pAp > 0:  # breakdown: the model is not positive definite along p
                 return x, it, float("inf")
@@ -195,10 +198,10 @@ class DirectStep:
     def fallback(self, g) -> np.ndarray:
         return -np.asarray(g)
 
-    def __call__(self, J, Jt, cdiag, g) -> tuple[np.ndarray, int, float]:
+    def __call__(self, lin: mv.Linearization, g) -> tuple[np.ndarray, int, float]:
         n = self.n_unknown
         out = np.zeros_like(np.asarray(g))
-        out[:n] = -coupled_solve(SparseCholesky(gauss_newton_matrix(J, cdiag, n)), g, n)
+        out[:n] = -coupled_solve(SparseCholesky(gauss_newton_matrix(lin, n)), g, n)
         return out, 0, 0.0
 
 
@@ -227,13 +230,13 @@ def gauss_newton(
     n_unknown = x0.shape[0] if n_unknown is None else n_unknown
     x = jnp.asarray(x0)
     length = rms_radius(np.asarray(x0)[:n_unknown])
-    hist = {"energy": [], "reconstruction": [], "constraint": [], "step": [], "alpha": [], "cg_iterations": [],
-            "gradient": []}
+    hist = {"energy": [], "reconstruction": [], "constraint": [], "barrier": [], "step": [], "alpha": [],
+            "cg_iterations": [], "gradient": []}
     with CompileTimer() as ct:
-        cdiag = call(mv.constraint_diagonal_jit, x, system)
-        R, G = (float(v) for v in call(mv.energy_terms_jit, x, system))
-        E = R + G
+        R, G, B = (float(v) for v in call(mv.energy_terms_jit, x, system))
+        E = R + G + B
         hist["energy"].append(E), hist["reconstruction"].append(R), hist["constraint"].append(G)
+        hist["barrier"].append(B)
         converged, reason, it = False, "max_iterations", 0
         g0 = None
         if not np.isfinite(E):
@@ -244,7 +247,7 @@ def gauss_newton(
         for it in range(1, max_iterations + 1):
             if converged:
                 break
-            J, Jt, g, _, _ = call(mv.linearize_jit, x, system, jacobian=jacobian, assembly=assembly)
+            lin, g, _ = call(mv.linearize_jit, x, system, jacobian=jacobian, assembly=assembly)
             g_np = np.asarray(g)
             gnorm = _norm(g_np)
             hist["gradient"].append(gnorm)
@@ -255,7 +258,7 @@ def gauss_newton(
             if gnorm <= tol * tol * g0:
                 converged, reason = True, "gradient"
                 break
-            p, cg_its, cg_residual = step_solver(J, Jt, cdiag, g)
+            p, cg_its, cg_residual = step_solver(lin, g)
             slope = _dot(g_np, p)
             if not slope < 0:
                 # An approximate Jacobian model can point uphill; fall back to the
@@ -271,22 +274,25 @@ def gauss_newton(
             p = jnp.asarray(p)
             alpha = 1.0
             for _ in range(max_backtracks):
-                R_new, G_new = (float(v) for v in call(mv.axpy_energy_jit, x, p, jnp.asarray(alpha), system))
-                if R_new + G_new <= E + armijo * alpha * slope:
+                R_new, G_new, B_new = (float(v) for v in call(mv.axpy_energy_jit, x, p, jnp.asarray(alpha), system))
+                # A step that folds a guarded face has B = inf and is never accepted.
+                if R_new + G_new + B_new <= E + armijo * alpha * slope:
                     break
                 alpha *= 0.5
             else:
                 reason = "line_search"
                 break
             x_new = x + alpha * p
-            E_new = R_new + G_new
+            E_new = R_new + G_new + B_new
             if not np.isfinite(E_new):
                 reason = "non_finite"
                 break
-            rel_step = alpha * _norm(np.asarray(p)[:n_unknown]) / np.sqrt(max(n_unknown, 1)) / length
+            # The step test reads the full (GN) step, not the accepted α p: a step cut short by
+            # the line search (a barrier in the way, a poor model) says nothing about the minimiser.
+            rel_step = _norm(np.asarray(p)[:n_unknown]) / np.sqrt(max(n_unknown, 1)) / length
             rel_energy = abs(E - E_new) / E_new if E_new > 0 else 0.0
             x, E = x_new, E_new
-            for key, val in (("energy", E), ("reconstruction", R_new), ("constraint", G_new),
+            for key, val in (("energy", E), ("reconstruction", R_new), ("constraint", G_new), ("barrier", B_new),
                              ("step", rel_step), ("alpha", alpha), ("cg_iterations", cg_its)):
                 hist[key].append(val)
             if progress is not None:
@@ -294,7 +300,9 @@ def gauss_newton(
             accurate = cg_residual <= accurate_eta
             if E == 0.0:
                 converged, reason = True, "exact"
-            elif rel_step < tol or rel_energy < tol:
+            elif (rel_step < tol and rel_energy < np.sqrt(tol)) or rel_energy < tol:
+                # (A short step while the energy still falls fast is not a minimiser: Gauss-Newton
+                # on a barrier term takes short steps that each cut the energy a lot.)
                 if accurate:
                     converged, reason = True, "step" if rel_step < tol else "energy"
                 else:

@@ -1,9 +1,17 @@
 """The GTT-MVE energy (26) of a Dirichlet problem as jittable functions of the unknowns.
 
-``J(x) = ½ Σ_i ||r_i(V)||² + λ Σ_h ||x_h - t_h||²``, ``V = [x; X_fixed]``, where
+``J(x) = ½ Σ_i ||r_i(V)||² + λ Σ_h ||x_h - t_h||² + ½ Σ_f q_f(V)²``, ``V = [x; X_fixed]``, where
 ``r_i = v_i - F_i(V; w, b)`` for every unknown vertex ``i`` (fixed vertices carry no residual),
 ``w, b`` are frozen from the source texture, and ``h`` runs over the handles. Stacked, it is
-``½||[r; sqrt(2λ)(S x - t)]||²`` (the SPEC's convention; it equals the paper's (36)).
+``½||[r; sqrt(2λ)(S x - t); q]||²`` (the SPEC's convention; without ``q`` it equals the
+paper's (36)).
+
+``q`` is an optional fold barrier (:class:`FoldBarrier`, not in the paper): one residual per
+texture face, zero while the face's signed area along a reference normal (the base's, at
+the face's place) keeps at least ``threshold`` of its area in the source, and growing to
+infinity as the face turns edge-on: a Gauss-Newton run with Armijo backtracking that starts
+from an unfolded surface can then never fold a face. With ``weight = 0`` (the default of
+problems that do not ask for it) ``q = 0`` and the energy is the paper's.
 
 Rows of ``x`` past the real unknowns are padding: their residual is ``x`` itself, so they
 stay 0 and the Jacobian is the identity there.
@@ -19,7 +27,60 @@ from jaxtyping import Array, Bool, Float, Int
 from ..descriptors.mve import mve_residual
 from ..descriptors.rings import Rings
 from ..jacobians.blocks import jacobian_blocks
-from ..jacobians.operator import BlockSparseJacobian
+from ..jacobians.operator import BlockSparseJacobian, FaceJacobian
+
+
+class FoldBarrier(eqx.Module):
+    """Per-face data of the fold barrier (padded; ``mask`` marks the real, guarded faces).
+
+    ``d_f = ((v_1 - v_0) × (v_2 - v_0)) · n_f / a_f``: the face's area projected on its
+    reference normal ``n_f`` over ``a_f``, the same in the source (projected on the source's
+    own up direction), so ``d_f = 1`` for a height map laid flat. The residual is
+    ``q_f = weight (threshold / d_f - 1)`` for ``0 < d_f < threshold``, ``0`` above, and a
+    face with ``d_f <= 0`` makes the energy infinite. Faces marked ``soft`` (those already
+    folded where the solve starts) get the finite penalty ``q_f = weight (1 - d_f / threshold)``
+    below the threshold instead, which has the barrier's slope there and pulls them back
+    without making the start infeasible.
+    """
+
+    faces: Int[Array, "nf 3"]
+    normals: Float[Array, "nf 3"]
+    inv_area: Float[Array, " nf"]
+    mask: Bool[Array, " nf"]
+    soft: Bool[Array, " nf"]
+    weight: Float[Array, ""]
+    threshold: Float[Array, ""]
+
+
+def no_barrier(dtype=jnp.float64) -> FoldBarrier:
+    """A barrier that guards no face (the paper's energy)."""
+    z = jnp.zeros((16, 3), dtype)
+    return FoldBarrier(jnp.zeros((16, 3), int), z, jnp.ones(16, dtype), jnp.zeros(16, bool), jnp.zeros(16, bool),
+                       jnp.asarray(0.0, dtype), jnp.asarray(0.1, dtype))
+
+
+def fold_measure(V, barrier: FoldBarrier):
+    """``d_f`` of every (padded) face at full local vertices ``V``."""
+    P = V[barrier.faces]
+    n = jnp.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    return jnp.sum(n * barrier.normals, axis=-1) * barrier.inv_area
+
+
+def _barrier_parts(V, barrier: FoldBarrier):
+    d = fold_measure(V, barrier)
+    hard = barrier.mask & ~barrier.soft
+    active = hard & (d < barrier.threshold) & (d > 0)
+    safe = jnp.where(active, d, barrier.threshold)
+    q = barrier.weight * (barrier.threshold / safe - 1.0)
+    penalty = barrier.weight * (1.0 - d / barrier.threshold)
+    q = jnp.where(barrier.mask & barrier.soft & (d < barrier.threshold), penalty, q)
+    folded = jnp.any(hard & (d <= 0)) & (barrier.weight > 0)
+    return q, folded
+
+
+def barrier_residual(V, barrier: FoldBarrier):
+    """``q`` (zero on unguarded, padding and folded faces: :func:`energy_terms` is infinite there)."""
+    return _barrier_parts(V, barrier)[0]
 
 
 class MVESystem(eqx.Module):
@@ -34,6 +95,7 @@ class MVESystem(eqx.Module):
     handle_targets: Float[Array, "m 3"]
     handle_mask: Bool[Array, " m"]
     lam: Float[Array, ""]
+    barrier: FoldBarrier
 
 
 def full_vertices(x, system: MVESystem):
@@ -41,17 +103,20 @@ def full_vertices(x, system: MVESystem):
 
 
 def residuals(x: Float[Array, "rows 3"], system: MVESystem):
-    """The stacked residual ``(r, sqrt(2λ)(S x - t))`` as a pair of arrays."""
-    r = mve_residual(full_vertices(x, system), system.rings, system.w, system.b)
+    """The stacked residual ``(r, sqrt(2λ)(S x - t), q)`` as three arrays."""
+    V = full_vertices(x, system)
+    r = mve_residual(V, system.rings, system.w, system.b)
     r = jnp.where(system.rings.row_mask[:, None], r, x)
     c = jnp.where(system.handle_mask[:, None], x[system.handle_rows] - system.handle_targets, 0.0)
-    return r, jnp.sqrt(2.0 * system.lam) * c
+    return r, jnp.sqrt(2.0 * system.lam) * c, barrier_residual(V, system.barrier)
 
 
 def energy_terms(x, system: MVESystem):
-    """``(R(V), λ g(V))``: ``½||r||²`` and ``λ Σ_h ||x_h - t_h||²``."""
-    r, c = residuals(x, system)
-    return 0.5 * jnp.sum(r * r), 0.5 * jnp.sum(c * c)
+    """``(R(V), λ g(V), B(V))``: ``½||r||²``, ``λ Σ_h ||x_h - t_h||²`` and the barrier's
+    ``½||q||²`` (infinite when a guarded face is folded)."""
+    r, c, _ = residuals(x, system)
+    q, folded = _barrier_parts(full_vertices(x, system), system.barrier)
+    return 0.5 * jnp.sum(r * r), 0.5 * jnp.sum(c * c), jnp.where(folded, jnp.inf, 0.5 * jnp.sum(q * q))
 
 
 def constraint_diagonal(x, system: MVESystem):
@@ -60,8 +125,36 @@ def constraint_diagonal(x, system: MVESystem):
     return jnp.zeros(x.shape[0], x.dtype).at[system.handle_rows].add(ones)
 
 
+class Linearization(eqx.Module):
+    """A Gauss-Newton model at one iterate: the ring Jacobian ``J`` (with its transposed
+    blocks), the barrier's face Jacobian ``J_q`` and the handle term's diagonal ``2λ SᵀS``."""
+
+    J: BlockSparseJacobian
+    Jt: Float[Array, "rows D 3 3"]
+    Jq: FaceJacobian
+    cdiag: Float[Array, " rows"]
+
+    def matvec(self, p):
+        """``(JᵀJ + J_qᵀJ_q + 2λ SᵀS) p``."""
+        return self.J.rmv(self.J.mv(p), self.Jt) + self.Jq.rmv(self.Jq.mv(p), p.shape[0]) + self.cdiag[:, None] * p
+
+
+def _barrier_jacobian(V, barrier: FoldBarrier) -> FaceJacobian:
+    """``∂q_f/∂v`` of each face's corners, by autodiff of the one-face function (zero where
+    the barrier is inactive)."""
+    def one(P, n, inv_area, mask, soft):
+        sub = FoldBarrier(jnp.arange(3)[None], n[None], inv_area[None], mask[None], soft[None], barrier.weight,
+                          barrier.threshold)
+        return barrier_residual(P, sub)[0]
+
+    grads = jax.vmap(jax.grad(one))(V[barrier.faces], barrier.normals, barrier.inv_area, barrier.mask,
+                                    barrier.soft)
+    return FaceJacobian(grads, barrier.faces)
+
+
 def linearize(x, system: MVESystem, jacobian: str, assembly: str = "analytic"):
-    """Jacobian model, its transposed blocks, the exact gradient of ``J``, and ``(R, λg)``.
+    """The Gauss-Newton model (:class:`Linearization`), the exact gradient of ``J`` and
+    ``(R, λg, B)``.
 
     The gradient is always the true ``∇J``: with the ``"full"`` Jacobian it is ``Jᵀr`` (plus
     the handle term); the frozen and block-diagonal models are not the derivative of ``r``,
@@ -72,23 +165,25 @@ def linearize(x, system: MVESystem, jacobian: str, assembly: str = "analytic"):
     blocks = jacobian_blocks(V, system.rings, system.w, system.b, jacobian, assembly)
     J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
     Jt = J.transpose_blocks()
+    Jq = _barrier_jacobian(V, system.barrier)
+    r, c, q = residuals(x, system)
     if jacobian == "full":
-        r, c = residuals(x, system)
         grad_c = jnp.zeros_like(x).at[system.handle_rows].add(jnp.sqrt(2.0 * system.lam) * c)
-        grad = J.rmv(r, Jt) + grad_c
+        grad = J.rmv(r, Jt) + grad_c + Jq.rmv(q, x.shape[0])
     else:
-        (r, c), pullback = jax.vjp(lambda y: residuals(y, system), x)
-        (grad,) = pullback((r, c))
-    return J, Jt, grad, 0.5 * jnp.sum(r * r), 0.5 * jnp.sum(c * c)
+        _, pullback = jax.vjp(lambda y: residuals(y, system), x)
+        (grad,) = pullback((r, c, q))
+    lin = Linearization(J, Jt, Jq, constraint_diagonal(x, system))
+    return lin, grad, energy_terms(x, system)
 
 
-def normal_matvec(J: BlockSparseJacobian, Jt, constraint_diag, p):
-    """``(JᵀJ + 2λ SᵀS) p``: the Gauss-Newton matrix (GN) applied to ``p``."""
-    return J.rmv(J.mv(p), Jt) + constraint_diag[:, None] * p
+def normal_matvec(lin: Linearization, p):
+    """``(JᵀJ + J_qᵀJ_q + 2λ SᵀS) p``: the Gauss-Newton matrix (GN) applied to ``p``."""
+    return lin.matvec(p)
 
 
 def axpy_energy(x, p, alpha, system: MVESystem):
-    """``(R, λg)`` at ``x + α p`` (one compiled call per line-search trial)."""
+    """``(R, λg, B)`` at ``x + α p`` (one compiled call per line-search trial)."""
     return energy_terms(x + alpha * p, system)
 
 

@@ -74,7 +74,7 @@ class NormalPCG(lx.AbstractLinearSolver):
 
 @functools.lru_cache(maxsize=None)
 def residual_with_block_jvp(jacobian: str, assembly: str):
-    """The stacked MVE residual ``(r, c)`` whose JVP is the block-sparse Jacobian model.
+    """The stacked MVE residual ``(r, c, q)`` whose JVP is the block-sparse Jacobian model.
 
     One function object per Jacobian model (cached), so compiled steps are reused. The
     tangent of ``system`` is ignored: this residual is for solving, not for differentiating
@@ -92,9 +92,10 @@ def residual_with_block_jvp(jacobian: str, assembly: str):
         V = mv.full_vertices(x, system)
         blocks = jacobian_blocks(V, system.rings, system.w, system.b, jacobian, assembly)
         J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
-        r, c = mv.residuals(x, system)
+        out = mv.residuals(x, system)
         dc = jnp.sqrt(2.0 * system.lam) * jnp.where(system.handle_mask[:, None], dx[system.handle_rows], 0.0)
-        return (r, c), (J.mv(dx), dc)
+        dq = jax.jvp(lambda y: mv.barrier_residual(mv.full_vertices(y, system), system.barrier), (x,), (dx,))[1]
+        return out, (J.mv(dx), dc, dq)
 
     def with_aux(x, system):
         return residual(x, system), None
@@ -139,8 +140,8 @@ def optimistix_solve(model, x0, *, solver: str, jacobian: str = "full", assembly
     hist = {"energy": [], "reconstruction": [], "constraint": []}
 
     def record(y):
-        R, G = (float(v) for v in call(mv.energy_terms_jit, y, system))
-        hist["energy"].append(R + G), hist["reconstruction"].append(R), hist["constraint"].append(G)
+        R, G, B = (float(v) for v in call(mv.energy_terms_jit, y, system))
+        hist["energy"].append(R + G + B), hist["reconstruction"].append(R), hist["constraint"].append(G)
 
     with preconditioner.registered(model.lls.factor.solve, model.problem.n_unknown) as token:
         opt = make_solver(solver, tol, cg_rtol, cg_max_steps, token)

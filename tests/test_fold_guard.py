@@ -1,0 +1,135 @@
+"""The fold guard of GTT-MVE: a barrier on each face's signed area along the base normal."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gttjax
+from gttjax.errors import ArgumentError
+from gttjax.examples import cylinder_problem
+from gttjax.geometry import geodesic_disk_patch
+from gttjax.models import FoldGuard, build_problem, folded_faces, mve_model, solve_mve
+from gttjax.pipeline import transfer
+from gttjax.pipeline.transfer import QualityWarning
+from gttjax.quality import face_normals
+from gttjax.solvers import mve_system as mv
+from gttjax.solvers.gauss_newton import gauss_newton_matrix
+
+from .conftest import DATA
+
+
+@pytest.fixture(scope="module")
+def guarded():
+    """A cylinder problem guarded against the exact surface's face normals, at a perturbed
+    iterate where the barrier is active on many faces (threshold 0.95 of the source area)."""
+    P = cylinder_problem(24, rate=20)
+    prob = build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids, P.handle_targets)
+    guard = FoldGuard(face_normals(P.exact, P.F_source), np.array([0.0, 0.0, 1.0]), threshold=0.95)
+    prob = dataclasses.replace(prob, guard=guard)
+    model = mve_model(prob)
+    rng = np.random.default_rng(3)
+    x = P.exact[prob.layout.unknown_ids] + 0.004 * rng.standard_normal((prob.n_unknown, 3))
+    return prob, model.system, jnp.asarray(prob.layout.pad_unknowns(x))
+
+
+def _barrier(x, system):
+    return mv.barrier_residual(mv.full_vertices(x, system), system.barrier)
+
+
+def test_barrier_is_active_and_finite_at_the_test_iterate(guarded):
+    prob, system, x = guarded
+    q = np.asarray(_barrier(x, system))
+    assert (q > 0).sum() > 10 and np.isfinite(q).all()
+    assert folded_faces(prob, np.asarray(x)[: prob.n_unknown]).size == 0
+
+
+def test_face_jacobian_products_match_jvp_and_vjp(guarded):
+    prob, system, x = guarded
+    lin, grad, (R, G, B) = mv.linearize(x, system, "full")
+    rng = np.random.default_rng(5)
+    v = np.zeros(x.shape)
+    v[: prob.n_unknown] = rng.standard_normal((prob.n_unknown, 3))
+    v = jnp.asarray(v)
+    q, jvp = jax.jvp(lambda y: _barrier(y, system), (x,), (v,))
+    _, pullback = jax.vjp(lambda y: _barrier(y, system), x)
+    u = jnp.asarray(rng.standard_normal(q.shape))
+    (vjp,) = pullback(u)
+    np.testing.assert_allclose(lin.Jq.mv(v), jvp, rtol=1e-12, atol=1e-12 * float(jnp.abs(jvp).max()))
+    np.testing.assert_allclose(lin.Jq.rmv(u, x.shape[0]), vjp, rtol=1e-12, atol=1e-12 * float(jnp.abs(vjp).max()))
+    # The gradient of the whole energy includes the barrier's, and B is ½||q||².
+    total = jax.grad(lambda y: sum(mv.energy_terms(y, system)))(x)
+    np.testing.assert_allclose(grad, total, atol=1e-10 * float(jnp.abs(total).max()))
+    assert float(B) == pytest.approx(0.5 * float(jnp.sum(q * q)), rel=1e-12) and float(B) > 0
+
+
+def test_assembled_gauss_newton_matrix_includes_the_barrier(guarded):
+    prob, system, x = guarded
+    n = prob.n_unknown
+    lin = mv.linearize(x, system, "full")[0]
+    M = gauss_newton_matrix(lin, n)
+    v = np.random.default_rng(6).standard_normal((n, 3))
+    ours = np.asarray(lin.matvec(jnp.asarray(prob.layout.pad_unknowns(v))))[:n]
+    np.testing.assert_allclose((M @ v.T.ravel()).reshape(3, n).T, ours, atol=1e-11 * np.abs(ours).max())
+    without = dataclasses.replace(lin, Jq=dataclasses.replace(lin.Jq, grads=jnp.zeros_like(lin.Jq.grads)))
+    assert np.abs(np.asarray(without.matvec(jnp.asarray(prob.layout.pad_unknowns(v))))[:n] - ours).max() > 0
+
+
+def test_a_folded_face_makes_the_energy_infinite_and_a_folded_start_is_refused(guarded):
+    prob, system, x = guarded
+    L = prob.layout
+    f = next(f for f in prob.faces if (L.to_local[f] < prob.n_unknown).any())
+    i = next(int(i) for i in f if L.to_local[i] < prob.n_unknown)
+    V = prob.full_vertices(np.asarray(x)[: prob.n_unknown])
+    # Push one unknown corner through the opposite edge: the face turns over.
+    X = np.asarray(x).copy()
+    X[L.to_local[i]] = V[i] + 3 * (V[f].mean(axis=0) - V[i])
+    X = jnp.asarray(X)
+    assert folded_faces(prob, np.asarray(X)[: prob.n_unknown]).size > 0
+    assert not np.isfinite(float(mv.energy_terms(X, system)[2]))
+    with pytest.raises(ArgumentError, match="folds"):
+        solve_mve(prob, init=np.asarray(X)[: prob.n_unknown])
+    # Without the guard the paper's energy is finite there.
+    plain = mve_model(dataclasses.replace(prob, guard=None)).system
+    assert np.isfinite(sum(float(e) for e in mv.energy_terms(X, plain)))
+
+
+def test_guard_arguments_are_checked(guarded):
+    prob, _, _ = guarded
+    m = prob.faces.shape[0]
+    for bad, match in ((FoldGuard(np.ones((m - 1, 3)), np.array([0, 0, 1.0])), "normals"),
+                       (FoldGuard(np.ones((m, 3)), np.array([0, 0, 0.0])), "source_normal"),
+                       (FoldGuard(np.ones((m, 3)), np.array([0, 0, 1.0]), threshold=1.5), "threshold"),
+                       (FoldGuard(np.ones((m, 3)), np.array([0, 0, 1.0]), soft=np.zeros(3, bool)), "soft")):
+        with pytest.raises(ArgumentError, match=match):
+            mve_model(dataclasses.replace(prob, guard=bad))
+
+
+@pytest.fixture(scope="module")
+def bunny_back():
+    V, F = gttjax.load_mesh(DATA / "bunny.off")
+    patch = geodesic_disk_patch(V, F, 3310, 0.2 * np.ptp(V, axis=0).max())
+    return V, F, patch, np.load(DATA / "brick_64.npy").astype(np.float64)
+
+
+def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back):
+    # Bricks at 5% of the patch diameter on the bunny's back (a scan): the paper's energy alone
+    # folds faces and makes crossing pairs (measured: 3 and 5 at 48²); with the guard (the
+    # default) there are none. The full displacement start folds here (the relief exceeds the
+    # scan's curvature radius in places), so the guard starts from part of it.
+    V, F, patch, bricks = bunny_back
+    with pytest.warns(QualityWarning):
+        plain = transfer((V, F), patch, bricks, resolution=48, fold_guard=False)
+    assert plain.quality["flipped_faces"] > 0
+    guarded = transfer((V, F), patch, bricks, resolution=48)
+    q, g = guarded.quality, guarded.report["fold_guard"]
+    assert g["enabled"] and 0 < g["start_relief"] < 1
+    assert q["flipped_faces"] == 0 and q["self_intersections"] == 0 and q["ok"], q["problems"]
+    assert guarded.report["converged"]
+    # The barrier is a small part of the final energy (measured 0.2%): it acts on a few faces.
+    assert guarded.solve.history["barrier"][-1] < 1e-2 * guarded.solve.energy
+    assert q["relief_gain"] > 0.6
