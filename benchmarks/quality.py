@@ -6,7 +6,8 @@ unless stated) and prints its quality figures: folded faces, self-intersecting f
 the smallest angles on both sides of the seam, relief asked vs achieved (``relief_gain``),
 iterations and time. Then
 
-* the seam-handle option against the default on the same cases (the reason it is off);
+* the fold guard (default) against the paper's energy alone, and the seam-handle option
+  against the default, on the same cases;
 * the default MVE solver against ``gn-direct`` (exact steps) at tol 1e-8 on rough textures,
   both from the pipeline's start (the displacement mapping);
 * the self-intersection check on 50k faces (median of 5);
@@ -110,7 +111,7 @@ HEADER = ["case", "texture", "method", "patch verts", "texture verts", "folds", 
 
 def main():
     tex = textures()
-    rows, seam_rows, kept = [], [], {}
+    rows, seam_rows, guard_rows, kept, kept_time = [], [], [], {}, {}
     for label, mesh, centre, radius in CASES:
         V, F, patch = load_case(mesh, centre, radius)
         for tname, h in tex.items():
@@ -121,12 +122,20 @@ def main():
                 print(" | ".join(str(c) for c in rows[-1]), flush=True)
                 if method == "mve":
                     kept[(label, tname)] = (V, F, patch, result)
+                    kept_time[(label, tname)] = sec
             if label.startswith(("bunny", "teddy", "spot (demo")):
                 with_seam, _ = run(V, F, patch, h, resolution=RESOLUTION, seam_handles=True)
+                unguarded, sec_u = run(V, F, patch, h, resolution=RESOLUTION, fold_guard=False)
                 a, b = kept[(label, tname)][3].report["quality"], with_seam.report["quality"]
                 seam_rows.append([label, tname, a["flipped_faces"], b["flipped_faces"], a["self_intersections"],
                                   b["self_intersections"], fmt(a["texture_seam_min_angle"]),
                                   fmt(b["texture_seam_min_angle"])])
+                u, g = unguarded.report, kept[(label, tname)][3].report
+                guard_rows.append([label, tname, u["quality"]["flipped_faces"], g["quality"]["flipped_faces"],
+                                   u["quality"]["self_intersections"], g["quality"]["self_intersections"],
+                                   fmt(u["quality"]["relief_gain"]), fmt(g["quality"]["relief_gain"]),
+                                   u["iterations"], g["iterations"], fmt(g["fold_guard"]["start_relief"]),
+                                   fmt(sec_u), fmt(kept_time[(label, tname)])])
         if label.startswith("spot (demo"):
             detail, sec = run(V, F, patch, mesh_texture(*gttjax.load_mesh(DATA / "three_peaks.off")))
             rows.append(row(label, "three_peaks (3D detail)", "mve", detail, sec))
@@ -170,6 +179,11 @@ def main():
         "gain*: least-squares slope of achieved against requested offsets from the base (1 = the asked "
         "relief). One run per row.\n\n"
         + table(HEADER, rows)
+        + "\n\n### The fold guard (default) against the paper's energy alone (`fold_guard=False`), MVE\n\n"
+        + "*start relief*: the fraction of the displacement mapping the guarded solve starts from.\n\n"
+        + table(["case", "texture", "folds unguarded", "folds guarded", "self-int. unguarded", "self-int. guarded",
+                 "relief gain unguarded", "relief gain guarded", "its unguarded", "its guarded", "start relief",
+                 "time unguarded (s)", "time guarded (s)"], guard_rows)
         + "\n\n### Seam handles (`seam_handles=True`) against the default, MVE\n\n"
         + table(["case", "texture", "folds default", "folds seam handles", "self-int. default",
                  "self-int. seam handles", "texture seam angle default", "texture seam angle seam handles"],

@@ -154,6 +154,11 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         the relief as a fraction of the patch diameter (boundary length / π) or in mesh
         units, resampling, the part of the map glued to the patch (``"disk"`` by default),
         and a ramp of the relief to zero at the boundary.
+    fold_guard : bool
+        GTT-MVE only (not in the paper): add a barrier that keeps every texture face's area
+        projected on the base normal above zero (:class:`gttjax.models.FoldGuard`), starting
+        from the largest unfolded fraction of the displacement mapping (``report["fold_guard"]``
+        says which). On by default; ``False`` solves the paper's energy (26) alone.
     seam_handles : bool
         Height maps only: also hold the texture's first ring of vertices inside the seam at
         their displacement-mapped positions (eq. 1 through the disk-map correspondence), with
@@ -162,9 +167,13 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         gave more folds than it removed (``benchmarks/quality.py`` compares both).
     init : ``"auto"`` | ``"displacement"`` | str | array
         MVE's initial guess. ``"displacement"``: the exact displacement mapping (eq. 1) of the
-        height map through the disk-map correspondence, ``p(u) + ε n(u)``, a fold-free start
-        near the texture's intended shape; ``"auto"`` (default) takes it for height maps and
-        ``"linearized"`` for detail meshes; any guess of :func:`gttjax.models.initial_guess`.
+        height map through the disk-map correspondence, ``p(u) + ε n(u)`` (for a detail mesh,
+        ``ε`` is its offset from its boundary's plane), a start near the texture's intended
+        shape; with the fold guard the solve starts from the largest fraction of it that folds
+        nothing. ``"auto"`` (default) takes it for height maps, and for detail meshes when the
+        fold guard is on (``"linearized"`` otherwise); any guess of
+        :func:`gttjax.models.initial_guess`, which the fold guard does not take (it needs the
+        displacement start).
         From the displacement start Gauss-Newton reached lower energies on the rough cases of
         ``benchmarks/quality.py`` (bricks on fertility: J = 0.21 against 1.56 from
         ``"linearized"``), with fewer folds.
@@ -305,14 +314,19 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     t = time.perf_counter()
     problem = build_problem(V_S, F_S, b_S, V_I[glued], matched, targets, lam)
     guard_report = {"enabled": False, "start_relief": None}
+    if heights is not None:
+        offsets, up = heights, R @ np.array([0.0, 0.0, 1.0])
+    else:
+        # A detail mesh's offsets along the normal of its boundary's plane (its tangential
+        # detail is left to the solve): the displacement start and the fold guard use them.
+        up = loop_normal(V_S[b_S])
+        offsets = (V_S - V_S[b_S].mean(axis=0)) @ up
     if isinstance(init, str) and init == "auto":
-        init = "displacement" if heights is not None else "linearized"
+        init = "displacement" if heights is not None or (method == "mve" and fold_guard) else "linearized"
     if isinstance(init, str) and init == "displacement":
-        if heights is None:
-            raise ValueError("init='displacement' needs a height-map texture (a detail mesh has no offsets)")
-        init = corr.displaced(heights)[problem.layout.unknown_ids]
+        init = corr.displaced(offsets)[problem.layout.unknown_ids]
         if method == "mve" and fold_guard:
-            problem, init, guard_report = _guarded(problem, corr, heights, F_S, R @ np.array([0.0, 0.0, 1.0]))
+            problem, init, guard_report = _guarded(problem, corr, offsets, F_S, up)
     if method == "mve":
         result = solve_mve(problem, init=init, solver=solver, jacobian=jacobian, tol=tol,
                            max_iterations=max_iterations, progress=progress)
@@ -337,7 +351,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     say("quality")
     t = time.perf_counter()
-    quality = _assess(V_T, F_T, F_S, texture_index, correspondence, heights, V_S, b_S,
+    quality = _assess(V_T, F_T, F_S, texture_index, correspondence, offsets, b_S,
                       loop_edge_lengths(V_I, b_P_ref).sum() / np.pi, problem, result, V_base, F_base, P)
     times["quality"] = time.perf_counter() - t
     times["total"] = time.perf_counter() - t0
@@ -383,7 +397,7 @@ class QualityWarning(UserWarning):
     """A transfer produced an output that failed a quality check (see ``report["quality"]``)."""
 
 
-def _assess(V_T, F_T, F_S, texture_index, corr, heights, V_S, b_S, patch_diameter, problem, result,
+def _assess(V_T, F_T, F_S, texture_index, corr, asked, b_S, patch_diameter, problem, result,
             V_base, F_base, patch) -> dict:
     """The quality figures of a stitched output (see :func:`gttjax.quality.assess_transfer`)."""
     from ..quality import assess_transfer, triangle_angles
@@ -397,11 +411,6 @@ def _assess(V_T, F_T, F_S, texture_index, corr, heights, V_S, b_S, patch_diamete
     on_seam[b_P] = True
     kept_seam = np.flatnonzero(~in_patch_base & on_seam[F_base].any(axis=1))
     base_min = float(triangle_angles(V_base, F_base[kept_seam]).min()) if kept_seam.size else 180.0
-    if heights is not None:
-        asked = heights
-    else:
-        # A detail mesh: its offsets along the normal of its boundary's plane.
-        asked = (V_S - V_S[b_S].mean(axis=0)) @ loop_normal(V_S[b_S])
     handles = problem.layout.unknown_ids[problem.handle_rows] if problem.handle_rows.size else None
     return assess_transfer(
         V_T, F_T, texture_faces, texture_index[b_S], corr.base_points, corr.base_normals, corr.output_ids,
