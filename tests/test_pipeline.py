@@ -191,6 +191,9 @@ def test_detail_mesh_texture_three_peaks():
     Vt = tex.V
     own = np.ptp(Vt, axis=0).min() / np.ptp(Vt, axis=0).max()  # the detail's relative height
     assert out.max() > 0.2 * own * np.ptp(V[patch.vertex_ids], axis=0).max()
+    # The fold guard works for detail meshes too (their offsets from their boundary's plane):
+    # the paper's energy alone folds dozens of faces here (measured 80 on the 96² benchmark).
+    assert result.report["fold_guard"]["enabled"] and result.quality["flipped_faces"] == 0
 
 
 def test_height_map_too_coarse_for_the_patch_boundary_is_refused():

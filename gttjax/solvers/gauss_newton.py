@@ -21,8 +21,9 @@ against the size of the problem, ``ℓ`` = the RMS distance of the initial unkno
 their centroid, so a rigid motion never changes the result: the solver stops when
 
 * the RMS Gauss-Newton step ``||p|| / sqrt(n) < tol · ℓ`` ("step"; the full step, not the
-  accepted ``α p``, which the line search may have cut short far from a minimiser) while the
-  energy fell by less than ``sqrt(tol)`` relative in that step, or
+  accepted ``α p``, which the line search may have cut short far from a minimiser) — and,
+  while the fold barrier is active, the energy fell by less than ``sqrt(tol)`` relative in
+  that step — or
 * the relative energy decrease ``|J_k - J_{k-1}| / J_k < tol`` ("energy"), or
 * the gradient ``||∇J|| < tol² · ||∇J_0||`` ("gradient"), or ``J = 0`` ("exact"),
 
@@ -300,9 +301,10 @@ def gauss_newton(
             accurate = cg_residual <= accurate_eta
             if E == 0.0:
                 converged, reason = True, "exact"
-            elif (rel_step < tol and rel_energy < np.sqrt(tol)) or rel_energy < tol:
-                # (A short step while the energy still falls fast is not a minimiser: Gauss-Newton
-                # on a barrier term takes short steps that each cut the energy a lot.)
+            elif (rel_step < tol and (B_new == 0 or rel_energy < np.sqrt(tol))) or rel_energy < tol:
+                # (With the fold barrier active, a short step while the energy still falls fast is
+                # not a minimiser: Gauss-Newton on a barrier term takes short steps that each cut
+                # the energy a lot.)
                 if accurate:
                     converged, reason = True, "step" if rel_step < tol else "energy"
                 else:
