@@ -87,6 +87,11 @@ class FoldGuard:
     soft : (n_faces,) bool, optional
         Faces that get a finite penalty instead of the barrier (those folded at the start:
         a barrier cannot start from a folded face).
+    areas : (n_faces,) float, optional
+        Reference areas (twice the area, projected) that ``threshold`` is a fraction of,
+        instead of the source's own projected areas; faces with ``areas <= 0`` are not
+        guarded. The pipeline passes the texture's areas laid flat on the patch, so that
+        the disk map's own distortion does not count against the threshold.
     """
 
     normals: np.ndarray
@@ -94,6 +99,7 @@ class FoldGuard:
     threshold: float = 0.2
     weight: float = 1.0
     soft: np.ndarray | None = None
+    areas: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -359,6 +365,11 @@ def fold_barrier(problem: GTTProblem) -> mv.FoldBarrier:
     cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     projected = cross @ (up / np.linalg.norm(up))
     guarded = projected > 1e-2 * np.linalg.norm(cross, axis=1)
+    if guard.areas is not None:
+        areas = np.asarray(guard.areas, dtype=np.float64)
+        if areas.shape != (F.shape[0],) or not np.isfinite(areas).all():
+            raise ArgumentError(f"guard.areas must be a finite ({F.shape[0]},) array, one per face")
+        guarded, projected = areas > 0, areas
     edge = float(np.mean(np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2)))
     faces, mask = pad_to_bucket(problem.layout.to_local[F])
     mask &= np.concatenate([guarded, np.zeros(mask.size - guarded.size, dtype=bool)])

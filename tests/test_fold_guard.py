@@ -15,6 +15,8 @@ from gttjax.examples import cylinder_problem
 from gttjax.geometry import geodesic_disk_patch
 from gttjax.models import FoldGuard, build_problem, folded_faces, mve_model, solve_mve
 from gttjax.pipeline import transfer
+from gttjax.cli import data_path
+from gttjax.pipeline.texture import read_heightmap
 from gttjax.pipeline.transfer import QualityWarning
 from gttjax.quality import face_normals
 from gttjax.solvers import mve_system as mv
@@ -113,21 +115,22 @@ def test_guard_arguments_are_checked(guarded):
 def bunny_back():
     V, F = gttjax.load_mesh(DATA / "bunny.off")
     patch = geodesic_disk_patch(V, F, 3310, 0.2 * np.ptp(V, axis=0).max())
-    return V, F, patch, np.load(DATA / "brick_64.npy").astype(np.float64)
+    return V, F, patch, read_heightmap(data_path("gravel_160.png"))
 
 
 def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back):
-    # Bricks at 5% of the patch diameter on the bunny's back (a scan): the paper's energy alone
-    # folds faces and makes crossing pairs (measured: 3 and 5 at 48²); with the guard (the
-    # default) there are none. The full displacement start folds here (the relief exceeds the
-    # scan's curvature radius in places), so the guard starts from part of it.
-    V, F, patch, bricks = bunny_back
+    # The bundled gravel at 5% of the patch diameter on the bunny's back (a scan): the paper's
+    # energy alone folds faces (measured: 3 at 48²); with the guard (the default) there are
+    # none. The full displacement start squeezes faces here (the relief exceeds the scan's
+    # curvature radius in places), so the guard starts from part of it (measured 0.59); one
+    # face folds even laid flat by the disk map and gets the finite penalty.
+    V, F, patch, gravel = bunny_back
     with pytest.warns(QualityWarning):
-        plain = transfer((V, F), patch, bricks, resolution=48, fold_guard=False)
+        plain = transfer((V, F), patch, gravel, resolution=48, fold_guard=False)
     assert plain.quality["flipped_faces"] > 0
-    guarded = transfer((V, F), patch, bricks, resolution=48)
+    guarded = transfer((V, F), patch, gravel, resolution=48)
     q, g = guarded.quality, guarded.report["fold_guard"]
-    assert g["enabled"] and 0 < g["start_relief"] < 1
+    assert g["enabled"] and 0 < g["start_relief"] < 1 and g["soft_faces"] >= 1
     assert q["flipped_faces"] == 0 and q["self_intersections"] == 0 and q["ok"], q["problems"]
     assert guarded.report["converged"]
     # The barrier is a small part of the final energy (measured 0.2%): it acts on a few faces.

@@ -122,7 +122,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
              resolution: int | None = None, footprint: str = "disk", falloff: float = 0.0,
              seam_handles: bool = False, fold_guard: bool = True, solver: str = "gn", jacobian: str = "full",
              init="auto",
-             tol: float = 1e-4, max_iterations: int = 50, progress=None) -> TransferResult:
+             tol: float = 1e-4, max_iterations: int = 100, progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
 
     Parameters
@@ -178,7 +178,9 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         ``benchmarks/quality.py`` (bricks on fertility: J = 0.21 against 1.56 from
         ``"linearized"``), with fewer folds.
     solver, jacobian, tol, max_iterations
-        Passed to :func:`gttjax.models.solve_mve` (``tol`` also to NCC's re-aiming).
+        Passed to :func:`gttjax.models.solve_mve` (``tol`` also to NCC's re-aiming). The
+        iteration limit is 100: with the fold guard, rough textures on coarse bases take more
+        Gauss-Newton steps (bricks on fertility's 82-vertex patch: 68).
     progress : callable, optional
         Called with a short message at each stage.
 
@@ -277,7 +279,16 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     t = time.perf_counter()
     if theta is None:
         theta = boundary_angles(V_S, b_S)
-        tex_uv = harmonic_disk_map(V_S, F_S, b_S, theta)
+        # A detail mesh that is a height field over its boundary's plane (no face overhangs)
+        # is mapped from its projection on that plane, as a height map is: the cotangent
+        # weights of tall, steep detail are negative and its 3D harmonic map folds (measured:
+        # 33 faces of three_peaks).
+        n_S = loop_normal(V_S[b_S])
+        cross = np.cross(V_S[F_S[:, 1]] - V_S[F_S[:, 0]], V_S[F_S[:, 2]] - V_S[F_S[:, 0]])
+        if np.all(cross @ n_S > 1e-2 * np.linalg.norm(cross, axis=1)):
+            tex_uv = harmonic_disk_map(V_S - np.outer((V_S - V_S[b_S].mean(axis=0)) @ n_S, n_S), F_S, b_S, theta)
+        else:
+            tex_uv = harmonic_disk_map(V_S, F_S, b_S, theta)
     else:
         # A height map's disk map comes from its plane, not from its relief: the cotangent
         # weights of a rough surface are distorted (even negative) and would drag the handles.
@@ -423,41 +434,48 @@ def _assess(V_T, F_T, F_S, texture_index, corr, asked, b_S, patch_diameter, prob
 def _guarded(problem, corr, heights, F_S, up):
     """Put the fold guard on an MVE problem and find an unfolded start for it.
 
+    Faces are measured against their area laid flat on the patch by the disk map (``t = 0``
+    below), so the map's own distortion near the seam does not count against the guard's
+    threshold; the few faces that fold even laid flat (measured: 0-33 per patch, next to the
+    seam, where a texture face spans several coarse base faces) are measured against their
+    source area and get the guard's finite penalty instead of its barrier.
+
     The start is the displacement mapping ``p + t ε n`` with the largest ``t`` in ``[0, 1]``
-    (bisection) at which every face keeps at least half of the projected area it has (up to
-    the guard's threshold) laid flat: on a base whose curvature radius is below the relief
-    somewhere, the full displacement folds there (offset lines cross), and the barrier needs
-    an unfolded start, with a margin (Gauss-Newton crawls on a barrier it starts against).
-    ``t = 0`` is the texture laid flat on the patch through the disk map; the few faces that
-    fold even then (measured: 0-3 per patch, next to the seam, where a texture face spans
-    several coarse base faces) get the guard's finite penalty instead of its barrier.
+    (bisection) at which every barrier-guarded face keeps half the threshold: on a base whose
+    curvature radius is below the relief somewhere, the full displacement folds there (offset
+    lines cross), and the barrier needs an unfolded start, with a margin (Gauss-Newton crawls
+    on a barrier it starts against).
     """
     from ..models import FoldGuard, fold_barrier
     from ..solvers import mve_system as mv
 
     ref = corr.base_normals[F_S].sum(axis=1)
-    guard = FoldGuard(ref, up)
-    guarded = dataclasses.replace(problem, guard=guard)
+    source = fold_barrier(dataclasses.replace(problem, guard=FoldGuard(ref, up)))
     ids = problem.layout.unknown_ids
-    barrier = fold_barrier(guarded)
-    mask = np.asarray(barrier.mask)[: F_S.shape[0]]
+    m = F_S.shape[0]
 
     def start(t):
         return (corr.base_points + (t * heights)[:, None] * corr.base_normals)[ids]
 
-    def measure(t):
-        X = guarded.target_local(guarded.layout.pad_unknowns(start(t)))
-        return np.asarray(mv.fold_measure(X, barrier))[: F_S.shape[0]]
+    def measure(t, barrier):
+        X = problem.target_local(problem.layout.pad_unknowns(start(t)))
+        return np.asarray(mv.fold_measure(X, barrier))[:m]
 
-    flat = measure(0.0)
-    soft = mask & (flat <= 0)
-    need = 0.5 * np.minimum(flat, guard.threshold)
+    # d against the source's areas, times the source area: the flat placement's own areas.
+    source_area = np.zeros(m)
+    mask = np.asarray(source.mask)[:m]
+    source_area[mask] = 1.0 / np.asarray(source.inv_area)[:m][mask]
+    flat_area = measure(0.0, source) * source_area
+    soft = mask & (flat_area <= 0)
+    areas = np.where(soft, source_area, np.where(mask, flat_area, 0.0))
+    guard = FoldGuard(ref, up, soft=soft, areas=areas)
+    guarded = dataclasses.replace(problem, guard=guard)
+    barrier = fold_barrier(guarded)
+    hard = mask & ~soft
 
     def ok(t):
-        return not np.any(mask & ~soft & (measure(t) < need))
+        return not np.any(hard & (measure(t, barrier) < 0.5 * guard.threshold))
 
-    if soft.any():
-        guarded = dataclasses.replace(problem, guard=dataclasses.replace(guard, soft=soft))
     if ok(1.0):
         lo = 1.0
     else:
