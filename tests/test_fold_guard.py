@@ -43,6 +43,12 @@ def _barrier(x, system):
     return mv.barrier_residual(mv.full_vertices(x, system), system.barrier)
 
 
+# Compiled once (module level): eager JAX ops on these shapes take seconds.
+_barrier_jvp = jax.jit(lambda x, system, v: jax.jvp(lambda y: _barrier(y, system), (x,), (v,)))
+_barrier_vjp = jax.jit(lambda x, system, u: jax.vjp(lambda y: _barrier(y, system), x)[1](u)[0])
+_energy_grad = jax.jit(jax.grad(lambda y, system: sum(mv.energy_terms(y, system))))
+
+
 def test_barrier_is_active_and_finite_at_the_test_iterate(guarded):
     prob, system, x = guarded
     q = np.asarray(_barrier(x, system))
@@ -52,19 +58,18 @@ def test_barrier_is_active_and_finite_at_the_test_iterate(guarded):
 
 def test_face_jacobian_products_match_jvp_and_vjp(guarded):
     prob, system, x = guarded
-    lin, grad, (R, G, B) = mv.linearize(x, system, "full")
+    lin, grad, (R, G, B) = mv.linearize_jit(x, system, jacobian="full")
     rng = np.random.default_rng(5)
     v = np.zeros(x.shape)
     v[: prob.n_unknown] = rng.standard_normal((prob.n_unknown, 3))
     v = jnp.asarray(v)
-    q, jvp = jax.jvp(lambda y: _barrier(y, system), (x,), (v,))
-    _, pullback = jax.vjp(lambda y: _barrier(y, system), x)
+    q, jvp = _barrier_jvp(x, system, v)
     u = jnp.asarray(rng.standard_normal(q.shape))
-    (vjp,) = pullback(u)
+    vjp = _barrier_vjp(x, system, u)
     np.testing.assert_allclose(lin.Jq.mv(v), jvp, rtol=1e-12, atol=1e-12 * float(jnp.abs(jvp).max()))
     np.testing.assert_allclose(lin.Jq.rmv(u, x.shape[0]), vjp, rtol=1e-12, atol=1e-12 * float(jnp.abs(vjp).max()))
     # The gradient of the whole energy includes the barrier's, and B is ½||q||².
-    total = jax.grad(lambda y: sum(mv.energy_terms(y, system)))(x)
+    total = _energy_grad(x, system)
     np.testing.assert_allclose(grad, total, atol=1e-10 * float(jnp.abs(total).max()))
     assert float(B) == pytest.approx(0.5 * float(jnp.sum(q * q)), rel=1e-12) and float(B) > 0
 
@@ -72,7 +77,7 @@ def test_face_jacobian_products_match_jvp_and_vjp(guarded):
 def test_assembled_gauss_newton_matrix_includes_the_barrier(guarded):
     prob, system, x = guarded
     n = prob.n_unknown
-    lin = mv.linearize(x, system, "full")[0]
+    lin = mv.linearize_jit(x, system, jacobian="full")[0]
     M = gauss_newton_matrix(lin, n)
     v = np.random.default_rng(6).standard_normal((n, 3))
     ours = np.asarray(lin.matvec(jnp.asarray(prob.layout.pad_unknowns(v))))[:n]
@@ -130,9 +135,27 @@ def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back):
     assert plain.quality["flipped_faces"] > 0
     guarded = transfer((V, F), patch, gravel, resolution=48)
     q, g = guarded.quality, guarded.report["fold_guard"]
-    assert g["enabled"] and 0 < g["start_relief"] < 1 and g["soft_faces"] >= 1
+    assert g["enabled"] and g["used"] and g["unguarded_folds"] == plain.quality["flipped_faces"]
+    assert 0 < g["start_relief"] < 1 and g["soft_faces"] >= 1
     assert q["flipped_faces"] == 0 and q["self_intersections"] == 0 and q["ok"], q["problems"]
     assert guarded.report["converged"]
     # The barrier is a small part of the final energy (measured 0.2%): it acts on a few faces.
     assert guarded.solve.history["barrier"][-1] < 1e-2 * guarded.solve.energy
     assert q["relief_gain"] > 0.6
+
+
+def test_guard_changes_nothing_where_the_papers_energy_does_not_fold():
+    # The guard re-solves only when the paper's minimiser folds or crosses: here (the terrain
+    # at 2% relief on Spot's demo patch) it does neither, and the result is the paper's, bit
+    # for bit.
+    from gttjax.cli import DEMO_CENTER, DEMO_RADIUS
+
+    V, F = gttjax.load_mesh(DATA / "spot.obj")
+    patch = geodesic_disk_patch(V, F, np.array(DEMO_CENTER), DEMO_RADIUS)
+    terrain = np.load(DATA / "jacksboro_dem_256.npy").astype(np.float64)
+    a = transfer((V, F), patch, terrain, resolution=32, height=0.02)
+    b = transfer((V, F), patch, terrain, resolution=32, height=0.02, fold_guard=False)
+    g = a.report["fold_guard"]
+    assert g["enabled"] and not g["used"] and g["unguarded_folds"] == 0 and g["unguarded_crossings"] == 0
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    assert a.quality["flipped_faces"] == 0 and a.problem.guard is None

@@ -155,10 +155,12 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         units, resampling, the part of the map glued to the patch (``"disk"`` by default),
         and a ramp of the relief to zero at the boundary.
     fold_guard : bool
-        GTT-MVE only (not in the paper): add a barrier that keeps every texture face's area
-        projected on the base normal above zero (:class:`gttjax.models.FoldGuard`), starting
-        from the largest unfolded fraction of the displacement mapping (``report["fold_guard"]``
-        says which). On by default; ``False`` solves the paper's energy (26) alone.
+        GTT-MVE only (not in the paper): when the minimiser of the paper's energy (26) folds a
+        texture face against the base normal or makes crossing face pairs, solve again with a
+        barrier that keeps every face's area projected on the base normal above zero
+        (:class:`gttjax.models.FoldGuard`), from the largest unfolded fraction of the
+        displacement mapping; ``report["fold_guard"]`` says whether it was used and what the
+        unguarded solve gave. On by default; ``False`` solves the paper's energy alone.
     seam_handles : bool
         Height maps only: also hold the texture's first ring of vertices inside the seam at
         their displacement-mapped positions (eq. 1 through the disk-map correspondence), with
@@ -334,13 +336,26 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         offsets = (V_S - V_S[b_S].mean(axis=0)) @ up
     if isinstance(init, str) and init == "auto":
         init = "displacement" if heights is not None or (method == "mve" and fold_guard) else "linearized"
+    guarded = None
     if isinstance(init, str) and init == "displacement":
         init = corr.displaced(offsets)[problem.layout.unknown_ids]
         if method == "mve" and fold_guard:
-            problem, init, guard_report = _guarded(problem, corr, offsets, F_S, up)
+            guarded, guarded_init, guard_report = _guarded(problem, corr, offsets, F_S, up)
     if method == "mve":
-        result = solve_mve(problem, init=init, solver=solver, jacobian=jacobian, tol=tol,
-                           max_iterations=max_iterations, progress=progress)
+        options = dict(solver=solver, jacobian=jacobian, tol=tol, max_iterations=max_iterations, progress=progress)
+        result = solve_mve(problem, init=init, **options)
+        if guarded is not None:
+            # The paper's energy first: where its minimiser folds nothing and crosses nothing
+            # the guard would change nothing but the path (it costs steps even where it ends
+            # inactive). Otherwise solve again with the guard, from its own unfolded start.
+            folds, crossings = _folds_and_crossings(guarded, result.vertices, F_S)
+            guard_report.update(used=bool(folds or crossings), unguarded_folds=folds,
+                                unguarded_crossings=crossings, unguarded_iterations=int(result.iterations))
+            if folds or crossings:
+                say(f"fold guard: the paper's energy folds {folds} faces and crosses {crossings} pairs; "
+                    "solving again with the guard")
+                problem = guarded
+                result = solve_mve(problem, init=guarded_init, **options)
     elif method == "ncc":
         result = solve_ncc(problem, tol=tol, max_iterations=max_iterations, progress=progress)
     else:
@@ -484,6 +499,16 @@ def _guarded(problem, corr, heights, F_S, up):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if ok(mid) else (lo, mid)
     return guarded, start(lo), {"enabled": True, "start_relief": lo, "soft_faces": int(soft.sum())}
+
+
+def _folds_and_crossings(guarded, x, F_S) -> tuple[int, int]:
+    """Faces of the texture alone folded against the guard's normals, and its crossing pairs."""
+    from ..models import folded_faces
+    from ..quality import self_intersecting_pairs
+
+    folds = int(folded_faces(guarded, x, soft=True).size)
+    crossings = int(self_intersecting_pairs(guarded.full_vertices(x), F_S).shape[0])
+    return folds, crossings
 
 
 def _start_offset(start, seed, loop, source_points, target_points) -> int:
