@@ -11,7 +11,8 @@
   ``m = min(⌊n_P r / 100⌋, n_interior)`` and high rates plateau (the table shows m).
 * **Example 2 (λ).** The bundled gravel map (relief 2% of the patch diameter) on the sphere
   for λ = 1e-6 ... 1e3 and the three methods: the final ``R(V)`` and ``λ g(V)``, and
-  ``d_H(M_T, M_DT)`` to the exact displacement mapping. ``--laplacian paper`` is not an
+  ``d_H(M_T, M_DT)`` to the exact displacement mapping; per-iteration ``R(V)``, ``λ g(V)`` and
+  relief sections for three λ in ``docs/paper_example2.png``. ``--laplacian paper`` is not an
   option yet: our Laplacian rows are normalised to a unit diagonal (see README), which makes
   ``R`` small relative to ``λ g``; the paper's unnormalised cotangent rows weigh R more.
 * **Example 3 (GTT-DM).** The same texture on sphere, cylinder and torus: ``d_H(M_DT, M_T)``
@@ -115,8 +116,8 @@ def example1(size, seeds, n_points):
                   "d_H(M_I, M_T) / base size (median)", "min-max over seeds"], rows), rows
 
 
-def example2(size, n_points):
-    rows = []
+def example2(size, n_points, plot=False):
+    rows, runs = [], {}
     gravel = read_heightmap(data_path("gravel_160.png"))
     make, centre, radius = BASES["sphere"]
     V, F = make()
@@ -135,8 +136,63 @@ def example2(size, n_points):
                          f"{d / (2 * radius):.2e}", rep["iterations"], "yes" if rep["converged"] else "no",
                          r.quality["flipped_faces"], fmt(el)])
             print(rows[-1], flush=True)
+            runs[(method, lam)] = (rep["reconstruction"], rep["constraint"], corr.base_points, corr.base_normals,
+                                   r.vertices[corr.output_ids], corr.displaced(), centre)
+    if plot:
+        _plot_example2(runs)
     return table(["method", "λ", "R(V)", "λ g(V)", "d_H(M_T, M_DT) / patch diameter", "iterations",
                   "converged", "folded faces", "time (s)"], rows), rows
+
+
+def _section(B, N, P, c, width=0.01):
+    """Positions along a section through the patch centre and the offsets along the base normal."""
+    n = c / np.linalg.norm(c)
+    tangent = np.cross(n, [0.0, 1.0, 0.0] if abs(n[1]) < 0.9 else [1.0, 0.0, 0.0])
+    tangent /= np.linalg.norm(tangent)
+    band = np.abs((B - c) @ np.cross(n, tangent)) < width
+    s_ = (B[band] - c) @ tangent
+    order = np.argsort(s_)
+    return s_[order], np.einsum("ij,ij->i", P[band] - B[band], N[band])[order]
+
+
+def _plot_example2(runs):
+    """R(V) and λ g(V) per iteration (MVE, NCC), and relief sections for three λ per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from pathlib import Path
+
+    shown = (1e-4, 1e-2, 1, 1e2)
+    fig, axes = plt.subplots(2, 3, figsize=(15, 7))
+    for ax, method in zip(axes[0, :2], ("mve", "ncc")):
+        for lam, colour in zip(shown, ("C0", "C1", "C2", "C3")):
+            R, G = runs[(method, lam)][:2]
+            ax.semilogy(R, "-o", ms=3, color=colour, label=f"R(V), λ={lam:g}")
+            ax.semilogy(np.maximum(G, 1e-30), "--s", ms=3, color=colour, label=f"λg(V), λ={lam:g}")
+        ax.set_title(f"GTT-{method.upper()}: energy terms per iteration", fontsize=9)
+        ax.set_xlabel("iteration"), ax.legend(fontsize=6, ncol=2)
+    ax = axes[0, 2]
+    for method, style in zip(METHODS, ("-o", "-s", "-^")):
+        lams = [lam for lam in LAMBDAS if (method, lam) in runs]
+        ax.loglog(lams, [runs[(method, lam)][0][-1] for lam in lams], style, ms=4, label=f"R(V), {method.upper()}")
+        ax.loglog(lams, [max(runs[(method, lam)][1][-1], 1e-30) for lam in lams], "--" + style[1], ms=4,
+                  label=f"λg(V), {method.upper()}")
+    ax.set_title("final energy terms against λ", fontsize=9), ax.set_xlabel("λ"), ax.legend(fontsize=6, ncol=2)
+    for ax, method in zip(axes[1], METHODS):
+        for lam, colour in zip((1e-6, 1e-2, 1e3), ("C0", "C2", "C3")):
+            _, _, B, N, P, P_dt, c = runs[(method, lam)]
+            s_, off = _section(B, N, P, c)
+            ax.plot(s_, off, color=colour, lw=0.9, label=f"λ={lam:g}")
+        s_, exact = _section(B, N, P_dt, c)
+        ax.plot(s_, exact, "k-", lw=0.6, label="GTT-DM (exact)")
+        ax.set_title(f"GTT-{method.upper()}: relief along a section, three λ", fontsize=9)
+        ax.set_xlabel("position along the section"), ax.set_ylabel("offset along the base normal")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    out = Path(__file__).resolve().parents[1] / "docs" / "paper_example2.png"
+    fig.savefig(out, dpi=100)
+    print("wrote", out)
 
 
 def example3(size, n_points, plot):
@@ -174,18 +230,11 @@ def _plot_sections(sections):
     for ax, name in zip(axes, names):
         for method, style in zip(METHODS, ("-", "--", ":")):
             B, N, P, P_dt, c = sections[(name, method)]
-            n = c / np.linalg.norm(c)
-            tangent = np.cross(n, [0.0, 1.0, 0.0] if abs(n[1]) < 0.9 else [1.0, 0.0, 0.0])
-            tangent /= np.linalg.norm(tangent)
-            side = np.cross(n, tangent)
-            band = np.abs((B - c) @ side) < 0.01
-            s_ = (B[band] - c) @ tangent
-            order = np.argsort(s_)
-            offset = np.einsum("ij,ij->i", P[band] - B[band], N[band])  # height above the base
-            ax.plot(s_[order], offset[order], style, label=f"GTT-{method.upper()}")
+            s_, offset = _section(B, N, P, c)  # height above the base
+            ax.plot(s_, offset, style, label=f"GTT-{method.upper()}")
             if method == "mve":
-                exact = np.einsum("ij,ij->i", P_dt[band] - B[band], N[band])
-                ax.plot(s_[order], exact[order], "k-", lw=0.6, label="GTT-DM (exact)")
+                s_, exact = _section(B, N, P_dt, c)
+                ax.plot(s_, exact, "k-", lw=0.6, label="GTT-DM (exact)")
         ax.set_title(f"{name}: relief along a section through the patch centre", fontsize=9)
         ax.set_xlabel("position along the section")
         ax.set_ylabel("offset along the base normal")
@@ -216,8 +265,9 @@ def main():
         text, _ = example1(args.size, args.seeds, args.points)
         parts.append(f"### Example 1: a flat texture, shape preservation against the handle rate\n\n{text}\n")
     if 2 in args.examples:
-        text, _ = example2(args.size, args.points)
-        parts.append(f"### Example 2: λ, on the sphere with the gravel map (relief 2%)\n\n{text}\n")
+        text, _ = example2(args.size, args.points, plot=True)
+        parts.append("### Example 2: λ, on the sphere with the gravel map (relief 2%)\n\n"
+                     f"![per-iteration energy terms and sections](../docs/paper_example2.png)\n\n{text}\n")
     if 3 in args.examples:
         text, _ = example3(args.size, args.points, plot=True)
         parts.append("### Example 3: distance to the exact displacement mapping (GTT-DM)\n\n"

@@ -180,7 +180,7 @@ def main():
         "relief). One run per row.\n\n"
         + table(HEADER, rows)
         + "\n\n### The fold guard (default) against the paper's energy alone (`fold_guard=False`), MVE\n\n"
-        + "*start relief*: the fraction of the displacement mapping the guarded solve starts from.\n\n"
+        + "*start relief*: the fraction of the displacement mapping the guarded solve starts from. The default solves the paper's energy first and uses the guard only when that folds or crosses: *its guarded* counts the guarded solve's iterations, *time guarded* is the whole default transfer (both solves).\n\n"
         + table(["case", "texture", "folds unguarded", "folds guarded", "self-int. unguarded", "self-int. guarded",
                  "relief gain unguarded", "relief gain guarded", "its unguarded", "its guarded", "start relief",
                  "time unguarded (s)", "time guarded (s)"], guard_rows)

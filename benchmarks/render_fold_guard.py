@@ -72,7 +72,7 @@ def main():
         label = "fold guard (default)" if guard else "paper's energy alone (fold_guard=False)"
         plotter.add_text(f"{label}: {q['flipped_faces']} folded (red), {q['self_intersections']} crossing pairs "
                          "(purple)", font_size=9, color="black")
-        plotter.camera_position = [tuple(centre + 1.1 * extent * normal), tuple(centre), (0, 1, 0)]
+        plotter.camera_position = [tuple(centre + 2.4 * extent * normal), tuple(centre), (0, 1, 0)]
     out = ROOT / "docs" / "fold_guard_bunny.png"
     plotter.screenshot(str(out))
     plotter.close()
