@@ -12,9 +12,9 @@
 * **Example 2 (λ).** The bundled gravel map (relief 2% of the patch diameter) on the sphere
   for λ = 1e-6 ... 1e3 and the three methods: the final ``R(V)`` and ``λ g(V)``, and
   ``d_H(M_T, M_DT)`` to the exact displacement mapping; per-iteration ``R(V)``, ``λ g(V)`` and
-  relief sections for three λ in ``docs/paper_example2.png``. ``--laplacian paper`` is not an
-  option yet: our Laplacian rows are normalised to a unit diagonal (see README), which makes
-  ``R`` small relative to ``λ g``; the paper's unnormalised cotangent rows weigh R more.
+  relief sections for three λ in ``docs/paper_example2.png``. Our Laplacian rows are
+  normalised to a unit diagonal; the rows "lap (paper scaling)" solve the same problems with
+  the paper's unnormalised cotangent Laplacian (``solve_lap(scaling="paper")``).
 * **Example 3 (GTT-DM).** The same texture on sphere, cylinder and torus: ``d_H(M_DT, M_T)``
   between the exact displacement mapping (eq. 1, through the pipeline's own disk-map
   correspondence, ``TransferResult.correspondence.displaced()``) and each method's result,
@@ -38,6 +38,7 @@ from _common import fmt, machine, table, write_section
 from gttjax.cli import data_path
 from gttjax.geometry import geodesic_disk_patch, load_mesh
 from gttjax.metrics import hausdorff_surfaces
+from gttjax.models import solve_lap
 from gttjax.pipeline import transfer
 from gttjax.pipeline.texture import read_heightmap
 from gttjax.pipeline.transfer import QualityWarning
@@ -122,22 +123,32 @@ def example2(size, n_points, plot=False):
     make, centre, radius = BASES["sphere"]
     V, F = make()
     patch = geodesic_disk_patch(V, F, centre, radius)
-    for method in METHODS:
+    for method in METHODS + ("lap (paper scaling)",):
         for lam in LAMBDAS:
             t = time.perf_counter()
-            r = _run(V, F, patch, gravel, method, resolution=size, height=0.02, lam=lam, falloff=FALLOFF)
+            r = _run(V, F, patch, gravel, method.split()[0], resolution=size, height=0.02, lam=lam, falloff=FALLOFF)
             el = time.perf_counter() - t
             rep = r.report
             corr = r.correspondence
             V_dt = r.vertices.copy()
             V_dt[corr.output_ids] = corr.displaced()
-            d = hausdorff_surfaces(V_dt, r.faces, r.vertices, r.faces, n_points=n_points)
+            VT = r.vertices
+            if method != "lap (paper scaling)":
+                rep = {k: rep[k] for k in ("reconstruction", "constraint", "iterations", "converged")}
+            else:
+                # The paper's unnormalised cotangent Laplacian on the same problem.
+                res = solve_lap(r.problem, scaling="paper")
+                VT = r.vertices.copy()
+                VT[corr.output_ids] = r.problem.full_vertices(res.vertices)
+                rep = {"reconstruction": res.history["reconstruction"], "constraint": res.history["constraint"],
+                       "iterations": res.iterations, "converged": res.converged}
+            d = hausdorff_surfaces(V_dt, r.faces, VT, r.faces, n_points=n_points)
             rows.append([method, f"{lam:g}", f"{rep['reconstruction'][-1]:.3e}", f"{rep['constraint'][-1]:.3e}",
                          f"{d / (2 * radius):.2e}", rep["iterations"], "yes" if rep["converged"] else "no",
-                         r.quality["flipped_faces"], fmt(el)])
+                         r.quality["flipped_faces"] if VT is r.vertices else "n/a", fmt(el)])
             print(rows[-1], flush=True)
             runs[(method, lam)] = (rep["reconstruction"], rep["constraint"], corr.base_points, corr.base_normals,
-                                   r.vertices[corr.output_ids], corr.displaced(), centre)
+                                   VT[corr.output_ids], corr.displaced(), centre)
     if plot:
         _plot_example2(runs)
     return table(["method", "λ", "R(V)", "λ g(V)", "d_H(M_T, M_DT) / patch diameter", "iterations",
@@ -173,7 +184,7 @@ def _plot_example2(runs):
         ax.set_title(f"GTT-{method.upper()}: energy terms per iteration", fontsize=9)
         ax.set_xlabel("iteration"), ax.legend(fontsize=6, ncol=2)
     ax = axes[0, 2]
-    for method, style in zip(METHODS, ("-o", "-s", "-^")):
+    for method, style in zip(METHODS + ("lap (paper scaling)",), ("-o", "-s", "-^", "-x")):
         lams = [lam for lam in LAMBDAS if (method, lam) in runs]
         ax.loglog(lams, [runs[(method, lam)][0][-1] for lam in lams], style, ms=4, label=f"R(V), {method.upper()}")
         ax.loglog(lams, [max(runs[(method, lam)][1][-1], 1e-30) for lam in lams], "--" + style[1], ms=4,

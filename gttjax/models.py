@@ -31,6 +31,7 @@ from ._config import needs_x64
 from .descriptors import (
     check_mve_encoding,
     check_weights,
+    cotangent_row_sums,
     edge_normal_cosines,
     laplacian_weights,
     mve_encoding,
@@ -52,6 +53,7 @@ MVE_SOLVERS = ("gn", "gn-direct", "optimistix-gn", "optimistix-lm")
 INITIAL_GUESSES = ("linearized", "source", "ncc", "minimal")
 
 _laplacian_weights_jit = jax.jit(laplacian_weights, static_argnames="kind")
+_cotangent_row_sums_jit = jax.jit(cotangent_row_sums)
 _ncc_weights_jit = jax.jit(ncc_weights)
 _vertex_normals_jit = jax.jit(vertex_normals)
 def _mve_encoding_with_checks(V, rings):
@@ -202,11 +204,16 @@ def _check_scale(name, X, V, fixed):
                             f"({size:.3g}); positions beyond {MAX_SCALE:g} sizes are refused (a unit mix-up?)")
 
 
-def _linear_model(problem: GTTProblem, weights, method: str):
-    """Shared LAP/NCC set-up: weight matrix, factored normal equations, source descriptors."""
+def _linear_model(problem: GTTProblem, weights, method: str, row_scale=None):
+    """Shared LAP/NCC set-up: weight matrix, factored normal equations, source descriptors.
+    ``row_scale`` multiplies the rows of the weight matrix (the paper's unnormalised LAP)."""
     topo = problem.layout.topology
     check_weights(weights, topo, method)
     A = weight_matrix(topo, weights)
+    if row_scale is not None:
+        import scipy.sparse as sp
+
+        A = (sp.diags(np.asarray(row_scale)[: A.shape[0]]) @ A).tocsr()
     A_u, A_f = problem.split_columns(A)
     delta = A @ np.asarray(problem.source_local())
     fixed_part = A_f @ problem.fixed_positions
@@ -223,22 +230,33 @@ def _linear_result(x, method, converged, reason, hist, setup, compile_s, start):
     )
 
 
-def solve_lap(problem: GTTProblem, weights: str = "cotangent") -> SolveResult:
+def solve_lap(problem: GTTProblem, weights: str = "cotangent", scaling: str = "normalised") -> SolveResult:
     """GTT-LAP (24), (31)-(32): one factorisation, three coordinate solves.
 
     ``weights`` = ``"cotangent"`` or ``"uniform"`` (eq. 2), computed on the source.
+    ``scaling``: ``"normalised"`` (default) uses rows with a unit diagonal (``L_w`` of
+    :mod:`gttjax.descriptors.laplacian`); ``"paper"`` (cotangent weights only) the unnormalised
+    cotangent Laplacian, each row times ``Σ_j ½(cot α_ij + cot β_ij)``, which weighs R(V)
+    against λ g(V) by the square of that sum (about 12 on a regular grid).
     """
+    if scaling not in ("normalised", "paper"):
+        raise ArgumentError(f"scaling must be 'normalised' or 'paper', got {scaling!r}")
+    if scaling == "paper" and weights != "cotangent":
+        raise ArgumentError("scaling='paper' needs cotangent weights")
     start = time.perf_counter()
     with CompileTimer() as ct:
-        w = call(_laplacian_weights_jit, problem.source_local(), problem.layout.topology.rings, kind=weights)
-        lls, delta, fixed_part = _linear_model(problem, w, "Laplacian")
+        rings = problem.layout.topology.rings
+        w = call(_laplacian_weights_jit, problem.source_local(), rings, kind=weights)
+        scale = None if scaling == "normalised" else call(_cotangent_row_sums_jit, problem.source_local(), rings)
+        lls, delta, fixed_part = _linear_model(problem, w, "Laplacian", row_scale=scale)
     setup = time.perf_counter() - start - ct.seconds
     rhs = delta - fixed_part
     x = lls.solve(rhs, problem.handle_targets)
     R, G = lls.energy_terms(x, rhs, problem.handle_targets)
     hist = {"energy": [R + G], "reconstruction": [R], "constraint": [G]}
     ok = bool(np.isfinite(x).all() and np.isfinite(R + G))
-    return _linear_result(x, f"lap-{weights}/cholesky", ok, "exact" if ok else "non_finite", hist, setup,
+    name = f"lap-{weights}" + ("-paper" if scaling == "paper" else "")
+    return _linear_result(x, f"{name}/cholesky", ok, "exact" if ok else "non_finite", hist, setup,
                           ct.seconds, start)
 
 

@@ -111,6 +111,30 @@ def test_lap_solution_matches_an_independent_least_squares_solver(small):
     assert np.abs(res.vertices - ref).max() < 1e-8 * np.abs(ref).max()
 
 
+def test_lap_paper_scaling_is_the_unnormalised_cotangent_laplacian():
+    # scaling="paper": rows of the unnormalised cotangent Laplacian, i.e. -igl.cotmatrix on the
+    # unknown rows, checked against the same independent least-squares oracle.
+    import igl
+
+    from gttjax.errors import ArgumentError
+
+    _, prob = _problem(n=16, lam=10.0)
+    res = solve_lap(prob, scaling="paper")
+    L = prob.layout
+    C = -igl.cotmatrix(prob.source, prob.faces).tocsr()[L.unknown_ids]
+    A = sp.csr_matrix(C[:, np.concatenate([L.unknown_ids, L.fixed_ids])])
+    A_u, A_f = A[:, : prob.n_unknown], A[:, prob.n_unknown:]
+    rhs = C @ prob.source - A_f @ prob.fixed_positions
+    ref = _stacked_lsqr(prob, A_u, rhs)
+    assert np.abs(res.vertices - ref).max() < 1e-8 * np.abs(ref).max()
+    # It weighs R(V) more than the unit-diagonal rows: a different minimiser with handles.
+    assert np.abs(res.vertices - solve_lap(prob).vertices).max() > 1e-6
+    with pytest.raises(ArgumentError, match="cotangent"):
+        solve_lap(prob, weights="uniform", scaling="paper")
+    with pytest.raises(ArgumentError, match="scaling"):
+        solve_lap(prob, scaling="unit")
+
+
 def test_ncc_reaiming_converges_and_improves_on_one_solve():
     P, prob = _problem(n=24, lam=10.0, angle=np.pi)
     one = solve_ncc(prob, reaim=False)

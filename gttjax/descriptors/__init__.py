@@ -1,7 +1,13 @@
 """JAX tier: the LAP, NCC and MVE descriptors as pure, jittable functions of padded arrays."""
 
 from .checks import check_mve_encoding, check_ring_normals, check_weights
-from .laplacian import cotangent_weights, laplacian_coordinates, laplacian_weights, uniform_weights
+from .laplacian import (
+    cotangent_row_sums,
+    cotangent_weights,
+    laplacian_coordinates,
+    laplacian_weights,
+    uniform_weights,
+)
 from .mean_value import mean_value_weights, project_on_plane, ring_difference, weighted_ring_sum
 from .mve import (
     edge_normal_cosines,

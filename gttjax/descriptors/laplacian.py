@@ -46,6 +46,17 @@ def cotangent_weights(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "ro
     return safe_divide(raw, jnp.sum(raw, axis=-1, keepdims=True))
 
 
+@jitted_entry()
+def cotangent_row_sums(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, " rows"]:
+    """``Σ_j ½(cot α_ij + cot β_ij)`` per ring centre: the diagonal of the unnormalised
+    cotangent Laplacian (``-diag(igl.cotmatrix)`` on interior rows), which
+    :func:`cotangent_weights` divides out."""
+    vc, vn, vnext, vprev = gather_ring(V, rings)
+    vc = vc[:, None, :]
+    raw = 0.5 * (_cot_at(vprev, vc, vn) + _cot_at(vnext, vc, vn))
+    return jnp.sum(jnp.where(rings.mask, raw, 0.0), axis=-1)
+
+
 @jitted_entry(static_argnames=('kind',))
 def laplacian_weights(V: Float[Array, "nv 3"], rings: Rings, kind: str = "cotangent"):
     """Row-normalised Laplacian weights, ``kind`` = ``"cotangent"`` or ``"uniform"``."""
