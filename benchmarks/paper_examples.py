@@ -145,7 +145,7 @@ def example2(size, n_points, plot=False):
             d = hausdorff_surfaces(V_dt, r.faces, VT, r.faces, n_points=n_points)
             rows.append([method, f"{lam:g}", f"{rep['reconstruction'][-1]:.3e}", f"{rep['constraint'][-1]:.3e}",
                          f"{d / (2 * radius):.2e}", rep["iterations"], "yes" if rep["converged"] else "no",
-                         r.quality["flipped_faces"] if VT is r.vertices else "n/a", fmt(el)])
+                         r.quality["flipped_faces"] if method != "lap (paper scaling)" else "n/a", fmt(el)])
             print(rows[-1], flush=True)
             runs[(method, lam)] = (rep["reconstruction"], rep["constraint"], corr.base_points, corr.base_normals,
                                    VT[corr.output_ids], corr.displaced(), centre)
