@@ -39,11 +39,16 @@ def cotangent_weights(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, "ro
     in face ``(i, j, next(j))``. Rows sum to 1; obtuse triangles can make single weights
     negative, exactly as in ``igl.cotmatrix``.
     """
+    raw = _raw_cotangents(V, rings)
+    return safe_divide(raw, jnp.sum(raw, axis=-1, keepdims=True))
+
+
+def _raw_cotangents(V, rings: Rings):
+    """``½(cot α_ij + cot β_ij)`` per ring slot (zero on padding)."""
     vc, vn, vnext, vprev = gather_ring(V, rings)
     vc = vc[:, None, :]
     raw = 0.5 * (_cot_at(vprev, vc, vn) + _cot_at(vnext, vc, vn))
-    raw = jnp.where(rings.mask, raw, 0.0)
-    return safe_divide(raw, jnp.sum(raw, axis=-1, keepdims=True))
+    return jnp.where(rings.mask, raw, 0.0)
 
 
 @jitted_entry()
@@ -51,10 +56,7 @@ def cotangent_row_sums(V: Float[Array, "nv 3"], rings: Rings) -> Float[Array, " 
     """``Σ_j ½(cot α_ij + cot β_ij)`` per ring centre: the diagonal of the unnormalised
     cotangent Laplacian (``-diag(igl.cotmatrix)`` on interior rows), which
     :func:`cotangent_weights` divides out."""
-    vc, vn, vnext, vprev = gather_ring(V, rings)
-    vc = vc[:, None, :]
-    raw = 0.5 * (_cot_at(vprev, vc, vn) + _cot_at(vnext, vc, vn))
-    return jnp.sum(jnp.where(rings.mask, raw, 0.0), axis=-1)
+    return jnp.sum(_raw_cotangents(V, rings), axis=-1)
 
 
 @jitted_entry(static_argnames=('kind',))
