@@ -380,9 +380,7 @@ def fold_barrier(problem: GTTProblem) -> mv.FoldBarrier:
     if not (lengths > 0).all():
         raise ArgumentError("guard.normals has zero rows")
     normals = normals / lengths
-    cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    projected = cross @ (up / np.linalg.norm(up))
-    guarded = projected > 1e-2 * np.linalg.norm(cross, axis=1)
+    projected, guarded = source_projected_areas(problem, up)
     if guard.areas is not None:
         areas = np.asarray(guard.areas, dtype=np.float64)
         if areas.shape != (F.shape[0],) or not np.isfinite(areas).all():
@@ -399,6 +397,17 @@ def fold_barrier(problem: GTTProblem) -> mv.FoldBarrier:
     normals, _ = pad_to_bucket(normals)
     return mv.FoldBarrier(jnp.asarray(faces), jnp.asarray(normals), jnp.asarray(inv_area), jnp.asarray(mask),
                           jnp.asarray(soft), jnp.asarray(weight * edge, dtype=jnp.float64), jnp.asarray(threshold, dtype=jnp.float64))
+
+
+def source_projected_areas(problem: GTTProblem, up) -> tuple[np.ndarray, np.ndarray]:
+    """Twice each source face's area projected on the direction ``up`` (the fold guard's default
+    reference areas), and which faces are guarded: those not overhanging in the source
+    (projected area at least 1% of the area)."""
+    F, V = problem.faces, problem.source
+    up = np.asarray(up, dtype=np.float64)
+    cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    projected = cross @ (up / np.linalg.norm(up))
+    return projected, projected > 1e-2 * np.linalg.norm(cross, axis=1)
 
 
 def folded_faces(problem: GTTProblem, x_unknown, soft: bool = False) -> np.ndarray:

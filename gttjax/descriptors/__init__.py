@@ -26,7 +26,7 @@ from .sparse import weight_matrix, weight_matrix_from_arrays
 
 __all__ = [
     "OneRings", "Rings", "gather_ring",
-    "cotangent_weights", "uniform_weights", "laplacian_weights", "laplacian_coordinates",
+    "cotangent_weights", "cotangent_row_sums", "uniform_weights", "laplacian_weights", "laplacian_coordinates",
     "vertex_normals", "ncc_weights", "ncc_coordinates",
     "mean_value_weights", "project_on_plane", "ring_difference", "weighted_ring_sum",
     "ring_centroids", "ring_normal", "ring_reconstruction", "mve_normals", "edge_normal_cosines", "mve_encoding", "mve_coordinates",

@@ -285,10 +285,12 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         # is mapped from its projection on that plane, as a height map is: the cotangent
         # weights of tall, steep detail are negative and its 3D harmonic map folds (measured:
         # 33 faces of three_peaks).
-        n_S = loop_normal(V_S[b_S])
+        # Its offsets from that plane are also the displacement start's and the guard's.
+        up = loop_normal(V_S[b_S])
+        offsets = (V_S - V_S[b_S].mean(axis=0)) @ up
         cross = np.cross(V_S[F_S[:, 1]] - V_S[F_S[:, 0]], V_S[F_S[:, 2]] - V_S[F_S[:, 0]])
-        if np.all(cross @ n_S > 1e-2 * np.linalg.norm(cross, axis=1)):
-            tex_uv = harmonic_disk_map(V_S - np.outer((V_S - V_S[b_S].mean(axis=0)) @ n_S, n_S), F_S, b_S, theta)
+        if np.all(cross @ up > 1e-2 * np.linalg.norm(cross, axis=1)):
+            tex_uv = harmonic_disk_map(V_S - np.outer(offsets, up), F_S, b_S, theta)
         else:
             tex_uv = harmonic_disk_map(V_S, F_S, b_S, theta)
     else:
@@ -329,11 +331,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     guard_report = {"enabled": False, "start_relief": None}
     if heights is not None:
         offsets, up = heights, R @ np.array([0.0, 0.0, 1.0])
-    else:
-        # A detail mesh's offsets along the normal of its boundary's plane (its tangential
-        # detail is left to the solve): the displacement start and the fold guard use them.
-        up = loop_normal(V_S[b_S])
-        offsets = (V_S - V_S[b_S].mean(axis=0)) @ up
+    # (A detail mesh's offsets come from its boundary's plane, above: its tangential detail is
+    # left to the solve.)
     if isinstance(init, str) and init == "auto":
         init = "displacement" if heights is not None or (method == "mve" and fold_guard) else "linearized"
     guarded = None
@@ -461,11 +460,12 @@ def _guarded(problem, corr, heights, F_S, up):
     lines cross), and the barrier needs an unfolded start, with a margin (Gauss-Newton crawls
     on a barrier it starts against).
     """
-    from ..models import FoldGuard, fold_barrier
+    from ..models import FoldGuard, fold_barrier, source_projected_areas
     from ..solvers import mve_system as mv
 
     ref = corr.base_normals[F_S].sum(axis=1)
     source = fold_barrier(dataclasses.replace(problem, guard=FoldGuard(ref, up)))
+    source_area, mask = source_projected_areas(problem, up)
     ids = problem.layout.unknown_ids
     m = F_S.shape[0]
 
@@ -477,9 +477,6 @@ def _guarded(problem, corr, heights, F_S, up):
         return np.asarray(mv.fold_measure(X, barrier))[:m]
 
     # d against the source's areas, times the source area: the flat placement's own areas.
-    source_area = np.zeros(m)
-    mask = np.asarray(source.mask)[:m]
-    source_area[mask] = 1.0 / np.asarray(source.inv_area)[:m][mask]
     flat_area = measure(0.0, source) * source_area
     soft = mask & (flat_area <= 0)
     areas = np.where(soft, source_area, np.where(mask, flat_area, 0.0))

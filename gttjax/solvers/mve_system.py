@@ -34,8 +34,9 @@ class FoldBarrier(eqx.Module):
     """Per-face data of the fold barrier (padded; ``mask`` marks the real, guarded faces).
 
     ``d_f = ((v_1 - v_0) × (v_2 - v_0)) · n_f / a_f``: the face's area projected on its
-    reference normal ``n_f`` over ``a_f``, the same in the source (projected on the source's
-    own up direction), so ``d_f = 1`` for a height map laid flat. The residual is
+    reference normal ``n_f`` over a reference ``a_f`` (``1 / inv_area``): by default the same
+    in the source, projected on the source's own up direction, so ``d_f = 1`` for a height map
+    laid flat; the pipeline passes the face's area laid flat on the patch. The residual is
     ``q_f = weight (threshold / d_f - 1)`` for ``0 < d_f < threshold``, ``0`` above, and a
     face with ``d_f <= 0`` makes the energy infinite. Faces marked ``soft`` (those already
     folded where the solve starts) get the finite penalty ``q_f = weight (1 - d_f / threshold)``
@@ -102,21 +103,29 @@ def full_vertices(x, system: MVESystem):
     return jnp.concatenate([x, system.fixed])
 
 
-def residuals(x: Float[Array, "rows 3"], system: MVESystem):
-    """The stacked residual ``(r, sqrt(2λ)(S x - t), q)`` as three arrays."""
+def _residuals_and_folded(x, system: MVESystem):
     V = full_vertices(x, system)
     r = mve_residual(V, system.rings, system.w, system.b)
     r = jnp.where(system.rings.row_mask[:, None], r, x)
     c = jnp.where(system.handle_mask[:, None], x[system.handle_rows] - system.handle_targets, 0.0)
-    return r, jnp.sqrt(2.0 * system.lam) * c, barrier_residual(V, system.barrier)
+    q, folded = _barrier_parts(V, system.barrier)
+    return (r, jnp.sqrt(2.0 * system.lam) * c, q), folded
+
+
+def _energies(r, c, q, folded):
+    return 0.5 * jnp.sum(r * r), 0.5 * jnp.sum(c * c), jnp.where(folded, jnp.inf, 0.5 * jnp.sum(q * q))
+
+
+def residuals(x: Float[Array, "rows 3"], system: MVESystem):
+    """The stacked residual ``(r, sqrt(2λ)(S x - t), q)`` as three arrays."""
+    return _residuals_and_folded(x, system)[0]
 
 
 def energy_terms(x, system: MVESystem):
     """``(R(V), λ g(V), B(V))``: ``½||r||²``, ``λ Σ_h ||x_h - t_h||²`` and the barrier's
     ``½||q||²`` (infinite when a guarded face is folded)."""
-    r, c, _ = residuals(x, system)
-    q, folded = _barrier_parts(full_vertices(x, system), system.barrier)
-    return 0.5 * jnp.sum(r * r), 0.5 * jnp.sum(c * c), jnp.where(folded, jnp.inf, 0.5 * jnp.sum(q * q))
+    (r, c, q), folded = _residuals_and_folded(x, system)
+    return _energies(r, c, q, folded)
 
 
 def constraint_diagonal(x, system: MVESystem):
@@ -166,7 +175,7 @@ def linearize(x, system: MVESystem, jacobian: str, assembly: str = "analytic"):
     J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
     Jt = J.transpose_blocks()
     Jq = _barrier_jacobian(V, system.barrier)
-    r, c, q = residuals(x, system)
+    (r, c, q), folded = _residuals_and_folded(x, system)
     if jacobian == "full":
         grad_c = jnp.zeros_like(x).at[system.handle_rows].add(jnp.sqrt(2.0 * system.lam) * c)
         grad = J.rmv(r, Jt) + grad_c + Jq.rmv(q, x.shape[0])
@@ -174,7 +183,7 @@ def linearize(x, system: MVESystem, jacobian: str, assembly: str = "analytic"):
         _, pullback = jax.vjp(lambda y: residuals(y, system), x)
         (grad,) = pullback((r, c, q))
     lin = Linearization(J, Jt, Jq, constraint_diagonal(x, system))
-    return lin, grad, energy_terms(x, system)
+    return lin, grad, _energies(r, c, q, folded)
 
 
 def normal_matvec(lin: Linearization, p):
@@ -189,7 +198,6 @@ def axpy_energy(x, p, alpha, system: MVESystem):
 
 residuals_jit = jax.jit(residuals)
 energy_terms_jit = jax.jit(energy_terms)
-constraint_diagonal_jit = jax.jit(constraint_diagonal)
 linearize_jit = jax.jit(linearize, static_argnames=("jacobian", "assembly"))
 normal_matvec_jit = jax.jit(normal_matvec)
 axpy_energy_jit = jax.jit(axpy_energy)
