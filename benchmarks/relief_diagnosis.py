@@ -1,0 +1,75 @@
+"""Why the relief gain falls short of 1 on rough textures (issue 8): amplitude against registration.
+
+    python benchmarks/relief_diagnosis.py
+
+For the Spot demo patch and the bunny's back, × the bundled gravel, the USGS terrain and
+bricks, at 96² and 5% relief (``benchmarks/quality.py``'s cases, pipeline defaults), compares
+the offsets achieved along the base normal with the offsets asked for:
+
+* *relief gain*: the report's least-squares slope of achieved against asked;
+* *std ratio*: std of the achieved offsets over std of the asked — the amplitude, whatever the
+  registration;
+* *correlation* of achieved and asked (the gain is std ratio × correlation);
+* *slide*: RMS of the tangential distance between each texture vertex and its displacement-
+  mapped place, in texture pixels (the median source edge);
+* *drift*: std of the achieved offsets averaged over a ball of 5% of the patch diameter (the
+  carrier's low-frequency deviation from the base), over the std of the asked offsets; next to
+  it the same average of the asked offsets (what a faithful result would show: drift above it
+  is the carrier's, not the texture's).
+
+Writes the ``relief`` section of ``benchmarks/RESULTS.md`` (about 1 minute on 2 cores).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from _common import fmt, machine, table, write_section
+from quality import CASES, RESOLUTION, load_case, textures
+from gttjax.pipeline import transfer
+
+
+def main():
+    rows = []
+    tex = textures()
+    for label, mesh, centre, radius in CASES:
+        if label not in ("spot (demo patch)", "bunny (back)"):
+            continue
+        V, F, patch = load_case(mesh, centre, radius)
+        for tname, h in tex.items():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = transfer((V, F), patch, h, resolution=RESOLUTION)
+            c = r.correspondence
+            X = r.vertices[c.output_ids]
+            p, n, asked = c.base_points, c.base_normals, c.offsets
+            off = np.einsum("ij,ij->i", X - p, n)
+            a0, o0 = asked - asked.mean(), off - off.mean()
+            D = X - c.displaced()
+            tangential = D - np.einsum("ij,ij->i", D, n)[:, None] * n
+            src, Fs = r.problem.source, r.problem.faces
+            pixel = float(np.median(np.linalg.norm(src[Fs[:, 0]] - src[Fs[:, 1]], axis=1)))
+            diameter = r.quality["relief_requested"] / 0.05  # relief asked = 5% of the diameter
+            neighbours = cKDTree(p).query_ball_point(p, 0.05 * diameter)
+            low = np.array([off[i].mean() for i in neighbours])
+            low_asked = np.array([asked[i].mean() for i in neighbours])
+            rows.append([label, tname, fmt(r.quality["relief_gain"]), fmt(o0.std() / a0.std()),
+                         fmt(float(np.corrcoef(a0, o0)[0, 1])),
+                         fmt(float(np.sqrt(np.mean(np.sum(tangential ** 2, axis=1)))) / pixel),
+                         fmt(low.std() / a0.std()), fmt(low_asked.std() / a0.std())])
+            print(" | ".join(str(v) for v in rows[-1]), flush=True)
+    text = table(["case", "texture", "relief gain", "std ratio", "correlation", "slide (px)", "drift / relief std",
+                  "asked low-pass / relief std"],
+                 rows)
+    write_section("relief", f"## Relief gain: amplitude against registration (`python benchmarks/relief_diagnosis.py`)\n\n"
+                  f"{machine()}; {RESOLUTION}², relief 5% of the patch diameter, pipeline defaults. The gain is "
+                  "std ratio × correlation: the amplitude is right or high, the registration is what falls short.\n\n"
+                  + text + "\n")
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
