@@ -78,6 +78,9 @@ def _parser() -> argparse.ArgumentParser:
                         "patches) or square (for square patches chosen by faces)")
     t.add_argument("--falloff", type=float, default=0.0,
                    help="ramp the relief to zero over this fraction of the footprint's radius at its boundary")
+    t.add_argument("--scale-by", choices=("area", "boundary"), default="area",
+                   help="size the texture so that it covers the patch's area (default) or so that its outline is "
+                        "as long as the patch boundary (the paper's rule; its relief comes out 3-30%% short)")
     t.add_argument("--resolution", type=int, default=None, help="resample the height map to this many pixels")
     t.add_argument("--seed", type=int, default=0, help="seed for the handle choice (default 0)")
     t.add_argument("--max-iterations", type=int, default=100, help="Gauss-Newton / NCC iteration limit (default 100)")
@@ -193,7 +196,7 @@ def _run_transfer(base, patch, texture, method, args, say):
                           lam=getattr(args, "lam", None), seed=getattr(args, "seed", 0),
                           height=getattr(args, "height", 0.05), relief=getattr(args, "relief", None),
                           footprint=getattr(args, "footprint", "disk"), falloff=getattr(args, "falloff", 0.0),
-                          resolution=args.resolution, max_iterations=getattr(args, "max_iterations", 100),
+                          scale_by=getattr(args, "scale_by", "area"), resolution=args.resolution, max_iterations=getattr(args, "max_iterations", 100),
                           fold_guard=not getattr(args, "no_fold_guard", False), progress=say)
     r = result.report
     q = r["quality"]
@@ -201,8 +204,8 @@ def _run_transfer(base, patch, texture, method, args, say):
         f"J = {r['energy'][-1]:.4e}, converged: {r['converged']} ({r['reason']})")
     if q.get("finite", False):
         say(f"quality: {q['flipped_faces']} folded faces, {q['self_intersections']} self-intersections, seam angle "
-            f">= {q['seam_min_angle']:.1f} deg, relief {q['relief_measured']:.4g} (asked {q['relief_requested']:.4g}, "
-            f"gain {q['relief_gain']:.2f})")
+            f">= {q['seam_min_angle']:.1f} deg, relief asked {q['relief_requested']:.4g} (peak to valley), achieved "
+            f"{q['relief_gain']:.2f} x (slope of achieved against asked offsets)")
     problem = None
     if not r["converged"]:
         problem = BadResult(f"the {method} solve did not converge ({r['reason']})", 3)

@@ -163,9 +163,9 @@ def test_relief_is_transferred_along_the_normal():
     result = transfer((V, F), patch, h, height=0.05)
     tex = np.flatnonzero(result.base_index < 0)
     # On the unit sphere the radial offset is the relief: it must span about the requested
-    # relief (heights span [0, 0.05] of the texture size, scaled to the patch).
+    # relief (5% of the patch's diameter, boundary length / π).
     radial = np.linalg.norm(result.vertices[tex], axis=1) - 1.0
-    relief = 0.05 * result.report["scale"]
+    relief = result.quality["relief_requested"]
     assert 0.5 * relief < radial.max() - radial.min() < 1.5 * relief
 
 

@@ -112,19 +112,35 @@ def test_demo_case_has_no_folds_and_the_relief_asked_for(spot_demo):
     result = transfer((V, F), patch, heights, resolution=64, height=0.025)
     q = result.quality
     assert q["ok"] and q["flipped_faces"] == 0 and q["self_intersections"] == 0
-    # The relief is reproduced near the asked amplitude (slope of achieved against requested
-    # offsets). Measured 0.86 here (0.90 at 128²): below the 10% target, see the next test.
-    assert abs(q["relief_gain"] - 1.0) < 0.2
+    # The relief within 10% of the asked amplitude (slope of achieved against requested
+    # offsets; measured 1.00 here with the texture sized by the patch's area, 0.86 by the
+    # paper's boundary-length rule).
+    assert abs(q["relief_gain"] - 1.0) < 0.1
     # Base seam faces are the base's own (the base is not split).
     assert q["seam_min_angle"] == pytest.approx(q["base_seam_min_angle"])
     result.raise_if_bad()
 
 
-@pytest.mark.xfail(strict=True, reason="relief gain measured 0.86 on the demo patch at 64² (0.88 at 128²): short of the asked relief")
-def test_relief_within_ten_percent_of_the_request(spot_demo):
-    V, F, patch, heights = spot_demo
-    q = transfer((V, F), patch, heights, resolution=64, height=0.025).quality
-    assert abs(q["relief_gain"] - 1.0) < 0.1
+def _planar_disk():
+    n = 31
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+    V = np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
+    a = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
+    F = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
+    return V, F, geodesic_disk_patch(V, F, np.zeros(3), 0.6)
+
+
+def test_sizing_the_texture_by_area_gives_the_relief_asked_for_on_a_plane(spot_demo):
+    # On a plane the texture's own shape is the exact answer, so the relief can only come out
+    # short if the texture is sized wrongly. A patch boundary of grid edges zigzags: it is
+    # longer than the circle around the same area, and sized by the boundary's length (the
+    # paper's rule) the texture shrinks to the patch in the solve, its relief with it.
+    V, F, patch = _planar_disk()
+    heights = spot_demo[3]
+    gain = {rule: transfer((V, F), patch, heights, resolution=40, scale_by=rule).quality["relief_gain"]
+            for rule in ("area", "boundary")}
+    assert abs(gain["area"] - 1.0) < 0.05
+    assert gain["boundary"] < 0.93  # measured 0.89
 
 
 def test_result_does_not_depend_on_where_the_mesh_sits(spot_demo):

@@ -43,6 +43,12 @@ def footprint_perimeter(shape, footprint: str) -> float:
     return 2 * np.pi * R if footprint == "disk" else 8 * R
 
 
+def footprint_area(shape, footprint: str) -> float:
+    """Area of the footprint in the map's units (longer side = 1)."""
+    R = footprint_radius(shape, footprint)
+    return np.pi * R**2 if footprint == "disk" else 4 * R**2
+
+
 def _outline_radius(phi, R, footprint):
     """Polar radius of the outline at angle ``phi`` (both footprints are star-shaped)."""
     if footprint == "disk":

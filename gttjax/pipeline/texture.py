@@ -10,7 +10,7 @@ import numpy as np
 
 from .._args import choice, integer, real
 from ..errors import GTTError, MeshIOError, ResourceError, TextureError
-from ..geometry.footprint import footprint_mesh, footprint_perimeter
+from ..geometry.footprint import footprint_area, footprint_mesh, footprint_perimeter
 from ..geometry.io import MESH_SUFFIXES, load_mesh
 from ..geometry.topology import boundary_loops, euler_characteristic
 
@@ -61,39 +61,53 @@ class Texture:
         """The relief in mesh units on a patch of this diameter (boundary length / π)."""
         return float(self.relief) if self.relief is not None else float(self.height) * float(patch_diameter)
 
-    def outline(self, boundary_fractions, boundary_length: float) -> np.ndarray:
+    def scale_on(self, patch_area: float, boundary_length: float, scale_by: str = "area") -> float:
+        """The factor from the map's units (longer side 1) to mesh units on a patch.
+
+        ``"area"`` (default): the footprint covers the patch's surface area. ``"boundary"``: its
+        outline is as long as the patch boundary (the paper's rule, ``|b_P| / |b_S|``). GTT-MVE
+        reproduces the texture up to a local similarity, so a texture sized larger than the
+        area it must cover shrinks in the solve, its relief with it: a patch boundary made of
+        mesh edges zigzags and is longer than a smooth outline around the same area (16 % on
+        a disk of a planar grid), and by the boundary rule the relief came out 3-30 % short
+        (``benchmarks/quality.py``).
+        """
+        if scale_by == "area":
+            return float(np.sqrt(patch_area / footprint_area(self.heights.shape, self.footprint)))
+        return float(boundary_length / footprint_perimeter(self.heights.shape, self.footprint))
+
+    def outline(self, boundary_fractions, scale: float) -> np.ndarray:
         """Points ``(n, 3)`` on the footprint's outline (``z = 0``) at arc-length fractions, in
-        mesh units for a patch boundary of this length."""
+        mesh units at this scale (:meth:`scale_on`)."""
         from ..geometry.footprint import footprint_radius, outline_points
 
-        scale = boundary_length / footprint_perimeter(self.heights.shape, self.footprint)
         xy = outline_points(boundary_fractions, footprint_radius(self.heights.shape, self.footprint), self.footprint)
         return np.column_stack([xy * scale, np.zeros(len(xy))])
 
-    def fitted(self, boundary_fractions, boundary_length: float):
+    def fitted(self, boundary_fractions, scale: float, patch_diameter: float):
         """The height-map texture in mesh units, fitted to a patch boundary.
 
         Parameters
         ----------
         boundary_fractions : (n,) float
             Arc-length fractions of the patch boundary's vertices, from the start vertex.
-        boundary_length : float
-            The patch boundary's length (mesh units).
+        scale : float
+            The planar factor from the map's units to mesh units (:meth:`scale_on`).
+        patch_diameter : float
+            The patch's diameter (boundary length / π), which ``height`` is a fraction of.
 
         Returns
         -------
-        V, F, boundary, scale
-            ``V`` in mesh units (the footprint's outline as long as the patch boundary, ``z``
-            the relief), ``boundary[k]`` at ``boundary_fractions[k]``, and ``scale``, the
-            planar factor from the map's units (longer side 1) to mesh units.
+        V, F, boundary
+            ``V`` in mesh units (``z`` the relief), ``boundary[k]`` at
+            ``boundary_fractions[k]`` of the footprint's outline.
         """
         if self.kind != "heightmap":
             raise TextureError("only height-map textures are fitted to a patch boundary")
         V, F, boundary = footprint_mesh(self.heights, self.footprint, boundary_fractions)
-        scale = boundary_length / footprint_perimeter(self.heights.shape, self.footprint)
         V[:, :2] *= scale
-        V[:, 2] *= self.relief_for(boundary_length / np.pi)
-        return V, F, boundary, scale
+        V[:, 2] *= self.relief_for(patch_diameter)
+        return V, F, boundary
 
 
 # Size limits, checked before any work (a too-large job is refused, never started):

@@ -120,7 +120,7 @@ def _as_patch(F, patch) -> Patch:
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", falloff: float = 0.0,
-             seam_handles: bool = False, fold_guard: bool = True, solver: str = "gn", jacobian: str = "full",
+             scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True, solver: str = "gn", jacobian: str = "full",
              init="auto",
              tol: float = 1e-4, max_iterations: int = 100, progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
@@ -154,6 +154,16 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         the relief as a fraction of the patch diameter (boundary length / π) or in mesh
         units, resampling, the part of the map glued to the patch (``"disk"`` by default),
         and a ramp of the relief to zero at the boundary.
+    scale_by : ``"area"`` | ``"boundary"``
+        How large the texture is made on the patch. ``"area"`` (default, not the paper's
+        rule): its footprint (a detail mesh's: the area inside its boundary, projected on the
+        boundary's plane) covers the patch's surface area. ``"boundary"``: its outline is as
+        long as the patch boundary, the paper's ``|b_P| / |b_S|`` (measured in the texture's
+        plane). GTT-MVE keeps the texture's detail up to a local similarity, so a texture
+        made larger than the area it covers shrinks in the solve and its relief with it; a
+        boundary of mesh edges zigzags and is longer than a smooth outline around the same
+        area (16 % on a disk of a planar grid), and by the boundary rule the relief came out
+        3-30 % short on the bundled cases (``benchmarks/quality.py``).
     fold_guard : bool
         GTT-MVE only (not in the paper): when the minimiser of the paper's energy (26) folds a
         texture face against the base normal or makes crossing face pairs, solve again with a
@@ -203,6 +213,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     if not (start in ("auto", "random") or (not isinstance(start, (bool, np.bool_))
                                              and isinstance(start, (int, np.integer)))):
         raise A.ArgumentError(f"start must be 'auto', 'random' or a base vertex id, got {start!r}")
+    scale_by = A.choice("scale_by", scale_by, ("area", "boundary"))
     A.real("height", height, low=0.0)
     A.real("relief", relief, low=0.0, none=True)
     A.integer("resolution", resolution, low=3, none=True)
@@ -233,21 +244,24 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     b_P = P.vertex_ids[P.boundary]
     in_patch = np.zeros(F_I.shape[0], dtype=bool)
     in_patch[P.face_ids] = True
+    patch_area = float(0.5 * np.linalg.norm(np.cross(V_I[F_I[P.face_ids, 1]] - V_I[F_I[P.face_ids, 0]],
+                                                     V_I[F_I[P.face_ids, 2]] - V_I[F_I[P.face_ids, 0]]), axis=1).sum())
     if tex.kind == "heightmap":
         # One texture boundary vertex per patch boundary vertex, spaced as they are: the
         # base is not split, and the seam's faces are the base's own.
         lengths = loop_edge_lengths(V_I, b_P)
+        scale = tex.scale_on(patch_area, lengths.sum(), scale_by)
         if start == "auto" and tex.footprint == "disk":
             # Every offset fits a circle equally well: a best fit would pick by round-off
             # (and change with a translation of the input). The first boundary vertex it is.
             offset = 0
         else:
-            outline = tex.outline(np.arange(b_P.size) / b_P.size, lengths.sum())
+            outline = tex.outline(np.arange(b_P.size) / b_P.size, scale)
             offset = _start_offset(start, seed, b_P, outline, V_I[b_P])
         glued = np.roll(b_P, -offset)
         lengths = np.roll(lengths, -offset)
         fractions = np.concatenate([[0.0], np.cumsum(lengths)[:-1]]) / lengths.sum()
-        V_S, F_S, b_S, scale = tex.fitted(fractions, lengths.sum())
+        V_S, F_S, b_S = tex.fitted(fractions, scale, lengths.sum() / np.pi)
         heights = V_S[:, 2].copy()  # ε of eq. (27), mesh units
         planar = np.column_stack([V_S[:, :2], np.zeros(len(V_S))])
         theta = 2 * np.pi * fractions
@@ -265,9 +279,12 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
                 counts = distribute_by_length(loop_edge_lengths(V_S, b_S), -n_extra)
                 V_S, F_S, b_S, _ = split_loop_edges(V_S, F_S, b_S, counts)
         F_S = flip_boundary_ears(F_S, b_S)
-        # The scale is planar: the boundary's length in its own best-fit plane, so that relief
-        # along the boundary does not shrink the texture.
-        scale = loop_edge_lengths(V_I, b_P_ref).sum() / _planar_loop_length(V_S[b_S])
+        # The scale is planar: the area inside the boundary, or the boundary's length, in its
+        # own best-fit plane, so that relief along the boundary does not shrink the texture.
+        if scale_by == "area":
+            scale = np.sqrt(patch_area / _planar_loop_area(V_S[b_S]))
+        else:
+            scale = loop_edge_lengths(V_I, b_P_ref).sum() / _planar_loop_length(V_S[b_S])
         V_S = V_S * scale
         offset = _start_offset(start, seed, b_P_ref, V_S[b_S], V_I[b_P_ref])
         glued = np.roll(b_P_ref, -offset)  # texture boundary b_S[i] <-> base vertex glued[i]
@@ -394,6 +411,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "refined_boundary": int(b_S.size),
         "handles": int(matched.size),
         "scale": float(scale),
+        "scale_by": scale_by,
         "output_vertices": int(V_T.shape[0]),
         "output_faces": int(F_T.shape[0]),
         "watertight": bool(mesh.is_watertight),
@@ -520,11 +538,23 @@ def _start_offset(start, seed, loop, source_points, target_points) -> int:
     return int(hits[0])
 
 
+def _planar_loop(P):
+    """A closed polyline projected on its best-fit plane, and that plane's normal."""
+    n = loop_normal(P)
+    return P - np.outer((P - P.mean(axis=0)) @ n, n), n
+
+
 def _planar_loop_length(P) -> float:
     """Length of a closed polyline projected on its best-fit plane."""
-    n = loop_normal(P)
-    Q = P - np.outer((P - P.mean(axis=0)) @ n, n)
+    Q, _ = _planar_loop(P)
     return float(np.linalg.norm(np.roll(Q, -1, axis=0) - Q, axis=1).sum())
+
+
+def _planar_loop_area(P) -> float:
+    """Area enclosed by a closed polyline projected on its best-fit plane."""
+    Q, n = _planar_loop(P)
+    Q = Q - Q.mean(axis=0)
+    return float(abs(0.5 * np.cross(Q, np.roll(Q, -1, axis=0)).sum(axis=0) @ n))
 
 
 def _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, chosen, base_normals):
