@@ -111,7 +111,7 @@ HEADER = ["case", "texture", "method", "patch verts", "texture verts", "folds", 
 
 def main():
     tex = textures()
-    rows, seam_rows, guard_rows, kept, kept_time = [], [], [], {}, {}
+    rows, seam_rows, guard_rows, scale_rows, kept, kept_time = [], [], [], [], {}, {}
     for label, mesh, centre, radius in CASES:
         V, F, patch = load_case(mesh, centre, radius)
         for tname, h in tex.items():
@@ -123,6 +123,11 @@ def main():
                 if method == "mve":
                     kept[(label, tname)] = (V, F, patch, result)
                     kept_time[(label, tname)] = sec
+            by_boundary, _ = run(V, F, patch, h, resolution=RESOLUTION, scale_by="boundary")
+            a, b = kept[(label, tname)][3].report["quality"], by_boundary.report["quality"]
+            scale_rows.append([label, tname, fmt(a["relief_gain"]), fmt(b["relief_gain"]), a["flipped_faces"],
+                               b["flipped_faces"], a["self_intersections"], b["self_intersections"],
+                               fmt(a["texture_seam_min_angle"]), fmt(b["texture_seam_min_angle"])])
             if label.startswith(("bunny", "teddy", "spot (demo")):
                 with_seam, _ = run(V, F, patch, h, resolution=RESOLUTION, seam_handles=True)
                 unguarded, sec_u = run(V, F, patch, h, resolution=RESOLUTION, fold_guard=False)
@@ -184,6 +189,11 @@ def main():
         + table(["case", "texture", "folds unguarded", "folds guarded", "self-int. unguarded", "self-int. guarded",
                  "relief gain unguarded", "relief gain guarded", "its unguarded", "its guarded", "start relief",
                  "time unguarded (s)", "time guarded (s)"], guard_rows)
+        + "\n\n### Texture sized by the patch's area (default) against the paper's boundary-length rule "
+          "(`scale_by=\"boundary\"`), MVE\n\n"
+        + table(["case", "texture", "relief gain area", "relief gain boundary", "folds area", "folds boundary",
+                 "self-int. area", "self-int. boundary", "texture seam angle area", "texture seam angle boundary"],
+                scale_rows)
         + "\n\n### Seam handles (`seam_handles=True`) against the default, MVE\n\n"
         + table(["case", "texture", "folds default", "folds seam handles", "self-int. default",
                  "self-int. seam handles", "texture seam angle default", "texture seam angle seam handles"],
