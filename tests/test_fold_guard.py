@@ -144,6 +144,21 @@ def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back):
     assert q["relief_gain"] > 0.6
 
 
+@pytest.mark.parametrize("solver", ["optimistix-gn", "optimistix-lm"])
+def test_optimistix_solvers_do_not_step_through_the_barrier(bunny_back, solver):
+    # optimistix sees only residuals: a folded face must make them infinite (as the energy
+    # is), or Levenberg-Marquardt's trust region accepts a step through the barrier (the
+    # barrier residual of a folded face is zero; measured: energy infinite from the second
+    # step on with bricks on fertility).
+    V, F, patch, gravel = bunny_back
+    guarded = transfer((V, F), patch, gravel, resolution=48)
+    problem, c = guarded.problem, guarded.correspondence
+    start = c.displaced(guarded.report["fold_guard"]["start_relief"] * c.offsets)[problem.layout.unknown_ids]
+    result = solve_mve(problem, init=start, solver=solver, max_iterations=8)
+    assert np.isfinite(result.energy) and result.energy < solve_mve(problem, init=start, max_iterations=0).energy
+    assert folded_faces(problem, result.vertices).size == 0
+
+
 def test_guard_changes_nothing_where_the_papers_energy_does_not_fold():
     # The guard re-solves only when the paper's minimiser folds or crosses: here (the terrain
     # at 2% relief on Spot's demo patch) it does neither, and the result is the paper's, bit

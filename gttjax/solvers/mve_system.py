@@ -121,6 +121,14 @@ def residuals(x: Float[Array, "rows 3"], system: MVESystem):
     return _residuals_and_folded(x, system)[0]
 
 
+def search_residuals(x: Float[Array, "rows 3"], system: MVESystem):
+    """:func:`residuals` with ``q`` infinite when a guarded face is folded, as the energy is:
+    what a solver that sees only residuals (optimistix's Gauss-Newton and Levenberg-Marquardt)
+    must get, or its search would step through the barrier (``q`` is zero on a folded face)."""
+    (r, c, q), folded = _residuals_and_folded(x, system)
+    return r, c, jnp.where(folded, jnp.inf, q)
+
+
 def energy_terms(x, system: MVESystem):
     """``(R(V), λ g(V), B(V))``: ``½||r||²``, ``λ Σ_h ||x_h - t_h||²`` and the barrier's
     ``½||q||²`` (infinite when a guarded face is folded)."""

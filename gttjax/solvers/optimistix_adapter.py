@@ -83,7 +83,7 @@ def residual_with_block_jvp(jacobian: str, assembly: str):
 
     @jax.custom_jvp
     def residual(x, system):
-        return mv.residuals(x, system)
+        return mv.search_residuals(x, system)
 
     @residual.defjvp
     def _jvp(primals, tangents):
@@ -92,7 +92,7 @@ def residual_with_block_jvp(jacobian: str, assembly: str):
         V = mv.full_vertices(x, system)
         blocks = jacobian_blocks(V, system.rings, system.w, system.b, jacobian, assembly)
         J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
-        out = mv.residuals(x, system)
+        out = mv.search_residuals(x, system)
         dc = jnp.sqrt(2.0 * system.lam) * jnp.where(system.handle_mask[:, None], dx[system.handle_rows], 0.0)
         dq = jax.jvp(lambda y: mv.barrier_residual(mv.full_vertices(y, system), system.barrier), (x,), (dx,))[1]
         return out, (J.mv(dx), dc, dq)
@@ -116,10 +116,31 @@ def _step(fn, solver, y, system, state):
     return y, state, done, result
 
 
+def _quiet(**kwargs) -> None:
+    return None
+
+
+class ArmijoGaussNewton(optx.AbstractGaussNewton):
+    """Gauss-Newton with Armijo backtracking, from optimistix's parts.
+
+    ``optimistix.GaussNewton`` takes unit steps (its search is a learning rate of 1): with the
+    fold guard's barrier that steps straight through it, the energy infinite after one step
+    on a rough texture. This is the same Newton descent with ``optimistix.BacktrackingArmijo``
+    (an infinite or non-decreasing energy is refused and the step halved).
+    """
+
+    rtol: float
+    atol: float
+    norm: Any = optx.max_norm
+    descent: optx.NewtonDescent = None
+    search: optx.BacktrackingArmijo = optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4)
+    verbose: Any = _quiet
+
+
 def make_solver(name: str, tol: float, cg_rtol: float, cg_max_steps: int, token):
     linear_solver = NormalPCG(rtol=cg_rtol, max_steps=cg_max_steps, token=token)
     if name == "optimistix-gn":
-        return optx.GaussNewton(rtol=tol, atol=tol * 1e-3, linear_solver=linear_solver)
+        return ArmijoGaussNewton(rtol=tol, atol=tol * 1e-3, descent=optx.NewtonDescent(linear_solver=linear_solver))
     if name == "optimistix-lm":
         return optx.LevenbergMarquardt(rtol=tol, atol=tol * 1e-3, linear_solver=linear_solver)
     raise ValueError(f"unknown optimistix solver {name!r}")
