@@ -155,8 +155,8 @@ def main():
         # The pipeline's own start: the displacement mapping, scaled by the fold guard's start_relief.
         t = result.report["fold_guard"].get("start_relief") or 1.0
         start = result.correspondence.displaced(t * result.correspondence.offsets)[problem.layout.unknown_ids]
-        default = solve_mve(problem, tol=1e-8, init=start)
-        direct = solve_mve(problem, tol=1e-8, init=start, solver="gn-direct")
+        default = solve_mve(problem, tol=1e-8, init=start, max_iterations=200)
+        direct = solve_mve(problem, tol=1e-8, init=start, solver="gn-direct", max_iterations=200)
         rel = abs(default.energy - direct.energy) / direct.energy
         solver_rows.append([label, tname, fmt(default.energy, 10), fmt(direct.energy, 10), fmt(rel, 2),
                             default.iterations, direct.iterations, default.reason, direct.reason])

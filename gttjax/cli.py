@@ -83,7 +83,7 @@ def _parser() -> argparse.ArgumentParser:
                         "as long as the patch boundary (the paper's rule; its relief comes out 3-30%% short)")
     t.add_argument("--resolution", type=int, default=None, help="resample the height map to this many pixels")
     t.add_argument("--seed", type=int, default=0, help="seed for the handle choice (default 0)")
-    t.add_argument("--max-iterations", type=int, default=100, help="Gauss-Newton / NCC iteration limit (default 100)")
+    t.add_argument("--max-iterations", type=int, default=200, help="Gauss-Newton / NCC iteration limit (default 200)")
     t.add_argument("--no-fold-guard", action="store_true",
                    help="GTT-MVE: solve the paper's energy alone, without the barrier that keeps faces unfolded")
     t.add_argument("-o", "--output", required=True, help="output mesh (OBJ, PLY, OFF, STL)")
@@ -196,7 +196,8 @@ def _run_transfer(base, patch, texture, method, args, say):
                           lam=getattr(args, "lam", None), seed=getattr(args, "seed", 0),
                           height=getattr(args, "height", 0.05), relief=getattr(args, "relief", None),
                           footprint=getattr(args, "footprint", "disk"), falloff=getattr(args, "falloff", 0.0),
-                          scale_by=getattr(args, "scale_by", "area"), resolution=args.resolution, max_iterations=getattr(args, "max_iterations", 100),
+                          scale_by=getattr(args, "scale_by", "area"), resolution=args.resolution,
+                          max_iterations=getattr(args, "max_iterations", 200),
                           fold_guard=not getattr(args, "no_fold_guard", False), progress=say)
     r = result.report
     q = r["quality"]

@@ -120,9 +120,9 @@ def _as_patch(F, patch) -> Patch:
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", falloff: float = 0.0,
-             scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True, solver: str = "gn", jacobian: str = "full",
-             init="auto",
-             tol: float = 1e-4, max_iterations: int = 100, progress=None) -> TransferResult:
+             scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True, solver: str = "gn",
+             jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
+             progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
 
     Parameters
@@ -191,8 +191,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         ``"linearized"``), with fewer folds.
     solver, jacobian, tol, max_iterations
         Passed to :func:`gttjax.models.solve_mve` (``tol`` also to NCC's re-aiming). The
-        iteration limit is 100: with the fold guard, rough textures on coarse bases take more
-        Gauss-Newton steps (bricks on fertility's 82-vertex patch: 68).
+        iteration limit is 200: with the fold guard, rough textures on coarse bases take more
+        Gauss-Newton steps (bricks on fertility's 82-vertex patch at 96²: 111).
     progress : callable, optional
         Called with a short message at each stage.
 
