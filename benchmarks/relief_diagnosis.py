@@ -1,10 +1,12 @@
-"""Why the relief gain falls short of 1 on rough textures (issue 8): amplitude against registration.
+"""Why the relief gain fell short of 1 (issue 8): the texture's size, then amplitude against registration.
 
     python benchmarks/relief_diagnosis.py
 
-For the Spot demo patch and the bunny's back, × the bundled gravel, the USGS terrain and
-bricks, at 96² and 5% relief (``benchmarks/quality.py``'s cases, pipeline defaults), compares
-the offsets achieved along the base normal with the offsets asked for:
+For a geodesic disk on a planar grid (where the texture's own shape is the exact answer), the
+Spot demo patch and the bunny's back, × the bundled gravel, the USGS terrain and bricks, at 96²
+and 5% relief (``benchmarks/quality.py``'s cases, pipeline defaults), with the texture sized by
+the patch's area (the default) and by the paper's boundary-length rule, compares the offsets
+achieved along the base normal with the offsets asked for:
 
 * *relief gain*: the report's least-squares slope of achieved against asked;
 * *std ratio*: std of the achieved offsets over std of the asked — the amplitude, whatever the
@@ -17,7 +19,7 @@ the offsets achieved along the base normal with the offsets asked for:
   it the same average of the asked offsets (what a faithful result would show: drift above it
   is the carrier's, not the texture's).
 
-Writes the ``relief`` section of ``benchmarks/RESULTS.md`` (about 1 minute on 2 cores).
+Writes the ``relief`` section of ``benchmarks/RESULTS.md`` (about 3 minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -29,44 +31,59 @@ from scipy.spatial import cKDTree
 
 from _common import fmt, machine, table, write_section
 from quality import CASES, RESOLUTION, load_case, textures
+from gttjax.geometry import geodesic_disk_patch
 from gttjax.pipeline import transfer
+
+
+def planar_disk():
+    """A geodesic disk of radius 0.6 on a 2 x 2 planar grid of 40 x 40 vertices."""
+    n = 40
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+    V = np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
+    a = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
+    F = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
+    return V, F, geodesic_disk_patch(V, F, np.zeros(3), 0.6)
 
 
 def main():
     rows = []
     tex = textures()
+    cases = [("plane (grid disk)", *planar_disk())]
     for label, mesh, centre, radius in CASES:
-        if label not in ("spot (demo patch)", "bunny (back)"):
-            continue
-        V, F, patch = load_case(mesh, centre, radius)
+        if label in ("spot (demo patch)", "bunny (back)"):
+            cases.append((label, *load_case(mesh, centre, radius)))
+    for label, V, F, patch in cases:
         for tname, h in tex.items():
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                r = transfer((V, F), patch, h, resolution=RESOLUTION)
-            c = r.correspondence
-            X = r.vertices[c.output_ids]
-            p, n, asked = c.base_points, c.base_normals, c.offsets
-            off = np.einsum("ij,ij->i", X - p, n)
-            a0, o0 = asked - asked.mean(), off - off.mean()
-            D = X - c.displaced()
-            tangential = D - np.einsum("ij,ij->i", D, n)[:, None] * n
-            src, Fs = r.problem.source, r.problem.faces
-            pixel = float(np.median(np.linalg.norm(src[Fs[:, 0]] - src[Fs[:, 1]], axis=1)))
-            diameter = r.quality["relief_requested"] / 0.05  # relief asked = 5% of the diameter
-            neighbours = cKDTree(p).query_ball_point(p, 0.05 * diameter)
-            low = np.array([off[i].mean() for i in neighbours])
-            low_asked = np.array([asked[i].mean() for i in neighbours])
-            rows.append([label, tname, fmt(r.quality["relief_gain"]), fmt(o0.std() / a0.std()),
-                         fmt(float(np.corrcoef(a0, o0)[0, 1])),
-                         fmt(float(np.sqrt(np.mean(np.sum(tangential ** 2, axis=1)))) / pixel),
-                         fmt(low.std() / a0.std()), fmt(low_asked.std() / a0.std())])
-            print(" | ".join(str(v) for v in rows[-1]), flush=True)
-    text = table(["case", "texture", "relief gain", "std ratio", "correlation", "slide (px)", "drift / relief std",
+            for rule in ("area", "boundary"):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    r = transfer((V, F), patch, h, resolution=RESOLUTION, scale_by=rule)
+                c = r.correspondence
+                X = r.vertices[c.output_ids]
+                p, n, asked = c.base_points, c.base_normals, c.offsets
+                off = np.einsum("ij,ij->i", X - p, n)
+                a0, o0 = asked - asked.mean(), off - off.mean()
+                D = X - c.displaced()
+                tangential = D - np.einsum("ij,ij->i", D, n)[:, None] * n
+                src, Fs = r.problem.source, r.problem.faces
+                pixel = float(np.median(np.linalg.norm(src[Fs[:, 0]] - src[Fs[:, 1]], axis=1)))
+                diameter = r.quality["relief_requested"] / 0.05  # relief asked = 5% of the diameter
+                neighbours = cKDTree(p).query_ball_point(p, 0.05 * diameter)
+                low = np.array([off[i].mean() for i in neighbours])
+                low_asked = np.array([asked[i].mean() for i in neighbours])
+                rows.append([label, tname, rule, fmt(r.quality["relief_gain"]), fmt(o0.std() / a0.std()),
+                             fmt(float(np.corrcoef(a0, o0)[0, 1])),
+                             fmt(float(np.sqrt(np.mean(np.sum(tangential ** 2, axis=1)))) / pixel),
+                             fmt(low.std() / a0.std()), fmt(low_asked.std() / a0.std())])
+                print(" | ".join(str(v) for v in rows[-1]), flush=True)
+    text = table(["case", "texture", "sized by", "relief gain", "std ratio", "correlation", "slide (px)", "drift / relief std",
                   "asked low-pass / relief std"],
                  rows)
-    write_section("relief", f"## Relief gain: amplitude against registration (`python benchmarks/relief_diagnosis.py`)\n\n"
+    write_section("relief", f"## Relief gain: texture size, amplitude and registration (`python benchmarks/relief_diagnosis.py`)\n\n"
                   f"{machine()}; {RESOLUTION}², relief 5% of the patch diameter, pipeline defaults. The gain is "
-                  "std ratio × correlation: the amplitude is right or high, the registration is what falls short.\n\n"
+                  "std ratio × correlation. Sized by the boundary's length (the paper's rule) the texture is "
+                  "larger than the area it covers (a boundary of mesh edges zigzags) and shrinks in the solve, "
+                  "its relief with it, even on a plane; sized by the patch's area the gain is close to 1.\n\n"
                   + text + "\n")
     print(text)
 

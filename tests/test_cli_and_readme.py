@@ -39,9 +39,10 @@ def test_transfer_command(tmp_path):
     out, rep = tmp_path / "out.obj", tmp_path / "r.json"
     code = main(["transfer", str(DATA / "bunny.off"), "--texture", str(heights), "--patch-center",
                  "-0.03", "0.13", "0.05", "--patch-radius", "0.03", "-o", str(out), "--report", str(rep), "-q",
-                 "--method", "ncc"])
+                 "--method", "ncc", "--scale-by", "boundary"])
     assert code == 0
-    assert json.loads(rep.read_text())["method"] == "ncc"
+    report = json.loads(rep.read_text())
+    assert report["method"] == "ncc" and report["scale_by"] == "boundary"
     gttjax.load_mesh(out)
 
 

@@ -275,7 +275,10 @@ def gauss_newton(
             p = jnp.asarray(p)
             alpha = 1.0
             for _ in range(max_backtracks):
-                R_new, G_new, B_new = (float(v) for v in call(mv.axpy_energy_jit, x, p, jnp.asarray(alpha), system))
+                # (The energy's own compiled function at the trial point: one program fewer
+                # to compile per size bucket than a fused x + αp.)
+                x_new = x + alpha * p
+                R_new, G_new, B_new = (float(v) for v in call(mv.energy_terms_jit, x_new, system))
                 # A step that folds a guarded face has B = inf and is never accepted.
                 if R_new + G_new + B_new <= E + armijo * alpha * slope:
                     break
@@ -283,7 +286,6 @@ def gauss_newton(
             else:
                 reason = "line_search"
                 break
-            x_new = x + alpha * p
             E_new = R_new + G_new + B_new
             if not np.isfinite(E_new):
                 reason = "non_finite"

@@ -199,13 +199,7 @@ def normal_matvec(lin: Linearization, p):
     return lin.matvec(p)
 
 
-def axpy_energy(x, p, alpha, system: MVESystem):
-    """``(R, λg, B)`` at ``x + α p`` (one compiled call per line-search trial)."""
-    return energy_terms(x + alpha * p, system)
-
-
 residuals_jit = jax.jit(residuals)
 energy_terms_jit = jax.jit(energy_terms)
 linearize_jit = jax.jit(linearize, static_argnames=("jacobian", "assembly"))
 normal_matvec_jit = jax.jit(normal_matvec)
-axpy_energy_jit = jax.jit(axpy_energy)
