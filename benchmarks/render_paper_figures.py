@@ -72,7 +72,7 @@ def draw(plotter, row, col, V, F, kind, camera, title):
     plotter.subplot(row, col)
     plotter.set_background("white")
     plotter.add_mesh(mesh, scalars="kind", cmap=PALETTE, clim=[0, 3], show_scalar_bar=False, smooth_shading=False)
-    plotter.add_text(title, font_size=7, color="black")
+    plotter.add_text(title, font_size=10, color="black")
     plotter.camera_position = camera
 
 
@@ -86,7 +86,7 @@ def figure9(tex):
 
     rows = [("spot (demo patch)", "gravel (bundled)"), ("teddy (side)", "terrain (USGS DEM)"),
             ("bunny (back)", "bricks (skimage)"), ("spot (demo patch)", "three_peaks (3D detail)")]
-    plotter = pv.Plotter(off_screen=True, window_size=[1600, 1400], shape=(len(rows), 4))
+    plotter = pv.Plotter(off_screen=True, window_size=[2000, 1700], shape=(len(rows), 4))
     for i, (label, tname) in enumerate(rows):
         V, F, patch = case(label)
         if tname.startswith("three_peaks"):
@@ -114,7 +114,7 @@ def figure11(tex):
 
     meshes = ["spot (demo patch)", "teddy (side)", "fertility", "camelhead"]
     names = ["gravel (bundled)", "terrain (USGS DEM)", "bricks (skimage)", "smooth bumps"]
-    plotter = pv.Plotter(off_screen=True, window_size=[1800, 1500], shape=(len(meshes), len(names)))
+    plotter = pv.Plotter(off_screen=True, window_size=[2200, 1800], shape=(len(meshes), len(names)))
     for i, label in enumerate(meshes):
         V, F, patch = case(label)
         for j, tname in enumerate(names):

@@ -19,8 +19,13 @@ jax.config.update("jax_enable_x64", True)
 # programs and the cache hands back the executable instead of compiling it again (the
 # subprocesses of the command-line tests share it through the environment). It changes no
 # computed value: a hit returns the executable the same program compiled to.
-_XLA_CACHE = tempfile.mkdtemp(prefix="gttjax-tests-xla-")
-atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
+# With pytest-xdist the workers inherit the controller's cache (through the environment), so a
+# program compiled by one worker is a cache hit for the other; the controller deletes it.
+_XLA_CACHE = os.environ.get("GTTJAX_TESTS_XLA_CACHE")
+if not _XLA_CACHE:
+    _XLA_CACHE = tempfile.mkdtemp(prefix="gttjax-tests-xla-")
+    os.environ["GTTJAX_TESTS_XLA_CACHE"] = _XLA_CACHE
+    atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
 os.environ["JAX_COMPILATION_CACHE_DIR"] = _XLA_CACHE
 os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.2"
 jax.config.update("jax_compilation_cache_dir", _XLA_CACHE)
