@@ -76,6 +76,15 @@ def draw(plotter, row, col, V, F, kind, camera, title):
     plotter.camera_position = camera
 
 
+def save(plotter, out):
+    """Write the picture as a 256-colour PNG (a third of the size of the full-colour one)."""
+    from PIL import Image
+
+    Image.fromarray(plotter.screenshot(return_img=True)).quantize(256).save(out, optimize=True)
+    plotter.close()
+    print(f"wrote {out}")
+
+
 def summary(result):
     q = result.quality
     return f"{q['flipped_faces']} folded, {q['self_intersections']} crossing, gain {q['relief_gain']:.2f}"
@@ -103,10 +112,7 @@ def figure9(tex):
         kind = np.zeros(len(F))
         kind[patch.face_ids] = 1
         draw(plotter, i, 0, V, F, kind, camera, f"{label}, patch (amber); texture: {tname}")
-    out = ROOT / "docs" / "paper_fig9.png"
-    plotter.screenshot(str(out))
-    plotter.close()
-    print(f"wrote {out}")
+    save(plotter, ROOT / "docs" / "paper_fig9.png")
 
 
 def figure11(tex):
@@ -124,10 +130,7 @@ def figure11(tex):
                   flush=True)
             draw(plotter, i, j, result.vertices, result.faces, colours(result), view(result),
                  f"{label} / {tname}: {seconds:.1f} s, {r['iterations']} its; {summary(result)}")
-    out = ROOT / "docs" / "paper_fig11.png"
-    plotter.screenshot(str(out))
-    plotter.close()
-    print(f"wrote {out}")
+    save(plotter, ROOT / "docs" / "paper_fig11.png")
 
 
 def main():
