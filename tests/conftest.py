@@ -14,6 +14,15 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 
+# Compile-time over run-time for the tests: most of the suite's time is XLA compiling small
+# programs once each (measured: 260 of 367 s), and LLVM's optimisation passes are a quarter
+# of that (the Gauss-Newton linearisation of a 32² problem: 1.39 s, 1.04 s without them).
+# Without them the programs are the same HLO and follow the same IEEE arithmetic (XLA's CPU
+# fast-math is off), in less optimised machine code. Set before the backend starts; the
+# command-line and notebook subprocesses inherit it.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 # A compilation cache for this test session only (empty at the start, deleted at the end).
 # Many tests build their own closures around the same solver loops: XLA then sees identical
 # programs and the cache hands back the executable instead of compiling it again (the
