@@ -93,8 +93,8 @@ def test_readme_setup_commands_and_example(tmp_path, monkeypatch):
     text = (ROOT / "README.md").read_text()
     bash = re.findall(r"```bash\n(.*?)```", text, flags=re.S)
     assert bash[0].strip() == 'pip install ".[viz]" && gttjax demo -o demo-out'
-    assert bash[1].strip() == 'pip install ".[test]" && python -m pytest -q tests'
-    assert 'pip install ".[test]" && python -m pytest -q tests' in (ROOT / ".ci" / "run").read_text()
+    assert bash[1].strip() == 'pip install ".[test]" && python -m pytest -q -n 2 --dist worksteal tests'
+    assert 'pip install ".[test]" && python -m pytest -q -n 2 --dist worksteal tests' in (ROOT / ".ci" / "run").read_text()
     code, grad_code = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     monkeypatch.chdir(ROOT)
     code = code.replace('"bunny_bumps.ply"', repr(str(tmp_path / "bunny_bumps.ply")))

@@ -123,7 +123,13 @@ def bunny_back():
     return V, F, patch, read_heightmap(data_path("gravel_160.png"))
 
 
-def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back):
+@pytest.fixture(scope="module")
+def bunny_back_guarded(bunny_back):
+    V, F, patch, gravel = bunny_back
+    return transfer((V, F), patch, gravel, resolution=48)
+
+
+def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back, bunny_back_guarded):
     # The bundled gravel at 5% of the patch diameter on the bunny's back (a scan): the paper's
     # energy alone folds faces (measured: 3 at 48²); with the guard (the default) there are
     # none. The full displacement start squeezes faces here (the relief exceeds the scan's
@@ -133,7 +139,7 @@ def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back):
     with pytest.warns(QualityWarning):
         plain = transfer((V, F), patch, gravel, resolution=48, fold_guard=False)
     assert plain.quality["flipped_faces"] > 0
-    guarded = transfer((V, F), patch, gravel, resolution=48)
+    guarded = bunny_back_guarded
     q, g = guarded.quality, guarded.report["fold_guard"]
     assert g["enabled"] and g["used"] and g["unguarded_folds"] == plain.quality["flipped_faces"]
     assert 0 < g["start_relief"] < 1 and g["soft_faces"] >= 1
@@ -145,13 +151,12 @@ def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back):
 
 
 @pytest.mark.parametrize("solver", ["optimistix-gn", "optimistix-lm"])
-def test_optimistix_solvers_do_not_step_through_the_barrier(bunny_back, solver):
+def test_optimistix_solvers_do_not_step_through_the_barrier(bunny_back_guarded, solver):
     # optimistix sees only residuals: a folded face must make them infinite (as the energy
     # is), or Levenberg-Marquardt's trust region accepts a step through the barrier (the
     # barrier residual of a folded face is zero; measured: energy infinite from the second
     # step on with bricks on fertility).
-    V, F, patch, gravel = bunny_back
-    guarded = transfer((V, F), patch, gravel, resolution=48)
+    guarded = bunny_back_guarded
     problem, c = guarded.problem, guarded.correspondence
     start = c.displaced(guarded.report["fold_guard"]["start_relief"] * c.offsets)[problem.layout.unknown_ids]
     result = solve_mve(problem, init=start, solver=solver, max_iterations=8)
