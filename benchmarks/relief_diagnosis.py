@@ -31,24 +31,14 @@ from scipy.spatial import cKDTree
 
 from _common import fmt, machine, table, write_section
 from quality import CASES, RESOLUTION, load_case, textures
-from gttjax.geometry import geodesic_disk_patch
+from gttjax.examples import planar_grid_disk
 from gttjax.pipeline import transfer
-
-
-def planar_disk():
-    """A geodesic disk of radius 0.6 on a 2 x 2 planar grid of 40 x 40 vertices."""
-    n = 40
-    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
-    V = np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
-    a = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
-    F = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
-    return V, F, geodesic_disk_patch(V, F, np.zeros(3), 0.6)
 
 
 def main():
     rows = []
     tex = textures()
-    cases = [("plane (grid disk)", *planar_disk())]
+    cases = [("plane (grid disk)", *planar_grid_disk(40))]
     for label, mesh, centre, radius in CASES:
         if label in ("spot (demo patch)", "bunny (back)"):
             cases.append((label, *load_case(mesh, centre, radius)))

@@ -65,3 +65,16 @@ def cylinder_problem(n: int, *, rate: float = 20.0, angle: float = np.pi / 2, ra
     rng = np.random.default_rng(seed + 1)
     handles = np.sort(rng.choice(interior, int(interior.size * rate / 100), replace=False))
     return SyntheticProblem(V, F, bnd, exact[bnd], handles, exact[handles], exact)
+
+
+def planar_grid_disk(n: int = 40, radius: float = 0.6):
+    """A geodesic disk of ``radius`` around the origin on an ``n × n`` grid of ``[-1, 1]²`` in the
+    plane ``z = 0``: a base where a height map's own shape is the exact transfer, with the
+    zigzag boundary of mesh edges that real patches have. Returns ``(V, F, patch)``."""
+    from .geometry.patch import geodesic_disk_patch
+
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+    V = np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
+    a = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
+    F = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
+    return V, F, geodesic_disk_patch(V, F, np.zeros(3), radius)

@@ -9,6 +9,7 @@ import pytest
 
 import gttjax
 from gttjax.cli import DEMO_CENTER, DEMO_RADIUS, data_path, main
+from gttjax.examples import planar_grid_disk
 from gttjax.geometry import geodesic_disk_patch
 from gttjax.geometry.footprint import footprint_mesh
 from gttjax.pipeline import transfer
@@ -121,21 +122,12 @@ def test_demo_case_has_no_folds_and_the_relief_asked_for(spot_demo):
     result.raise_if_bad()
 
 
-def _planar_disk():
-    n = 31
-    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
-    V = np.column_stack([x.ravel(), y.ravel(), np.zeros(n * n)])
-    a = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
-    F = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
-    return V, F, geodesic_disk_patch(V, F, np.zeros(3), 0.6)
-
-
 def test_sizing_the_texture_by_area_gives_the_relief_asked_for_on_a_plane(spot_demo):
     # On a plane the texture's own shape is the exact answer, so the relief can only come out
     # short if the texture is sized wrongly. A patch boundary of grid edges zigzags: it is
     # longer than the circle around the same area, and sized by the boundary's length (the
     # paper's rule) the texture shrinks to the patch in the solve, its relief with it.
-    V, F, patch = _planar_disk()
+    V, F, patch = planar_grid_disk(31)
     heights = spot_demo[3]
     gain = {rule: transfer((V, F), patch, heights, resolution=40, scale_by=rule).quality["relief_gain"]
             for rule in ("area", "boundary")}
