@@ -11,7 +11,8 @@ NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
 
 # Each notebook at a small size (its own default is the full-size run).
-SIZES = {"descriptors.ipynb": "24", "inverse_design.ipynb": "16", "jacobians.ipynb": "24", "quickstart.ipynb": "48"}
+SIZES = {"descriptors.ipynb": "24", "inverse_design.ipynb": "16", "jacobians.ipynb": "24", "paper_examples.ipynb": "24",
+         "quickstart.ipynb": "48"}
 
 
 @pytest.mark.parametrize("name", sorted(SIZES))
