@@ -31,26 +31,19 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from _common import fmt, machine, table, write_section  # noqa: E402
-from gttjax.cli import data_path  # noqa: E402
 from gttjax.examples import bumpy_heights  # noqa: E402
 from gttjax.geometry import geodesic_disk_patch  # noqa: E402
 from gttjax.models import solve_mve  # noqa: E402
 from gttjax.pipeline import transfer  # noqa: E402
-from gttjax.pipeline.texture import read_heightmap  # noqa: E402
 from paper_examples import BASES  # noqa: E402
+from quality import textures as quality_textures  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def textures():
-    from skimage import data as skd
-
-    return {
-        "gravel (bundled)": read_heightmap(data_path("gravel_160.png")),
-        "terrain (USGS DEM)": np.load(ROOT / "tests" / "data" / "jacksboro_dem_256.npy").astype(np.float64),
-        "bricks (skimage)": np.asarray(skd.brick(), dtype=np.float64),
-        "smooth bumps": bumpy_heights(256, amplitude=1.0, seed=0),
-    }
+    """``benchmarks/quality.py``'s real height maps and a smooth synthetic bump field."""
+    return {**quality_textures(), "smooth bumps": bumpy_heights(256, amplitude=1.0, seed=0)}
 
 
 def main():

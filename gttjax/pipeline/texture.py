@@ -17,6 +17,22 @@ from ..geometry.topology import boundary_loops, euler_characteristic
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
 
+def texture_scale(scale_by: str, patch_area: float, patch_length: float, texture_area: float,
+                  texture_length: float) -> float:
+    """The uniform factor that sizes a texture (its planar area and outline length) onto a patch.
+
+    ``"area"``: the texture covers the patch's surface area. ``"boundary"``: its outline is as
+    long as the patch boundary (the paper's rule, ``|b_P| / |b_S|``). GTT-MVE reproduces the
+    texture up to a local similarity, so a texture sized larger than the area it must cover
+    shrinks in the solve, its relief with it: a patch boundary made of mesh edges zigzags and
+    is longer than a smooth outline around the same area (16 % on a disk of a planar grid),
+    and by the boundary rule the relief came out 3-30 % short (``benchmarks/quality.py``).
+    """
+    if scale_by == "area":
+        return float(np.sqrt(patch_area / texture_area))
+    return float(patch_length / texture_length)
+
+
 @dataclass(frozen=True)
 class Texture:
     """A geometric texture ``M_S``: an open disk mesh with one boundary loop.
@@ -62,19 +78,11 @@ class Texture:
         return float(self.relief) if self.relief is not None else float(self.height) * float(patch_diameter)
 
     def scale_on(self, patch_area: float, boundary_length: float, scale_by: str = "area") -> float:
-        """The factor from the map's units (longer side 1) to mesh units on a patch.
-
-        ``"area"`` (default): the footprint covers the patch's surface area. ``"boundary"``: its
-        outline is as long as the patch boundary (the paper's rule, ``|b_P| / |b_S|``). GTT-MVE
-        reproduces the texture up to a local similarity, so a texture sized larger than the
-        area it must cover shrinks in the solve, its relief with it: a patch boundary made of
-        mesh edges zigzags and is longer than a smooth outline around the same area (16 % on
-        a disk of a planar grid), and by the boundary rule the relief came out 3-30 % short
-        (``benchmarks/quality.py``).
-        """
-        if scale_by == "area":
-            return float(np.sqrt(patch_area / footprint_area(self.heights.shape, self.footprint)))
-        return float(boundary_length / footprint_perimeter(self.heights.shape, self.footprint))
+        """The factor from the map's units (longer side 1) to mesh units on a patch of this
+        surface area and boundary length (:func:`texture_scale`)."""
+        shape = self.heights.shape
+        return texture_scale(scale_by, patch_area, boundary_length, footprint_area(shape, self.footprint),
+                             footprint_perimeter(shape, self.footprint))
 
     def outline(self, boundary_fractions, scale: float) -> np.ndarray:
         """Points ``(n, 3)`` on the footprint's outline (``z = 0``) at arc-length fractions, in

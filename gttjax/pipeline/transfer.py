@@ -31,7 +31,7 @@ from .constraints import choose_patch_vertices, match_in_disk, tangent_frames
 from .correspondence import disk_correspondence
 from .parameterization import boundary_angles, harmonic_disk_map
 from .stitch import stitch
-from .texture import Texture, heightmap_texture, load_texture, mesh_texture
+from .texture import Texture, heightmap_texture, load_texture, mesh_texture, texture_scale
 
 METHODS = ("mve", "ncc", "lap")
 DEFAULT_LAMBDA = {"mve": 1.0, "ncc": 10.0, "lap": 10.0}
@@ -244,8 +244,9 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     b_P = P.vertex_ids[P.boundary]
     in_patch = np.zeros(F_I.shape[0], dtype=bool)
     in_patch[P.face_ids] = True
-    patch_area = float(0.5 * np.linalg.norm(np.cross(V_I[F_I[P.face_ids, 1]] - V_I[F_I[P.face_ids, 0]],
-                                                     V_I[F_I[P.face_ids, 2]] - V_I[F_I[P.face_ids, 0]]), axis=1).sum())
+    import igl
+
+    patch_area = float(igl.doublearea(V_I, F_I[P.face_ids]).sum() / 2)
     if tex.kind == "heightmap":
         # One texture boundary vertex per patch boundary vertex, spaced as they are: the
         # base is not split, and the seam's faces are the base's own.
@@ -281,10 +282,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         F_S = flip_boundary_ears(F_S, b_S)
         # The scale is planar: the area inside the boundary, or the boundary's length, in its
         # own best-fit plane, so that relief along the boundary does not shrink the texture.
-        if scale_by == "area":
-            scale = np.sqrt(patch_area / _planar_loop_area(V_S[b_S]))
-        else:
-            scale = loop_edge_lengths(V_I, b_P_ref).sum() / _planar_loop_length(V_S[b_S])
+        scale = texture_scale(scale_by, patch_area, loop_edge_lengths(V_I, b_P_ref).sum(),
+                              _planar_loop_area(V_S[b_S]), _planar_loop_length(V_S[b_S]))
         V_S = V_S * scale
         offset = _start_offset(start, seed, b_P_ref, V_S[b_S], V_I[b_P_ref])
         glued = np.roll(b_P_ref, -offset)  # texture boundary b_S[i] <-> base vertex glued[i]
@@ -322,8 +321,6 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     matched = match_in_disk(patch_uv[chosen], tex_uv, tex_interior)
     matched, first = np.unique(matched, return_index=True)
     chosen = chosen[first]
-    import igl
-
     base_normals = igl.per_vertex_normals(V_I, F_I, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_AREA)
     corr = disk_correspondence(tex_uv, patch_uv, P, V_I, base_normals)
     p_k = V_I[P.vertex_ids[chosen]]

@@ -131,8 +131,8 @@ class ArmijoGaussNewton(optx.AbstractGaussNewton):
 
     rtol: float
     atol: float
+    descent: optx.NewtonDescent
     norm: Any = optx.max_norm
-    descent: optx.NewtonDescent = None
     search: optx.BacktrackingArmijo = optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4)
     verbose: Any = _quiet
 
