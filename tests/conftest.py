@@ -15,8 +15,8 @@ import pytest
 jax.config.update("jax_enable_x64", True)
 
 # Compile-time over run-time for the tests: most of the suite's time is XLA compiling small
-# programs once each (measured: 260 of 367 s), and LLVM's optimisation passes are a quarter
-# of that (the Gauss-Newton linearisation of a 32² problem: 1.39 s, 1.04 s without them).
+# programs once each, and LLVM's optimisation passes are a good part of that (compare the
+# suite's time with XLA_FLAGS=--xla_backend_optimization_level=3 set, which this leaves alone).
 # Without them the programs are the same HLO and follow the same IEEE arithmetic (XLA's CPU
 # fast-math is off), in less optimised machine code. Set before the backend starts; the
 # command-line and notebook subprocesses inherit it.
