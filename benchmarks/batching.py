@@ -8,22 +8,44 @@ to its default tolerance. The loop calls one jitted solve per member; the batch 
 ``vmap`` of it. Under vmap the host preconditioner is applied to all members in one callback
 per CG iteration and every member is factored in one callback; the while loop runs until
 the slowest member has converged. Both are timed warm (compiled), medians of ``--repeats``.
+The last columns give the share of the wall time spent on the host (the factorisations and
+the preconditioner's callbacks; the rest is the compiled JAX work).
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from _common import fmt, machine, median_time, table, write_section
+import gttjax.differentiable as differentiable
+import gttjax.solvers.preconditioner as preconditioner
 from gttjax.differentiable import heightmap_source, transfer_solve, transfer_topology
 from gttjax.examples import cylinder_problem
 
 
+HOST = {"factor": 0.0, "apply": 0.0}
+
+
+def _timed(name, fn):
+    def wrapped(*a):
+        t0 = time.perf_counter()
+        out = fn(*a)
+        HOST[name] += time.perf_counter() - t0
+        return out
+
+    return wrapped
+
+
 def main():
+    # Time the host side (factorisations and preconditioner applications) of every solve: the
+    # callbacks are looked up when the solves are traced, so wrap them before compiling.
+    differentiable._build_factor = _timed("factor", differentiable._build_factor)
+    preconditioner._apply_host = _timed("apply", preconditioner._apply_host)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--size", type=int, default=64)
     p.add_argument("--batch", type=int, default=16)
@@ -53,16 +75,21 @@ def main():
 
     loop()
     vmapped()  # compile both
+    HOST.update(factor=0.0, apply=0.0)
     t_loop, outs = median_time(loop, args.repeats)
+    host_loop = (HOST["factor"] + HOST["apply"]) / args.repeats
+    HOST.update(factor=0.0, apply=0.0)
     t_vmap, (xs, its, conv) = median_time(vmapped, args.repeats)
+    host_vmap = (HOST["factor"] + HOST["apply"]) / args.repeats
     looped = np.stack([np.asarray(o[0]) for o in outs])
     diff = float(np.abs(np.asarray(xs) - looped).max() / np.abs(looped).max())
     assert bool(np.all(conv)) and all(bool(o[2]) for o in outs)
     rows = [[f"{args.size}²", args.batch, fmt(t_loop), fmt(t_vmap), f"{t_loop / t_vmap:.2f}x",
              f"{int(min(o[1] for o in outs))}-{int(max(o[1] for o in outs))}", f"{int(np.max(its))}",
-             f"{diff:.1e}"]]
+             f"{diff:.1e}", f"{100 * host_loop / t_loop:.0f}%", f"{100 * host_vmap / t_vmap:.0f}%"]]
     text = table(["texture", "batch", "loop of jitted solves (s)", "jit(vmap) (s)", "throughput gain",
-                  "GN iterations (loop)", "GN iterations (vmap, slowest)", "max relative difference"], rows)
+                  "GN iterations (loop)", "GN iterations (vmap, slowest)", "max relative difference",
+                  "host factor + preconditioner share (loop)", "(vmap)"], rows)
     print(text)
     write_section("batching", f"## Batched differentiable solves (`python benchmarks/batching.py`)\n\n"
                   f"{machine()}; warm, median of {args.repeats}.\n\n{text}\n")

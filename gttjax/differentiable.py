@@ -1,18 +1,24 @@
 """Differentiable transfer: ``V* = solve(θ)`` as a pure JAX function with implicit gradients.
 
 ``θ = (source vertices, Dirichlet positions, handle targets, λ)``. The forward pass minimises
-the GTT energy ``E(x; θ)`` (GTT-MVE (26) or GTT-LAP (24); see :mod:`gttjax.models`) by
-Gauss-Newton inside ``lax.while_loop``: each step solves ``(JᵀJ + 2λSᵀS) p = -∇E`` by
-conjugate gradients on JVP/VJP products of the residual, preconditioned by a sparse Cholesky
-factor of ``(I - W)ᵀ(I - W) + 2λ SᵀS`` (``W`` the source's weights), factored once per solve on
-the host and applied by token (:mod:`gttjax.solvers.preconditioner`).
+the GTT energy ``E(x; θ)`` (GTT-MVE (26) or GTT-LAP (24); see :mod:`gttjax.models`) with
+``optimistix.least_squares`` and the library's one Gauss-Newton
+(:class:`~gttjax.solvers.optimistix_adapter.ArmijoGaussNewton`: Newton descent, Armijo
+backtracking, stop at ``||∇E|| <= tol ||∇E(x0)||``), the same solver the pipeline's
+``solver="optimistix-gn"`` runs. GTT-MVE's residual is the pipeline's
+(:func:`gttjax.solvers.mve_system.residuals`). Each step solves ``(JᵀJ + 2λSᵀS) p = -∇E`` by
+:class:`~gttjax.solvers.optimistix_adapter.NormalPCG` — conjugate gradients on JVP/VJP
+products of the residual (autodiff), preconditioned by a sparse factor of
+``(I - W)ᵀ(I - W) + 2λ SᵀS`` (``W`` the source's weights), factored once per solve on the host
+and applied by token (:mod:`gttjax.solvers.preconditioner`).
 
-The backward pass differentiates the optimality condition ``∇_x E(x*; θ) = 0``: one adjoint
-solve ``H u = x̄`` with the exact Hessian ``H = ∇²_x E(x*; θ)`` (Hessian-vector products,
-CG with the same preconditioner, to 1e-8 relative residual), then
-``θ̄ = -(∂∇_x E/∂θ)ᵀ u`` by one VJP. No Gauss-Newton
-iteration is unrolled. The gradient is exact when ``x*`` is an exact minimiser; the forward
-tolerance (``tol`` on the gradient, default 1e-10 relative) bounds its error.
+Derivatives come from ``optimistix.ImplicitAdjoint``: the implicit function theorem on
+``∇_x E(x*; θ) = 0``, one solve with the exact Hessian ``H = ∇²_x E(x*; θ)`` (Hessian-vector
+products; :class:`~gttjax.solvers.optimistix_adapter.SymmetricPCG` with the same
+preconditioner, to 1e-8 relative residual, raising if it does not get there) per tangent —
+forward mode, ``jax.jvp`` — or per cotangent — reverse mode, ``jax.grad``, one adjoint solve.
+No Gauss-Newton iteration is unrolled. The derivative is exact when ``x*`` is an exact
+minimiser; the forward tolerance (``tol``, default 1e-10 relative) bounds its error.
 
 The function is jittable (topology arrays are arguments, not constants) and vmappable (one
 host call factors every batch member; one host call per CG iteration applies all factors).
@@ -24,27 +30,28 @@ that, differentiable in the same way.
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 from jaxtyping import Array, Int
 
 from ._args import choice, index_array, integer, real
 from ._config import needs_x64
 from .descriptors.laplacian import cotangent_weights
 from .descriptors.mean_value import ring_difference
-from .descriptors.mve import mve_encoding, mve_residual
+from .descriptors.mve import mve_encoding
 from .descriptors.ncc import ncc_weights
 from .descriptors.rings import Rings
 from .geometry.dirichlet import dirichlet_layout, pad_to_bucket
 from .descriptors.sparse import weight_matrix_from_arrays
 from .errors import ArgumentError
+from .solvers import mve_system as mv
 from .solvers import preconditioner
-from .solvers.cg import pcg
+from .solvers.optimistix_adapter import ArmijoGaussNewton, NormalPCG, StoppingNewtonDescent, SymmetricPCG
 from .solvers.linear import DirichletLeastSquares
 
 METHODS = ("mve", "lap", "ncc")
@@ -59,6 +66,7 @@ class TransferTopology(eqx.Module):
     fixed_mask: Array
     handle_rows: Int[Array, " m"]
     handle_mask: Array
+    reverse_slot: Int[Array, "rows D"]  # the one-ring transpose map (block-sparse Jacobians)
 
 
 @needs_x64
@@ -84,6 +92,7 @@ def transfer_topology(F_source, n_vertices: int, fixed_ids, handle_ids) -> Trans
         fixed_mask=jnp.asarray(np.arange(layout.n_fixed_bucket) < layout.fixed_ids.size),
         handle_rows=jnp.asarray(rows),
         handle_mask=jnp.asarray(handle_mask),
+        reverse_slot=jnp.asarray(layout.reverse_slot),
     )
 
 
@@ -99,34 +108,38 @@ def _pad_like(mask, values):
 
 
 def _prepare(topo, theta, method):
-    """Frozen descriptors and padded data of ``θ``: what the energy needs besides ``x``."""
+    """Frozen descriptors and padded data of ``θ``: what the energy needs besides ``x``.
+
+    GTT-MVE's is the pipeline's own :class:`~gttjax.solvers.mve_system.MVESystem` (without the
+    fold barrier), so both solve one residual; GTT-LAP's and GTT-NCC's single solve (33) is the
+    linear residual ``(I - W) V - δ``.
+    """
     V_source, fixed, targets, lam = theta
     src = _local_source(topo, V_source)
+    fixed = _pad_like(topo.fixed_mask, fixed)
+    targets = _pad_like(topo.handle_mask, targets)
     if method == "mve":
         w, b = mve_encoding(src, topo.rings)
-        delta = None
-    else:
-        w = cotangent_weights(src, topo.rings) if method == "lap" else ncc_weights(src, topo.rings)
-        b = None
-        delta = ring_difference(src, topo.rings, w)
-    return dict(w=w, b=b, delta=delta, fixed=_pad_like(topo.fixed_mask, fixed),
-                targets=_pad_like(topo.handle_mask, targets), lam=lam)
+        system = mv.MVESystem(rings=topo.rings, reverse_slot=topo.reverse_slot, w=w, b=b, fixed=fixed,
+                              handle_rows=topo.handle_rows, handle_targets=targets, handle_mask=topo.handle_mask,
+                              lam=lam, barrier=mv.no_barrier(src.dtype))
+        return dict(w=w, lam=lam, system=system)
+    w = cotangent_weights(src, topo.rings) if method == "lap" else ncc_weights(src, topo.rings)
+    return dict(w=w, delta=ring_difference(src, topo.rings, w), fixed=fixed, targets=targets, lam=lam)
 
 
 def _residuals(x, topo, data, method):
-    V = jnp.concatenate([x, data["fixed"]])
     if method == "mve":
-        r = mve_residual(V, topo.rings, data["w"], data["b"])
-    else:
-        r = ring_difference(V, topo.rings, data["w"]) - data["delta"]
+        return mv.residuals(x, data["system"])
+    V = jnp.concatenate([x, data["fixed"]])
+    r = ring_difference(V, topo.rings, data["w"]) - data["delta"]
     r = jnp.where(topo.rings.row_mask[:, None], r, x)
     c = jnp.where(topo.handle_mask[:, None], x[topo.handle_rows] - data["targets"], 0.0)
     return r, jnp.sqrt(2.0 * data["lam"]) * c
 
 
 def energy(x, topo, data, method):
-    r, c = _residuals(x, topo, data, method)
-    return 0.5 * (jnp.sum(r * r) + jnp.sum(c * c))
+    return 0.5 * sum(jnp.sum(a * a) for a in _residuals(x, topo, data, method))
 
 
 # ---------------------------------------------------------------- host preconditioner
@@ -138,115 +151,73 @@ def _build_factor(w, nbr, mask, row_mask, handle_rows, handle_mask, lam):
     return factor.solve, n
 
 
-def _preconditioner(topo, data):
-    """``r -> M⁻¹ r`` for this problem: factored once on the host (one callback that returns a
-    token, :func:`gttjax.solvers.preconditioner.factor_token`), applied by token."""
-    token = preconditioner.factor_token(_build_factor, data["w"], topo.rings.neighbors, topo.rings.mask,
-                                        topo.rings.row_mask, topo.handle_rows, topo.handle_mask, data["lam"])
-    return lambda r: preconditioner.apply(token, r)
+def _preconditioner_token(topo, data):
+    """The token of this problem's factor (:mod:`gttjax.solvers.preconditioner`), factored once
+    on the host in one callback. A preconditioner carries no derivative: its inputs are cut
+    from differentiation (a callback has no JVP)."""
+    w, lam = jax.lax.stop_gradient((data["w"], data["lam"]))
+    return preconditioner.factor_token(_build_factor, w, topo.rings.neighbors, topo.rings.mask,
+                                       topo.rings.row_mask, topo.handle_rows, topo.handle_mask, lam)
 
 
 class SolveInfo(NamedTuple):
     """How a :func:`transfer_solve` ended (arrays: under ``vmap`` one entry per member)."""
 
-    converged: Array  # ||∇E(x)|| <= tol ||∇E(x0)|| at the returned x
-    iterations: Array  # Gauss-Newton steps taken
+    converged: Array  # result is successful: ||∇E(x)|| <= tol ||∇E(x0)|| at the returned x
+    result: optx.RESULTS  # optimistix's result code (optx.RESULTS.successful, ...max_steps_reached, ...)
+    iterations: Array  # Gauss-Newton steps taken (accepted moves of x)
+    steps: Array  # Gauss-Newton steps tried, rejected (backtracked) ones included; at most max_steps
     gradient_norm: Array  # ||∇E(x)|| at the returned x
     initial_gradient_norm: Array  # ||∇E(x0)||
-    line_search_failed: Array  # Armijo found no decrease in 30 halvings: the last step was refused
+    line_search_failed: Array  # the solve ended while Armijo was still backtracking (out of steps)
 
 
-def _gauss_newton(x0, topo, data, method, tol, max_steps, cg_steps):
-    precondition = _preconditioner(topo, data)
-    cdiag = jnp.zeros(x0.shape[0], x0.dtype).at[topo.handle_rows].add(
-        jnp.where(topo.handle_mask, 2.0 * data["lam"], 0.0))
-    E = partial(energy, topo=topo, data=data, method=method)
-    gnorm_of = lambda x: jnp.sqrt(jnp.sum(jax.grad(E)(x) ** 2))
-    g0 = gnorm_of(x0)
+def _residual_fn(method):
+    def fn(x, args):
+        topo, data = args
+        return _residuals(x, topo, data, method)
 
-    def step(x):
-        res = lambda y: _residuals(y, topo, data, method)[0]
-        r, jvp = jax.linearize(res, x)
-        vjp = jax.linear_transpose(jvp, x)
-        g = jax.grad(E)(x)
-
-        def normal(p):
-            return vjp(jvp(p))[0] + cdiag[:, None] * p
-
-        p, _, _ = pcg(normal, -g, precondition, 1e-3, cg_steps)
-        slope = jnp.sum(g * p)
-        e0 = E(x)
-
-        def ls_cond(c):
-            alpha, k = c
-            return (E(x + alpha * p) > e0 + 1e-4 * alpha * slope) & (k < 30)
-
-        alpha, k = jax.lax.while_loop(ls_cond, lambda c: (0.5 * c[0], c[1] + 1), (jnp.asarray(1.0, x.dtype), 0))
-        # Armijo's test holds at the final alpha unless the loop ran out: then refuse the step.
-        ok = E(x + alpha * p) <= e0 + 1e-4 * alpha * slope
-        return jnp.where(ok, x + alpha * p, x), ~ok
-
-    def cond(c):
-        _, gnorm, k, failed = c
-        return (gnorm > tol * g0) & (k < max_steps) & ~failed
-
-    def body(c):
-        x, _, k, _ = c
-        x_new, failed = step(x)
-        return x_new, gnorm_of(x_new), k + 1, failed
-
-    x, gnorm, k, failed = jax.lax.while_loop(cond, body, (x0, g0, jnp.asarray(0), jnp.asarray(False)))
-    return x, SolveInfo(converged=gnorm <= tol * g0, iterations=k, gradient_norm=gnorm,
-                        initial_gradient_norm=g0, line_search_failed=failed)
+    return fn
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
-def _solve(x0, topo, theta, method, tol, max_steps, cg_steps):
+_RESIDUAL_FNS = {m: _residual_fn(m) for m in METHODS}  # one function object per method
+
+
+def _gradient_norm(x, topo, data, method):
+    return jnp.sqrt(jnp.sum(jax.grad(energy)(x, topo, data, method) ** 2))
+
+
+def _solve(x0, topo, theta, method, tol, max_steps, cg_steps, throw):
+    """``optimistix.least_squares`` with our Gauss-Newton (:class:`ArmijoGaussNewton`: Newton
+    descent, Armijo backtracking, a gradient stopping test) on the matrix-free preconditioned
+    CG of the normal equations; derivatives by ``optimistix.ImplicitAdjoint`` — the implicit
+    function theorem on ``∇E(x*; θ) = 0``, one Hessian solve per tangent (forward mode) or
+    cotangent (reverse mode) by :class:`SymmetricPCG`, which raises if it does not converge."""
     data = _prepare(topo, theta, method)
-    return _gauss_newton(x0, topo, data, method, tol, max_steps, cg_steps)
+    token = _preconditioner_token(topo, data)
+    g0 = jax.lax.stop_gradient(_gradient_norm(x0, topo, data, method))
+    inner = NormalPCG(rtol=GN_CG_RTOL, max_steps=cg_steps, token=token, truncated_ok=True)
+    solver = ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=StoppingNewtonDescent(linear_solver=inner, gtol=tol * g0))
+    adjoint = optx.ImplicitAdjoint(linear_solver=SymmetricPCG(rtol=ADJOINT_RTOL, max_steps=20 * cg_steps,
+                                                              token=token))
+    sol = optx.least_squares(_RESIDUAL_FNS[method], solver, x0, args=(topo, data), max_steps=max_steps,
+                             adjoint=adjoint, throw=throw)
+    x = sol.value
+    state = sol.state
+    gnorm = jax.lax.stop_gradient(_gradient_norm(x, topo, data, method))
+    info = SolveInfo(converged=sol.result == optx.RESULTS.successful, result=sol.result,
+                     iterations=jnp.maximum(state.num_accepted_steps - 1, 0), steps=sol.stats["num_steps"], gradient_norm=gnorm,
+                     initial_gradient_norm=g0, line_search_failed=state.num_steps_since_acceptance > 0)
+    return x, info
 
 
-def _solve_fwd(x0, topo, theta, method, tol, max_steps, cg_steps):
-    x, info = _solve(x0, topo, theta, method, tol, max_steps, cg_steps)
-    return (x, info), (x, topo, theta)
-
-
-def _zeros_cotangent(tree):
-    def z(a):
-        a = jnp.asarray(a)
-        if jnp.issubdtype(a.dtype, jnp.floating):
-            return jnp.zeros_like(a)
-        return np.zeros(a.shape, dtype=jax.dtypes.float0)
-
-    return jax.tree.map(z, tree)
-
-
-ADJOINT_RTOL = 1e-8  # the adjoint CG's target
-ADJOINT_CHECK = 1e-6  # a gradient whose adjoint residual is above this (relative) is an error
-
-
-def _solve_bwd(method, tol, max_steps, cg_steps, res, cotangents):
-    x_bar = cotangents[0]  # the SolveInfo outputs carry no derivative
-    x, topo, theta = res
-    data = _prepare(topo, theta, method)
-    grad_x = lambda y, th: jax.grad(energy)(y, topo, _prepare(topo, th, method), method)
-    hvp = lambda v: jax.jvp(lambda y: grad_x(y, theta), (x,), (v,))[1]
-    u, rnorm, _ = pcg(hvp, x_bar, _preconditioner(topo, data), ADJOINT_RTOL, 20 * cg_steps)
-    _, pullback = jax.vjp(lambda th: grad_x(x, th), theta)
-    (theta_bar,) = pullback(-u)
-    theta_bar = eqx.error_if(
-        theta_bar, rnorm > ADJOINT_CHECK * jnp.sqrt(jnp.sum(x_bar * x_bar)),
-        "gttjax transfer_solve: the adjoint solve of the gradient did not converge (relative residual "
-        f"above {ADJOINT_CHECK:g} after {20 * cg_steps} CG steps; raise cg_steps)")
-    return _zeros_cotangent(x), _zeros_cotangent(topo), theta_bar
-
-
-_solve.defvjp(_solve_fwd, _solve_bwd)
+GN_CG_RTOL = 1e-3  # each Gauss-Newton step's CG target (inexact Newton)
+ADJOINT_RTOL = 1e-8  # the implicit derivative's Hessian solves
 
 # transfer_solve's entry: one module-level jit, so that eager calls (and jax.grad of eager
 # code) run one compiled program per shape bucket instead of dispatching the Gauss-Newton
 # loop op by op (the README's gradient example: 21 s eager, see the commit).
-_solve_jit = jax.jit(_solve, static_argnums=(3, 4, 5, 6))
+_solve_jit = jax.jit(_solve, static_argnums=(3, 4, 5, 6, 7))
 
 
 def _is_traced(a) -> bool:
@@ -272,8 +243,8 @@ def _check_rows(name, a, bucket, mask):
 
 @needs_x64
 def transfer_solve(topo: TransferTopology, V_source, fixed_positions, handle_targets, lam, *,
-                   method: str = "mve", x0=None, tol: float = 1e-10, max_steps: int = 50,
-                   cg_steps: int = 200, return_info: bool = False):
+                   method: str = "mve", x0=None, tol: float = 1e-10, max_steps: int = 100,
+                   cg_steps: int = 200, return_info: bool = False, throw: bool = False):
     """The minimiser ``x*`` (padded unknown rows) of the GTT energy, differentiable in every input.
 
     Parameters
@@ -297,9 +268,18 @@ def transfer_solve(topo: TransferTopology, V_source, fixed_positions, handle_tar
         not flow into ``x0``: the minimiser does not depend on it.
     tol : float
         Stop when ``||∇E|| <= tol ||∇E(x0)||``.
+    max_steps : int
+        Gauss-Newton steps tried at most, each halving of a step by the Armijo search counted
+        as one (optimistix's convention).
+    cg_steps : int
+        CG iterations per Gauss-Newton step (an inexact solve to 1e-3 relative residual); the
+        derivative's Hessian solves get ``20 * cg_steps`` to reach 1e-8, or raise.
     return_info : bool
-        Also return a :class:`SolveInfo` (converged, iterations, gradient norms, whether the
-        line search failed). Gradients flow through ``x`` only.
+        Also return a :class:`SolveInfo` (converged, optimistix result code, iterations,
+        gradient norms, whether the line search failed). Gradients flow through ``x`` only.
+    throw : bool
+        Raise (an equinox runtime error, also under ``jit``) when the solve does not converge,
+        instead of returning the last iterate with ``info.converged`` false.
 
     Returns
     -------
@@ -336,7 +316,7 @@ def transfer_solve(topo: TransferTopology, V_source, fixed_positions, handle_tar
     x0 = jax.lax.stop_gradient(jnp.asarray(x0))
     if x0.shape != (topo.rings.row_mask.shape[0], 3):
         raise ArgumentError(f"x0 must have shape {(topo.rings.row_mask.shape[0], 3)}, got {x0.shape}")
-    x, info = _solve_jit(x0, topo, theta, method, tol, max_steps, cg_steps)
+    x, info = _solve_jit(x0, topo, theta, method, tol, max_steps, cg_steps, bool(throw))
     return (x, info) if return_info else x
 
 

@@ -7,6 +7,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 import pytest
 
 from gttjax.differentiable import heightmap_source, transfer_solve, transfer_topology, unknown_rows
@@ -164,3 +165,33 @@ def test_jit_does_not_recompile_within_a_bucket():
     out = solve(tb, pad(b.V_source, n), pad(b.fixed_positions, nf), b.handle_targets)
     assert solve._cache_size() == before == 1
     assert np.isfinite(np.asarray(out)).all()
+
+
+def test_forward_mode_matches_reverse_mode(problem, gradients):
+    """``jax.jvp`` through the solve (optimistix's implicit derivative, one Hessian solve per
+    tangent) gives the directional derivative that the reverse-mode gradient gives."""
+    P, topo = problem
+    args, weights, grads = gradients["mve"]
+    rng = np.random.default_rng(3)
+    dV = np.zeros(np.shape(args[0]))
+    dV[:, 2] = rng.standard_normal(len(dV))  # the heights
+    dt = np.zeros(np.shape(args[2]))
+    dt[: len(P.handle_ids)] = rng.standard_normal((len(P.handle_ids), 3))
+    tangents = (jnp.asarray(dV), jnp.zeros_like(args[1]), jnp.asarray(dt), jnp.asarray(0.3))
+    _, dloss = jax.jvp(lambda V, f, t, lam: _loss(V, f, t, lam, args[4], topo, weights, "mve"),
+                       tuple(args[:4]), tangents)
+    expected = sum(float(jnp.sum(g * d)) for g, d in zip(grads[:4], tangents))
+    assert abs(float(dloss) - expected) <= 1e-8 * abs(expected), (float(dloss), expected)
+
+
+def test_solve_reports_its_result_and_can_raise(problem):
+    P, topo = problem
+    args, _ = _padded_args(P, topo)
+    x, info = transfer_solve(topo, *args[:4], method="mve", return_info=True)
+    assert bool(info.converged) and info.result == optx.RESULTS.successful
+    assert int(info.iterations) >= 1 and float(info.gradient_norm) <= 1e-10 * float(info.initial_gradient_norm)
+    x, info = transfer_solve(topo, *args[:4], method="mve", max_steps=1, return_info=True)
+    assert not bool(info.converged) and info.result == optx.RESULTS.nonlinear_max_steps_reached
+    assert float(info.gradient_norm) > 1e-10 * float(info.initial_gradient_norm)
+    with pytest.raises(Exception, match="maximum number of steps"):
+        jax.block_until_ready(transfer_solve(topo, *args[:4], method="mve", max_steps=1, throw=True))

@@ -248,3 +248,26 @@ def test_two_solves_in_two_threads_match_the_solves_one_after_the_other():
     for k in range(2):
         assert np.array_equal(out[k], serial[k])
         assert np.array_equal(out_optx[k], serial_optx[k])
+
+
+def test_hessian_solver_of_the_implicit_derivative_refuses_an_unconverged_solve():
+    """SymmetricPCG (optimistix.ImplicitAdjoint's linear solver in transfer_solve) solves an SPD
+    system, and one that CG cannot finish within max_steps is an error, not a wrong derivative."""
+    import jax
+    import jax.numpy as jnp
+    import lineax as lx
+
+    from gttjax.solvers import preconditioner
+    from gttjax.solvers.optimistix_adapter import SymmetricPCG
+
+    rng = np.random.default_rng(0)
+    Q, _ = np.linalg.qr(rng.standard_normal((12, 12)))
+    A = Q @ np.diag(np.logspace(0, 4, 12)) @ Q.T  # SPD, condition number 1e4
+    b = rng.standard_normal(12)
+    op = lx.MatrixLinearOperator(jnp.asarray(A))
+    with preconditioner.registered(lambda r: r, 12) as token:  # no preconditioning
+        x = lx.linear_solve(op, jnp.asarray(b), SymmetricPCG(rtol=1e-10, max_steps=200, token=token)).value
+        assert np.abs(A @ np.asarray(x) - b).max() < 1e-8 * np.abs(b).max()
+        with pytest.raises(Exception, match="maximum number of solver steps"):
+            jax.block_until_ready(lx.linear_solve(op, jnp.asarray(b), SymmetricPCG(rtol=1e-10, max_steps=3,
+                                                                                  token=token)).value)

@@ -43,11 +43,18 @@ class NormalPCG(lx.AbstractLinearSolver):
     preconditioner is the host factor named by ``token`` (:mod:`gttjax.solvers.preconditioner`):
     an array, so one compilation serves every problem of a size bucket and concurrent solves
     keep their own factors.
+
+    As the linear solver of a Gauss-Newton descent this is an inexact-Newton inner solve: with
+    ``truncated_ok=True`` a solve that runs out of ``max_steps`` still returns its iterate as
+    successful (any CG iterate from 0 is a descent direction of ``½||A x - b||²``; the line
+    search and the outer stopping test judge the step). With ``truncated_ok=False`` it reports
+    ``max_steps_reached``.
     """
 
     rtol: float
     max_steps: int
     token: Any
+    truncated_ok: bool = False
 
     def init(self, operator, options):
         lin = lx.linearise(operator)
@@ -59,6 +66,8 @@ class NormalPCG(lx.AbstractLinearSolver):
         x, rnorm, k = pcg(lambda v: lin_t.mv(lin.mv(v)), b, lambda r: preconditioner.apply(self.token, r),
                           self.rtol, self.max_steps)
         ok = (rnorm <= self.rtol * jnp.sqrt(tree_dot(b, b))) | (rnorm == 0)
+        if self.truncated_ok:
+            ok = ok | jnp.isfinite(rnorm)
         result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.max_steps_reached)
         return x, result, {"num_steps": k}
 
@@ -67,6 +76,42 @@ class NormalPCG(lx.AbstractLinearSolver):
 
     def conj(self, state, options):
         raise NotImplementedError("NormalPCG does not support complex operators")
+
+    def assume_full_rank(self):
+        return True
+
+
+class SymmetricPCG(lx.AbstractLinearSolver):
+    """Preconditioned CG on a symmetric positive definite operator, e.g. the Hessian of a
+    least-squares energy at its minimiser: the linear solver of ``optimistix.ImplicitAdjoint``
+    for the implicit function theorem's solves (forward and reverse mode).
+
+    The operator is taken to be symmetric whatever its tags (optimistix's least-squares tags
+    also reach the residual's Jacobian, which is not square, so they cannot say it), so the
+    transposed solve is the same solve. Not converged to ``rtol`` (2-norm, relative) within
+    ``max_steps``: ``max_steps_reached``, which ``lineax.linear_solve`` raises as an error — a
+    derivative from an unconverged solve is never returned silently.
+    """
+
+    rtol: float
+    max_steps: int
+    token: Any
+
+    def init(self, operator, options):
+        return lx.linearise(operator)
+
+    def compute(self, state, vector, options):
+        x, rnorm, k = pcg(state.mv, vector, lambda r: preconditioner.apply(self.token, r), self.rtol,
+                          self.max_steps)
+        ok = (rnorm <= self.rtol * jnp.sqrt(tree_dot(vector, vector))) | (rnorm == 0)
+        result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.max_steps_reached)
+        return x, result, {"num_steps": k}
+
+    def transpose(self, state, options):
+        return state, options
+
+    def conj(self, state, options):
+        raise NotImplementedError("SymmetricPCG does not support complex operators")
 
     def assume_full_rank(self):
         return True
@@ -120,6 +165,42 @@ def _quiet(**kwargs) -> None:
     return None
 
 
+class _StoppingState(eqx.Module):
+    newton: Any
+    result: optx.RESULTS
+    small: Any  # the gradient test held at the point of this descent
+
+
+class StoppingNewtonDescent(optx.NewtonDescent):
+    """``optimistix.NewtonDescent`` with a gradient test that skips the linear solve once met.
+
+    With ``gtol`` set, a point where ``||∇E||₂ ≤ gtol`` gets a zero step instead of a Newton
+    solve, and :class:`ArmijoGaussNewton` stops there: optimistix computes the next descent
+    right after accepting a point, before its solver can stop, so without this the last
+    accepted point would pay for one more full (CG) solve that is never used.
+    """
+
+    gtol: Any = None
+
+    def init(self, y, f_info_struct):
+        return _StoppingState(y, optx.RESULTS.successful, jnp.array(False))
+
+    def query(self, y, f_info, state):
+        def solve():
+            inner = optx.NewtonDescent.query(self, y, f_info, None)
+            return _StoppingState(inner.newton, inner.result, jnp.array(False))
+
+        if self.gtol is None:
+            return solve()
+        g = f_info.compute_grad()
+        small = jnp.sqrt(tree_dot(g, g)) <= self.gtol
+        return jax.lax.cond(small, lambda: _StoppingState(jax.tree.map(jnp.zeros_like, y), optx.RESULTS.successful,
+                                                          jnp.array(True)), solve)
+
+    def step(self, step_size, state):
+        return jax.tree.map(lambda p: -step_size * p, state.newton), state.result
+
+
 class ArmijoGaussNewton(optx.AbstractGaussNewton):
     """Gauss-Newton with Armijo backtracking, from optimistix's parts.
 
@@ -127,6 +208,11 @@ class ArmijoGaussNewton(optx.AbstractGaussNewton):
     fold guard's barrier that steps straight through it, the energy infinite after one step
     on a rough texture. This is the same Newton descent with ``optimistix.BacktrackingArmijo``
     (an infinite or non-decreasing energy is refused and the step halved).
+
+    Stopping: optimistix's Cauchy test on ``rtol`` / ``atol``, or, when the descent is a
+    :class:`StoppingNewtonDescent` with ``gtol``, the gradient test ``||∇E||₂ ≤ gtol`` at the
+    last accepted point (which does not depend on where the mesh sits in space, and is what
+    the implicit derivative of the minimiser assumes: ``∇E = 0``).
     """
 
     rtol: float
@@ -135,6 +221,12 @@ class ArmijoGaussNewton(optx.AbstractGaussNewton):
     norm: Any = optx.max_norm
     search: optx.BacktrackingArmijo = optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4)
     verbose: Any = _quiet
+
+    def step(self, fn, y, args, options, state, tags):
+        y, state, aux = super().step(fn, y, args, options, state, tags)
+        if getattr(self.descent, "gtol", None) is not None:
+            state = eqx.tree_at(lambda s: s.terminate, state, state.descent_state.small)
+        return y, state, aux
 
 
 def make_solver(name: str, tol: float, cg_rtol: float, cg_max_steps: int, token):
