@@ -36,8 +36,12 @@ def problem():
 # jax.jit per test compiled the same Gauss-Newton loop a dozen times). Inputs are padded to
 # the topology's buckets, so every test below calls them with the same shapes.
 @partial(jax.jit, static_argnames="method")
+def _solve_with_info(topo, V_source, fixed, targets, lam, x0, method):
+    return transfer_solve(topo, V_source, fixed, targets, lam, method=method, x0=x0, tol=TOL, return_info=True)
+
+
 def _solve(topo, V_source, fixed, targets, lam, x0, method):
-    return transfer_solve(topo, V_source, fixed, targets, lam, method=method, x0=x0, tol=TOL)
+    return _solve_with_info(topo, V_source, fixed, targets, lam, x0, method)[0]
 
 
 def _loss(V_source, fixed, targets, lam, x0, topo, weights, method):
@@ -187,11 +191,13 @@ def test_forward_mode_matches_reverse_mode(problem, gradients):
 def test_solve_reports_its_result_and_can_raise(problem):
     P, topo = problem
     args, _ = _padded_args(P, topo)
-    x, info = transfer_solve(topo, *args[:4], method="mve", return_info=True)
+    x, info = _solve_with_info(topo, *args, "mve")
     assert bool(info.converged) and info.result == optx.RESULTS.successful
-    assert int(info.iterations) >= 1 and float(info.gradient_norm) <= 1e-10 * float(info.initial_gradient_norm)
-    x, info = transfer_solve(topo, *args[:4], method="mve", max_steps=1, return_info=True)
+    assert int(info.iterations) >= 1 and float(info.gradient_norm) <= TOL * float(info.initial_gradient_norm)
+    # One Gauss-Newton step with an inexact (1e-3) CG solve cannot reach 1e-10 on the linear
+    # GTT-LAP problem: reported, or raised with throw=True.
+    x, info = transfer_solve(topo, *args[:4], method="lap", max_steps=1, return_info=True)
     assert not bool(info.converged) and info.result == optx.RESULTS.nonlinear_max_steps_reached
     assert float(info.gradient_norm) > 1e-10 * float(info.initial_gradient_norm)
     with pytest.raises(Exception, match="maximum number of steps"):
-        jax.block_until_ready(transfer_solve(topo, *args[:4], method="mve", max_steps=1, throw=True))
+        jax.block_until_ready(transfer_solve(topo, *args[:4], method="lap", max_steps=1, throw=True))
