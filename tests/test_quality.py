@@ -135,11 +135,13 @@ def test_sizing_the_texture_by_area_gives_the_relief_asked_for_on_a_plane(spot_d
     assert gain["boundary"] < 0.93  # measured 0.89
 
 
-def test_result_does_not_depend_on_where_the_mesh_sits(spot_demo):
+@pytest.mark.parametrize("solver", ["gn", "optimistix-gn"])
+def test_result_does_not_depend_on_where_the_mesh_sits(spot_demo, solver):
     V, F, patch, heights = spot_demo
     shift = np.array([100.0, -50.0, 30.0])
-    a = transfer((V, F), patch, heights, resolution=32, height=0.025)
-    b = transfer((V + shift, F), patch, heights, resolution=32, height=0.025)
+    a = transfer((V, F), patch, heights, resolution=32, height=0.025, solver=solver)
+    b = transfer((V + shift, F), patch, heights, resolution=32, height=0.025, solver=solver)
+    assert b.solve.iterations == a.solve.iterations
     # The stopping rule no longer depends on ||x||: both stop at the same minimiser, to the
     # solver's tolerance (1e-4 relative step) times the patch size (0.7), with equal energies.
     assert np.abs((b.vertices - shift) - a.vertices).max() < 1e-4 * 0.7
