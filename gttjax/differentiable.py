@@ -169,7 +169,7 @@ class SolveInfo(NamedTuple):
     steps: Array  # Gauss-Newton steps tried, rejected (backtracked) ones included; at most max_steps
     gradient_norm: Array  # ||∇E(x)|| at the returned x
     initial_gradient_norm: Array  # ||∇E(x0)||
-    line_search_failed: Array  # the solve ended while Armijo was still backtracking (out of steps)
+    line_search_failed: Array  # Armijo found no decrease (30 halvings, result nonlinear_divergence)
 
 
 def _residual_fn(method):

@@ -191,9 +191,9 @@ def test_forward_mode_matches_reverse_mode(problem, gradients):
 def test_solve_reports_its_result_and_can_raise(problem):
     P, topo = problem
     args, _ = _padded_args(P, topo)
-    x, info = _solve_with_info(topo, *args, "mve")
-    assert bool(info.converged) and info.result == optx.RESULTS.successful
-    assert int(info.iterations) >= 1 and float(info.gradient_norm) <= TOL * float(info.initial_gradient_norm)
+    x, info = transfer_solve(topo, *args[:4], method="lap", return_info=True)
+    assert bool(info.converged) and info.result == optx.RESULTS.successful and not bool(info.line_search_failed)
+    assert int(info.iterations) >= 1 and float(info.gradient_norm) <= 1e-10 * float(info.initial_gradient_norm)
     # One Gauss-Newton step with an inexact (1e-3) CG solve cannot reach 1e-10 on the linear
     # GTT-LAP problem: reported, or raised with throw=True.
     x, info = transfer_solve(topo, *args[:4], method="lap", max_steps=1, return_info=True)

@@ -271,3 +271,32 @@ def test_hessian_solver_of_the_implicit_derivative_refuses_an_unconverged_solve(
         with pytest.raises(Exception, match="maximum number of solver steps"):
             jax.block_until_ready(lx.linear_solve(op, jnp.asarray(b), SymmetricPCG(rtol=1e-10, max_steps=3,
                                                                                   token=token)).value)
+
+
+def test_armijo_gauss_newton_stops_when_the_line_search_finds_no_decrease():
+    """A model that points uphill (here a Jacobian with the wrong sign) never passes Armijo's
+    test: ArmijoGaussNewton stops after max_backtracks halvings with nonlinear_divergence at
+    the last accepted point, instead of halving on until max_steps."""
+    import jax
+    import jax.numpy as jnp
+    import lineax as lx
+    import optimistix as optx
+
+    from gttjax.solvers.optimistix_adapter import ArmijoGaussNewton
+
+    @jax.custom_jvp
+    def residual(y):
+        return y ** 3 + y
+
+    @residual.defjvp
+    def _wrong_sign(primals, tangents):
+        (y,), (dy,) = primals, tangents
+        return residual(y), -(3 * y ** 2 + 1) * dy
+
+    solver = ArmijoGaussNewton(rtol=1e-8, atol=1e-8, descent=optx.NewtonDescent(linear_solver=lx.AutoLinearSolver(
+        well_posed=True)))
+    y0 = jnp.array([0.5, -1.0, 2.0])
+    sol = optx.least_squares(lambda y, _: residual(y), solver, y0, max_steps=200, throw=False)
+    assert sol.result == optx.RESULTS.nonlinear_divergence
+    assert int(sol.stats["num_steps"]) <= 32  # the first (accepting) step and 30 halvings
+    assert np.array_equal(np.asarray(sol.value), np.asarray(y0))

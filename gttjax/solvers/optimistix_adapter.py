@@ -212,7 +212,9 @@ class ArmijoGaussNewton(optx.AbstractGaussNewton):
     Stopping: optimistix's Cauchy test on ``rtol`` / ``atol``, or, when the descent is a
     :class:`StoppingNewtonDescent` with ``gtol``, the gradient test ``||∇E||₂ ≤ gtol`` at the
     last accepted point (which does not depend on where the mesh sits in space, and is what
-    the implicit derivative of the minimiser assumes: ``∇E = 0``).
+    the implicit derivative of the minimiser assumes: ``∇E = 0``). A line search that finds
+    no decrease in ``max_backtracks`` halvings ends the solve with
+    ``optimistix.RESULTS.nonlinear_divergence`` at the last accepted point.
     """
 
     rtol: float
@@ -221,11 +223,21 @@ class ArmijoGaussNewton(optx.AbstractGaussNewton):
     norm: Any = optx.max_norm
     search: optx.BacktrackingArmijo = optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4)
     verbose: Any = _quiet
+    max_backtracks: int | None = 30
 
     def step(self, fn, y, args, options, state, tags):
         y, state, aux = super().step(fn, y, args, options, state, tags)
+        terminate, result = state.terminate, state.result
         if getattr(self.descent, "gtol", None) is not None:
-            state = eqx.tree_at(lambda s: s.terminate, state, state.descent_state.small)
+            terminate = state.descent_state.small
+        if self.max_backtracks is not None:
+            # No decrease in max_backtracks halvings (2^-30 of the step): the energy is at its
+            # rounding floor, or the model is poor. Stop and say so (nonlinear_divergence),
+            # rather than halving on until max_steps.
+            stuck = state.num_steps_since_acceptance >= self.max_backtracks
+            terminate = terminate | stuck
+            result = optx.RESULTS.where(stuck, optx.RESULTS.nonlinear_divergence, result)
+        state = eqx.tree_at(lambda s: (s.terminate, s.result), state, (terminate, result))
         return y, state, aux
 
 
