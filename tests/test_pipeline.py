@@ -194,6 +194,10 @@ def test_detail_mesh_texture_three_peaks():
     # The fold guard works for detail meshes too (their offsets from their boundary's plane):
     # the paper's energy alone folds dozens of faces here (measured 80 on the 96² benchmark).
     assert result.report["fold_guard"]["enabled"] and result.quality["flipped_faces"] == 0
+    # Its boundary has 141 vertices, the patch's 44: fans across the refined boundary edges had
+    # base-side seam angles down to 7.1° (7 faces under 10°); the rebuilt seam band has none.
+    assert result.quality["seam_faces_below_10deg"] == 0 and result.quality["seam_min_angle"] >= 10.0
+    assert result.quality["ok"], result.quality["problems"]
 
 
 def test_height_map_too_coarse_for_the_patch_boundary_is_refused():

@@ -142,6 +142,22 @@ def _zip_loops(XY, a_ids, b_ids):
     return np.asarray(tris, dtype=np.int64)
 
 
+def neighbour_mean(X, F) -> np.ndarray:
+    """Each vertex's mean of its edge neighbours in the faces ``F`` (itself where it has none);
+    ``X`` has any number of columns (2D layouts, 3D positions)."""
+    nbr_sum = np.zeros_like(X)
+    deg = np.zeros(X.shape[0])
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        np.add.at(nbr_sum, F[:, a], X[F[:, b]])
+        np.add.at(nbr_sum, F[:, b], X[F[:, a]])
+        np.add.at(deg, F[:, a], 1)
+        np.add.at(deg, F[:, b], 1)
+    out = X.copy()
+    has = deg > 0
+    out[has] = nbr_sum[has] / deg[has, None]
+    return out
+
+
 def _improve_transition(XY, F, free, movable_faces, sweeps: int = 8):
     """Smooth the transition rings' vertices and flip edges towards Delaunay, in 2D.
 
@@ -152,17 +168,9 @@ def _improve_transition(XY, F, free, movable_faces, sweeps: int = 8):
     counter-clockwise. The outline and the grid's own positions never move.
     """
     F = F.copy()
-    n = XY.shape[0]
     for _ in range(sweeps):
-        nbr_sum = np.zeros_like(XY)
-        deg = np.zeros(n)
-        for a, b in ((0, 1), (1, 2), (2, 0)):
-            np.add.at(nbr_sum, F[:, a], XY[F[:, b]])
-            np.add.at(nbr_sum, F[:, b], XY[F[:, a]])
-            np.add.at(deg, F[:, a], 1)
-            np.add.at(deg, F[:, b], 1)
         cand = XY.copy()
-        cand[free] = nbr_sum[free] / deg[free, None]
+        cand[free] = neighbour_mean(XY, F)[free]
         a, b, c = cand[F[:, 0]], cand[F[:, 1]], cand[F[:, 2]]
         area2 = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
         if np.all(area2 > 0):

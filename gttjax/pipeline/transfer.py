@@ -30,6 +30,7 @@ from .boundary import (
 from .constraints import choose_patch_vertices, match_in_disk, tangent_frames
 from .correspondence import disk_correspondence
 from .parameterization import boundary_angles, harmonic_disk_map
+from .seam_band import refine_seam_band
 from .stitch import stitch
 from .texture import Texture, heightmap_texture, load_texture, mesh_texture, texture_scale
 
@@ -272,7 +273,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         n_extra = b_S.size - b_P.size
         if n_extra > 0:
             counts = distribute_by_length(loop_edge_lengths(V_I, b_P), n_extra)
-            V_I, F_I, b_P_ref, origin = split_loop_edges(V_I, F_I, b_P, counts, splittable=~in_patch)
+            V_I, F_I, b_P_ref, origin, _, _ = refine_seam_band(V_I, F_I, b_P, counts, in_patch)
             in_patch = in_patch[origin]
         else:
             b_P_ref = b_P
