@@ -151,6 +151,13 @@ def test_non_convergence_is_reported_not_silent(small):
     _, prob = small
     res = solve_mve(prob, init="source", tol=1e-14, max_iterations=1)
     assert not res.converged and res.reason == "max_iterations"
+    import optimistix as optx
+
+    assert res.result == optx.RESULTS.nonlinear_max_steps_reached  # optimistix's code, as SolveInfo's
+    # The optimistix path reports the same reason and code.
+    res_o = solve_mve(prob, init="source", solver="optimistix-gn", tol=1e-14, max_iterations=1)
+    assert not res_o.converged and res_o.reason == "max_iterations"
+    assert res_o.result == optx.RESULTS.nonlinear_max_steps_reached
     with pytest.warns(ConvergenceWarning, match="max_iterations"):
         res.warn_if_not_converged()
     with pytest.raises(ConvergenceError, match="did not converge"):

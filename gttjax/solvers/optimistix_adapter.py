@@ -257,6 +257,12 @@ def make_solver(name: str, tol: float, cg_rtol: float, cg_max_steps: int, token)
     raise ValueError(f"unknown optimistix solver {name!r}")
 
 
+# optimistix's failure messages, as the reasons our own Gauss-Newton gives (SolveResult.reason).
+_REASONS = {optx.RESULTS[optx.RESULTS.nonlinear_max_steps_reached]: "max_iterations",
+            optx.RESULTS[optx.RESULTS.nonlinear_divergence]: "line_search",
+            optx.RESULTS[optx.RESULTS.nonfinite]: "non_finite"}
+
+
 def optimistix_solve(model, x0, *, solver: str, jacobian: str = "full", assembly: str = "analytic",
                      tol: float = 1e-4, max_iterations: int = 50, cg_rtol: float = 1e-6,
                      cg_max_steps: int = 200, setup_seconds: float = 0.0) -> SolveResult:
@@ -286,7 +292,7 @@ def optimistix_solve(model, x0, *, solver: str, jacobian: str = "full", assembly
                 record(y)
                 if bool(done):
                     converged = result == optx.RESULTS.successful
-                    reason = "optimistix" if converged else optx.RESULTS[result]
+                    reason = "optimistix" if converged else _REASONS.get(optx.RESULTS[result], optx.RESULTS[result])
                     break
     elapsed = time.perf_counter() - start
     # filter_jit compiles inside the first calls; CompileTimer only sees our own AOT cache,

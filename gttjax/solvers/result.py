@@ -52,6 +52,20 @@ class SolveResult:
     def energy(self) -> float:
         return float(self.history["energy"][-1])
 
+    @property
+    def result(self):
+        """The outcome as an ``optimistix.RESULTS`` code, as the optimistix-based solves report
+        it (:class:`gttjax.differentiable.SolveInfo`): ``successful`` when converged,
+        ``nonlinear_max_steps_reached`` (out of iterations), ``nonfinite`` (a non-finite energy),
+        ``nonlinear_divergence`` (no decrease found: the line search failed, or the solver
+        broke down)."""
+        import optimistix as optx
+
+        if self.converged:
+            return optx.RESULTS.successful
+        return {"max_iterations": optx.RESULTS.nonlinear_max_steps_reached,
+                "non_finite": optx.RESULTS.nonfinite}.get(self.reason, optx.RESULTS.nonlinear_divergence)
+
     def raise_if_not_converged(self) -> "SolveResult":
         if not self.converged:
             raise ConvergenceError(f"{self.method} did not converge: {self.reason}")
