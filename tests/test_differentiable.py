@@ -64,10 +64,17 @@ def _padded_args(P, topo):
 
 @pytest.fixture(scope="module")
 def gradients(problem):
-    """method -> (the five inputs, the loss's weights, its gradient in each input)."""
+    """method -> (the five inputs, the loss's weights, its gradient in each input), each method
+    computed when first asked for (an xdist worker may run the tests of one method only)."""
     P, topo = problem
     args, weights = _padded_args(P, topo)
-    return {m: (args, weights, _grad_jit(*args, topo, weights, m)) for m in ("mve", "lap", "ncc")}
+
+    class Lazy(dict):
+        def __missing__(self, m):
+            self[m] = (args, weights, _grad_jit(*args, topo, weights, m))
+            return self[m]
+
+    return Lazy()
 
 
 @pytest.mark.parametrize("method", ["mve", "lap", "ncc"])
