@@ -86,6 +86,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--max-iterations", type=int, default=200, help="Gauss-Newton / NCC iteration limit (default 200)")
     t.add_argument("--no-fold-guard", action="store_true",
                    help="GTT-MVE: solve the paper's energy alone, without the barrier that keeps faces unfolded")
+    t.add_argument("--no-seam-relaxation", action="store_true",
+                   help="keep the texture's faces next to the seam as solved (no edge flips or tangential smoothing "
+                        "of its first two rings)")
     t.add_argument("-o", "--output", required=True, help="output mesh (OBJ, PLY, OFF, STL)")
     t.add_argument("--report", help="write a JSON report here")
     t.add_argument("--render", help="write a PNG render here (viz extra)")
@@ -198,7 +201,8 @@ def _run_transfer(base, patch, texture, method, args, say):
                           footprint=getattr(args, "footprint", "disk"), falloff=getattr(args, "falloff", 0.0),
                           scale_by=getattr(args, "scale_by", "area"), resolution=args.resolution,
                           max_iterations=getattr(args, "max_iterations", 200),
-                          fold_guard=not getattr(args, "no_fold_guard", False), progress=say)
+                          fold_guard=not getattr(args, "no_fold_guard", False),
+                          relax_seam=not getattr(args, "no_seam_relaxation", False), progress=say)
     r = result.report
     q = r["quality"]
     say(f"{r['method']}: {r['texture_vertices']} texture vertices, {r['iterations']} iterations, "

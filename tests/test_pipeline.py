@@ -198,6 +198,10 @@ def test_detail_mesh_texture_three_peaks():
     # base-side seam angles down to 7.1° (7 faces under 10°); the rebuilt seam band has none.
     assert result.quality["seam_faces_below_10deg"] == 0 and result.quality["seam_min_angle"] >= 10.0
     assert result.quality["ok"], result.quality["problems"]
+    # On the texture's side, the seam relaxation (default) flips and smooths the first rings:
+    # its smallest angle there was 3.3° before (squeezed by the patch boundary's corners).
+    assert result.report["seam_relaxation"]["moved_vertices"] > 0
+    assert result.quality["texture_seam_min_angle"] > 5.0
 
 
 def test_height_map_too_coarse_for_the_patch_boundary_is_refused():

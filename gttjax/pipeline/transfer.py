@@ -30,6 +30,7 @@ from .boundary import (
 from .constraints import choose_patch_vertices, match_in_disk, tangent_frames
 from .correspondence import disk_correspondence
 from .parameterization import boundary_angles, harmonic_disk_map
+from .relax import relax_seam as relax_texture_seam
 from .seam_band import refine_seam_band
 from .stitch import stitch
 from .texture import Texture, heightmap_texture, load_texture, mesh_texture, texture_scale
@@ -121,7 +122,8 @@ def _as_patch(F, patch) -> Patch:
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", falloff: float = 0.0,
-             scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True, solver: str = "gn",
+             scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True, relax_seam: bool = True,
+             solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
              progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
@@ -172,6 +174,12 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         (:class:`gttjax.models.FoldGuard`), from the largest unfolded fraction of the
         displacement mapping; ``report["fold_guard"]`` says whether it was used and what the
         unguarded solve gave. On by default; ``False`` solves the paper's energy alone.
+    relax_seam : bool
+        Not in the paper: after the solve, move the texture vertices of the two rings inside the
+        glued boundary tangentially (perpendicular to the base normal) where that widens the
+        smallest angle of their faces (:func:`gttjax.pipeline.relax.relax_seam`): the corners and
+        spacing of the patch boundary squeeze the texture's first rings into slivers.
+        ``report["seam_relaxation"]`` says how many vertices moved. On by default.
     seam_handles : bool
         Height maps only: also hold the texture's first ring of vertices inside the seam at
         their displacement-mapped positions (eq. 1 through the disk-map correspondence), with
@@ -224,6 +232,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         raise A.ArgumentError(f"seam_handles must be True or False, got {seam_handles!r}")
     if not isinstance(fold_guard, (bool, np.bool_)):
         raise A.ArgumentError(f"fold_guard must be True or False, got {fold_guard!r}")
+    if not isinstance(relax_seam, (bool, np.bool_)):
+        raise A.ArgumentError(f"relax_seam must be True or False, got {relax_seam!r}")
     A.choice("solver", solver, MVE_SOLVERS)
     A.choice("jacobian", jacobian, JACOBIANS)
     tol = A.real("tol", tol, low=0.0, low_open=True)
@@ -379,6 +389,10 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     say("stitch")
     t = time.perf_counter()
     V_tex = problem.full_vertices(result.vertices)
+    seam_report = {"enabled": bool(relax_seam), "moved_vertices": 0, "flipped_edges": 0}
+    if relax_seam:
+        V_tex, F_S, seam_report["moved_vertices"], seam_report["flipped_edges"] = relax_texture_seam(
+            V_tex, F_S, b_S, corr.base_normals, fixed=matched)
     patch_faces = np.flatnonzero(in_patch)
     V_T, F_T, base_index, texture_index = stitch(V_I, F_I, patch_faces, P.vertex_ids[P.interior], F_S, b_S, glued,
                                                  V_tex)
@@ -425,6 +439,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "timings": {k: float(v) for k, v in times.items()},
         "quality": quality,
         "fold_guard": guard_report,
+        "seam_relaxation": seam_report,
     }
     out = TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index, problem=problem,
                          correspondence=correspondence)

@@ -1,0 +1,233 @@
+"""Seam relaxation: even out the texture's triangles next to the glued boundary.
+
+The texture's boundary is glued onto the patch boundary, a polyline of mesh edges with
+corners, whose spacing and turns the texture's own boundary does not have. The solve keeps
+the texture's detail everywhere, so at those corners and where the spacings differ the first
+rings of texture faces are squeezed into slivers (the quality report's
+``texture_seam_min_angle``), which render as shading streaks along the seam.
+
+:func:`relax_seam` works on the faces around the texture vertices of the first two rings
+inside the boundary. It flips edges towards Delaunay where the two faces are nearly coplanar
+(within 20°: the surface keeps its shape) and the flip widens their smallest angle, then
+moves those vertices along the texture's own surface (perpendicular to its vertex normal, so
+the shape is kept to first order) towards the mean of their neighbours, one independent set
+of vertices at a time, keeping a move only where it makes the smallest angle of that
+vertex's faces larger; twice. Neither turns a face against the base normal or against the
+surface it was part of. Boundary vertices (the base's), handle vertices and everything
+further inside stay where the solve put them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _face_min_angles(P):
+    """Smallest corner angle (radians) of triangles ``P`` (``(..., 3, 3)``)."""
+    out = np.full(P.shape[:-2], np.pi)
+    for k in range(3):
+        u = P[..., (k + 1) % 3, :] - P[..., k, :]
+        w = P[..., (k + 2) % 3, :] - P[..., k, :]
+        ang = np.arctan2(np.linalg.norm(np.cross(u, w), axis=-1), np.sum(u * w, axis=-1))
+        out = np.minimum(out, ang)
+    return out
+
+
+def _adjacency(F, n_vertices):
+    import scipy.sparse as sp
+
+    rows = np.concatenate([F[:, 0], F[:, 1], F[:, 2], F[:, 1], F[:, 2], F[:, 0]])
+    cols = np.concatenate([F[:, 1], F[:, 2], F[:, 0], F[:, 0], F[:, 1], F[:, 2]])
+    return sp.csr_matrix((np.ones(rows.size, dtype=bool), (rows, cols)), shape=(n_vertices, n_vertices))
+
+
+def _rings(F, seeds, n_vertices, depth):
+    """Vertices within ``depth`` edge rings of ``seeds`` (the seeds excluded)."""
+    A = _adjacency(F, n_vertices)
+    reached = np.zeros(n_vertices, dtype=bool)
+    reached[seeds] = True
+    front = reached.copy()
+    for _ in range(depth):
+        front = (A @ front) & ~reached
+        reached |= front
+    reached[seeds] = False
+    return np.flatnonzero(reached)
+
+
+def _colour(A, vertices):
+    """A greedy colouring of ``vertices`` so that no two neighbours share a colour."""
+    colour = [-1] * A.shape[0]
+    ind, ptr = A.indices.tolist(), A.indptr.tolist()
+    for v in vertices.tolist():
+        used = {colour[w] for w in ind[ptr[v]:ptr[v + 1]]}
+        c = 0
+        while c in used:
+            c += 1
+        colour[v] = c
+    return np.asarray(colour, dtype=np.int64)
+
+
+def _corner_angles(P, Q, R):
+    """Angles at ``P`` of triangles ``PQR`` (arrays of points), radians."""
+    u, w = Q - P, R - P
+    return np.arctan2(np.linalg.norm(np.cross(u, w), axis=-1), np.sum(u * w, axis=-1))
+
+
+def _flip_band(V, F, band, corner_normals, max_dihedral: float, edges: set, on_boundary):
+    """Lawson flips over the edges between two faces of ``band``: an edge whose opposite angles
+    add up to more than π is flipped when the two faces are nearly coplanar (their normals
+    within ``max_dihedral`` radians: the surface keeps its shape), the flip widens their
+    smallest angle, and neither new face turns against the sum of its corners'
+    ``corner_normals`` (the quality report's fold test). ``edges`` (all undirected
+    edges of ``F`` as ``(min, max)``) is kept up to date. Returns the number of flips."""
+    flips = 0
+    cos_max = np.cos(max_dihedral)
+    n = V.shape[0]
+    for _ in range(4):
+        faces = np.flatnonzero(band)
+        # Half-edges u -> v of the band's faces, with the face and the opposite corner.
+        u = F[faces].ravel()
+        v = F[faces][:, [1, 2, 0]].ravel()
+        opp = F[faces][:, [2, 0, 1]].ravel()
+        owner = np.repeat(faces, 3)
+        key = np.minimum(u, v) * n + np.maximum(u, v)
+        order = np.argsort(key, kind="stable")
+        k_sorted = key[order]
+        pair = np.flatnonzero(k_sorted[1:] == k_sorted[:-1])
+        i, j = order[pair], order[pair + 1]  # the two half-edges of an interior edge
+        if i.size == 0:
+            break
+        ang = _corner_angles(V[opp[i]], V[u[i]], V[v[i]]) + _corner_angles(V[opp[j]], V[u[j]], V[v[j]])
+        nf = np.cross(V[F[owner[i], 1]] - V[F[owner[i], 0]], V[F[owner[i], 2]] - V[F[owner[i], 0]])
+        ng = np.cross(V[F[owner[j], 1]] - V[F[owner[j], 0]], V[F[owner[j], 2]] - V[F[owner[j], 0]])
+        cos = np.sum(nf * ng, axis=1) / np.maximum(np.linalg.norm(nf, axis=1) * np.linalg.norm(ng, axis=1), 1e-300)
+        cand = np.flatnonzero((ang > np.pi + 1e-9) & (cos >= cos_max) & (opp[i] != opp[j]))
+        done = set()
+        count = 0
+        for c in cand[np.argsort(-ang[cand])].tolist():
+            f, g = int(owner[i[c]]), int(owner[j[c]])
+            if f in done or g in done:
+                continue
+            a, b, p, q = int(u[i[c]]), int(v[i[c]]), int(opp[i[c]]), int(opp[j[c]])
+            if (min(p, q), max(p, q)) in edges:  # would make the mesh non-manifold
+                continue
+            if on_boundary[p] and on_boundary[q] and (on_boundary[a] or on_boundary[b]):
+                continue  # a face with all three corners on the glued boundary: pinned flat there
+            new = np.array([[p, a, q], [q, b, p]])
+            P = V[new]
+            nrm = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+            if np.any(np.sum(nrm * corner_normals[new].sum(axis=1), axis=1) <= 0):
+                continue
+            # Nor against the surface there (the two faces' own normals): a non-convex quad's
+            # other diagonal would lay one face over the other.
+            if np.any(nrm @ (nf[c] / np.linalg.norm(nf[c]) + ng[c] / np.linalg.norm(ng[c])) <= 0):
+                continue
+            if _face_min_angles(P).min() <= _face_min_angles(V[F[[f, g]]]).min() + 1e-12:
+                continue
+            F[f], F[g] = new
+            edges.discard((min(a, b), max(a, b)))
+            edges.add((min(p, q), max(p, q)))
+            done.update((f, g))
+            count += 1
+        flips += count
+        if count == 0:
+            break
+    return flips
+
+
+def _incident(F, vertices):
+    """The faces around each of ``vertices``: ``(len(vertices), width)`` ids and the padding mask."""
+    order = np.argsort(F.ravel(), kind="stable")
+    owner = F.ravel()[order]
+    start = np.searchsorted(owner, vertices)
+    stop = np.searchsorted(owner, vertices, side="right")
+    width = int((stop - start).max())
+    incident = -np.ones((vertices.size, width), dtype=np.int64)
+    for j in range(width):
+        has = start + j < stop
+        incident[has, j] = order[start[has] + j] // 3
+    pad = incident < 0
+    return np.where(pad, 0, incident), pad
+
+
+def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 6, rate: float = 0.5,
+               max_dihedral_deg: float = 20.0):
+    """Tangential relaxation of the texture's first ``depth`` rings inside ``boundary``.
+
+    Parameters
+    ----------
+    V, F : the texture mesh (solved positions), ``(n, 3)`` and ``(m, 3)``.
+    boundary : its glued boundary vertices (never moved).
+    normals : ``(n, 3)`` the base normal at each texture vertex (moves are perpendicular to it,
+        and a face whose normal would turn against the sum of its corners' is refused).
+    fixed : vertices not to move either (handles).
+
+    Returns
+    -------
+    V_new, F_new, moved, flipped
+        The relaxed positions and faces (copies), how many vertices moved and edges flipped.
+    """
+    V = np.array(V, dtype=np.float64)
+    F = np.array(F, dtype=np.int64)
+    n = V.shape[0]
+    free = _rings(F, np.asarray(boundary, dtype=np.int64), n, depth)
+    free = np.setdiff1d(free, np.asarray(fixed, dtype=np.int64))
+    if free.size == 0:
+        return V, F, 0, 0
+    N = np.asarray(normals, dtype=np.float64)
+    N = N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    moved = np.zeros(n, dtype=bool)
+    flipped = 0
+    on_boundary = np.zeros(n, dtype=bool)
+    on_boundary[np.asarray(boundary, dtype=np.int64)] = True
+    edges = {(min(a, b), max(a, b)) for a, b in np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]).tolist()}
+    for _ in range(2):
+        # Flips (a sliver at a corner of the boundary is a matter of connectivity) over the
+        # faces with a free vertex, then smoothing of the free vertices.
+        flipped += _flip_band(V, F, np.isin(F, free).any(axis=1), N, np.radians(max_dihedral_deg), edges,
+                              on_boundary)
+        face_ref = N[F].sum(axis=1)
+        A = _adjacency(F, n)
+        degree = np.asarray(A[free].sum(axis=1)).ravel()
+        colour = _colour(A, free)[free]
+        inc, pad = _incident(F, free)
+
+        def local(Vx, previous=None):
+            """Each free vertex's smallest face angle, and the smallest cosine-like product of
+            its faces' normals with the base's (and with their own normals in ``previous``)."""
+            P = Vx[F[inc]]  # (free, width, 3, 3)
+            angles = np.where(pad, np.pi, _face_min_angles(P))
+            nrm = np.cross(P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :])
+            facing = np.sum(nrm * face_ref[inc], axis=-1)
+            if previous is not None:
+                Q = previous[F[inc]]
+                facing = np.minimum(facing, np.sum(nrm * np.cross(Q[..., 1, :] - Q[..., 0, :], Q[..., 2, :] - Q[..., 0, :]),
+                                                   axis=-1))
+            facing = np.where(pad, 1.0, facing)
+            return angles.min(axis=1), facing.min(axis=1)
+
+        for _ in range(sweeps):
+            changed = 0
+            for c in range(int(colour.max()) + 1):
+                sel = colour == c
+                ids = free[sel]
+                mean = np.asarray(A[ids] @ V) / degree[sel, None]
+                d = mean - V[ids]
+                # Along the texture's own surface (its area-weighted vertex normal), which keeps
+                # its shape to first order.
+                P = V[F[inc[sel]]]
+                t = np.where(pad[sel][..., None], 0.0, np.cross(P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :]))
+                t = t.sum(axis=1)
+                t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
+                d -= np.sum(d * t, axis=1, keepdims=True) * t
+                before, _ = local(V)
+                trial = V.copy()
+                trial[ids] = V[ids] + rate * d
+                after, facing = local(trial, V)
+                ok = (after[sel] > before[sel] + 1e-12) & (facing[sel] > 0)
+                V[ids[ok]] = trial[ids[ok]]
+                moved[ids[ok]] = True
+                changed += int(ok.sum())
+            if changed == 0:
+                break
+    return V, F, int(moved.sum()), int(flipped)
