@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.footprint import _improve_transition, _zip_loops, neighbour_mean
+from ..quality import face_normals, triangle_angles
 from .boundary import split_loop_edges
 
 # The largest ratio of vertex counts between two consecutive rings (as in the texture's own
@@ -34,19 +35,7 @@ _RATIO = 2.0
 
 def _min_angles(V, F) -> np.ndarray:
     """Smallest corner angle of each face, degrees."""
-    P = V[F]
-    out = np.full(F.shape[0], 180.0)
-    for k in range(3):
-        u = P[:, (k + 1) % 3] - P[:, k]
-        w = P[:, (k + 2) % 3] - P[:, k]
-        ang = np.degrees(np.arctan2(np.linalg.norm(np.cross(u, w), axis=1), np.einsum("ij,ij->i", u, w)))
-        out = np.minimum(out, ang)
-    return out
-
-
-def _normals(V, F):
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    return triangle_angles(V, F).min(axis=1)
 
 
 def _facing(V, F, V_ref, F_ref):
@@ -56,7 +45,7 @@ def _facing(V, F, V_ref, F_ref):
 
     _, near, _ = igl.point_mesh_squared_distance(V[F].mean(axis=1), V_ref, F_ref)
     near = np.asarray(near, dtype=np.int64)
-    return np.einsum("ij,ij->i", _normals(V, F), _normals(V_ref, F_ref)[near]), near
+    return np.einsum("ij,ij->i", face_normals(V, F), face_normals(V_ref, F_ref)[near]), near
 
 
 def _corner3(P, Q, R):
@@ -71,8 +60,6 @@ def _improve_on_surface(V, F, free, V_ref, F_ref, sweeps: int = 6):
     import igl
 
     V, F = V.copy(), F.copy()
-    is_free = np.zeros(V.shape[0], dtype=bool)
-    is_free[free] = True
     for _ in range(sweeps):
         # Lawson flips over interior edges.
         edge_face = {}
