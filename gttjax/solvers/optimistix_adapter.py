@@ -43,6 +43,17 @@ from ._compile import CompileTimer, call
 from .cg import pcg, tree_dot
 from .result import SolveResult
 
+def _token_pcg(matvec, b, token, rtol, max_steps, truncated_ok=False):
+    """Preconditioned CG (the factor named by ``token``) as a lineax solver's ``compute`` result:
+    ``successful`` when ``||b - A x||₂ <= rtol ||b||₂`` (or, with ``truncated_ok``, whenever the
+    residual is finite), ``max_steps_reached`` otherwise."""
+    x, rnorm, k = pcg(matvec, b, lambda r: preconditioner.apply(token, r), rtol, max_steps)
+    ok = (rnorm <= rtol * jnp.sqrt(tree_dot(b, b))) | (rnorm == 0)
+    if truncated_ok:
+        ok = ok | jnp.isfinite(rnorm)
+    return x, lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.max_steps_reached), {"num_steps": k}
+
+
 class NormalPCG(lx.AbstractLinearSolver):
     """Preconditioned CG on the normal equations ``AᵀA x = Aᵀb`` of a tall operator.
 
@@ -70,13 +81,7 @@ class NormalPCG(lx.AbstractLinearSolver):
     def compute(self, state, vector, options):
         lin, lin_t = state
         b = lin_t.mv(vector)
-        x, rnorm, k = pcg(lambda v: lin_t.mv(lin.mv(v)), b, lambda r: preconditioner.apply(self.token, r),
-                          self.rtol, self.max_steps)
-        ok = (rnorm <= self.rtol * jnp.sqrt(tree_dot(b, b))) | (rnorm == 0)
-        if self.truncated_ok:
-            ok = ok | jnp.isfinite(rnorm)
-        result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.max_steps_reached)
-        return x, result, {"num_steps": k}
+        return _token_pcg(lambda v: lin_t.mv(lin.mv(v)), b, self.token, self.rtol, self.max_steps, self.truncated_ok)
 
     def transpose(self, state, options):
         raise NotImplementedError("NormalPCG does not support differentiating through the linear solve")
@@ -108,11 +113,7 @@ class SymmetricPCG(lx.AbstractLinearSolver):
         return lx.linearise(operator)
 
     def compute(self, state, vector, options):
-        x, rnorm, k = pcg(state.mv, vector, lambda r: preconditioner.apply(self.token, r), self.rtol,
-                          self.max_steps)
-        ok = (rnorm <= self.rtol * jnp.sqrt(tree_dot(vector, vector))) | (rnorm == 0)
-        result = lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.max_steps_reached)
-        return x, result, {"num_steps": k}
+        return _token_pcg(state.mv, vector, self.token, self.rtol, self.max_steps)
 
     def transpose(self, state, options):
         return state, options
