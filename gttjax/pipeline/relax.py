@@ -152,14 +152,15 @@ def _incident(F, vertices):
 
 def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 6, rate: float = 0.5,
                max_dihedral_deg: float = 20.0):
-    """Tangential relaxation of the texture's first ``depth`` rings inside ``boundary``.
+    """Edge flips and tangential smoothing of the texture's first ``depth`` rings inside ``boundary``.
 
     Parameters
     ----------
     V, F : the texture mesh (solved positions), ``(n, 3)`` and ``(m, 3)``.
     boundary : its glued boundary vertices (never moved).
-    normals : ``(n, 3)`` the base normal at each texture vertex (moves are perpendicular to it,
-        and a face whose normal would turn against the sum of its corners' is refused).
+    normals : ``(n, 3)`` the base normal at each texture vertex: a flip or move that would turn a
+        face's normal against the sum of its corners' is refused (the quality report's fold
+        test). Moves follow the texture's own surface (perpendicular to its vertex normal).
     fixed : vertices not to move either (handles).
 
     Returns

@@ -175,11 +175,12 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         displacement mapping; ``report["fold_guard"]`` says whether it was used and what the
         unguarded solve gave. On by default; ``False`` solves the paper's energy alone.
     relax_seam : bool
-        Not in the paper: after the solve, move the texture vertices of the two rings inside the
-        glued boundary tangentially (perpendicular to the base normal) where that widens the
-        smallest angle of their faces (:func:`gttjax.pipeline.relax.relax_seam`): the corners and
-        spacing of the patch boundary squeeze the texture's first rings into slivers.
-        ``report["seam_relaxation"]`` says how many vertices moved. On by default.
+        Not in the paper: after the solve, flip the edges of nearly coplanar face pairs and move
+        the texture vertices of the two rings inside the glued boundary along the texture's
+        surface, each only where that widens the smallest angle of their faces
+        (:func:`gttjax.pipeline.relax.relax_seam`): the corners and spacing of the patch
+        boundary squeeze the texture's first rings into slivers. ``report["seam_relaxation"]``
+        counts the vertices moved and the edges flipped. On by default.
     seam_handles : bool
         Height maps only: also hold the texture's first ring of vertices inside the seam at
         their displacement-mapped positions (eq. 1 through the disk-map correspondence), with
