@@ -29,6 +29,7 @@ import numpy as np
 from ._args import index_array, real
 from ._config import needs_x64
 from .descriptors import (
+    bent_mve_heights,
     check_mve_encoding,
     check_weights,
     cotangent_row_sums,
@@ -105,6 +106,29 @@ class FoldGuard:
 
 
 @dataclass(frozen=True, eq=False)
+class BaseSurface:
+    """The base surface under each source vertex, to bend the MVE encoding onto it.
+
+    Without it the MVE encoding is the source's own (eq. 11-12): a flat texture encodes a
+    plane, and only the handles bend it onto a curved patch, as a membrane pinned at a few
+    points (measured on the bunny's ear tip: a flat texture strays 1.9 times the asked relief
+    from the base). With it the heights ``b`` also carry the base's curvature
+    (:func:`gttjax.descriptors.bent_mve_heights`), and the handles only have to hold the
+    position.
+
+    Attributes
+    ----------
+    points : (n_source, 3) float
+        The base point under each source vertex (the pipeline's disk-map correspondence).
+    normals : (n_source, 3) float
+        The base's unit normal there, smooth across faces (interpolated vertex normals).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class GTTProblem:
     """A source mesh with Dirichlet data and handles, laid out for the solvers."""
 
@@ -116,6 +140,7 @@ class GTTProblem:
     handle_targets: np.ndarray
     lam: float
     guard: FoldGuard | None = None
+    base_surface: BaseSurface | None = None
 
     @property
     def n_unknown(self) -> int:
@@ -123,10 +148,13 @@ class GTTProblem:
 
     def source_local(self) -> jnp.ndarray:
         """Source vertices in the local index space (padded), for the descriptors."""
+        return self.to_local(self.source)
+
+    def to_local(self, X) -> jnp.ndarray:
+        """Per-vertex rows ``X`` (mesh order) in the local index space (padded)."""
         L = self.layout
-        return jnp.asarray(np.concatenate([
-            L.pad_unknowns(self.source[L.unknown_ids]), L.pad_fixed(self.source[L.fixed_ids])
-        ]))
+        X = np.asarray(X)
+        return jnp.asarray(np.concatenate([L.pad_unknowns(X[L.unknown_ids]), L.pad_fixed(X[L.fixed_ids])]))
 
     def target_local(self, x_padded) -> jnp.ndarray:
         """Local vertices with unknowns ``x`` and the Dirichlet *target* positions."""
@@ -146,6 +174,7 @@ class GTTProblem:
 @needs_x64
 def build_problem(
     V_source, F_source, fixed_ids, fixed_positions=None, handle_ids=(), handle_targets=None, lam: float = 1.0,
+    base_surface: BaseSurface | None = None,
 ) -> GTTProblem:
     """Validate a source mesh and lay out its Dirichlet problem.
 
@@ -165,6 +194,9 @@ def build_problem(
         Handle targets ``v̄``.
     lam : float
         λ ≥ 0, the handle weight (term ``λ Σ ||v_h - v̄_h||²``).
+    base_surface : BaseSurface, optional
+        The base under each source vertex: GTT-MVE then bends its encoding onto it (see
+        :class:`BaseSurface`; LAP and NCC ignore it).
     """
     V, F = validate_mesh(V_source, F_source)
     layout = dirichlet_layout(F, V.shape[0], fixed_ids)
@@ -181,7 +213,23 @@ def build_problem(
     if np.any(local >= layout.n_rows):
         bad = handle_ids[local >= layout.n_rows]
         raise PatchError(f"handles {bad[:5].tolist()} are Dirichlet vertices; a handle must be free")
-    return GTTProblem(layout, V, F, fixed, local, targets, float(lam))
+    if base_surface is not None:
+        base_surface = _checked_base_surface(base_surface, V, fixed)
+    return GTTProblem(layout, V, F, fixed, local, targets, float(lam), base_surface=base_surface)
+
+
+def _checked_base_surface(surface, V, fixed) -> BaseSurface:
+    points = np.asarray(surface.points, dtype=np.float64)
+    normals = np.asarray(surface.normals, dtype=np.float64)
+    for name, X in (("points", points), ("normals", normals)):
+        if X.shape != V.shape or not np.isfinite(X).all():
+            raise ArgumentError(f"base_surface.{name} must be a finite {V.shape} array, one row per source vertex")
+    lengths = np.linalg.norm(normals, axis=1)
+    if not np.all(np.abs(lengths - 1.0) < 1e-6):
+        raise ArgumentError(f"base_surface.normals must be unit vectors (lengths {lengths.min():.3g}-"
+                            f"{lengths.max():.3g})")
+    _check_scale("base_surface.points", points, V, fixed)
+    return BaseSurface(points, normals)
 
 
 # Positions farther than this many problem sizes from the problem are refused: the energies
@@ -340,6 +388,9 @@ def mve_model(problem: GTTProblem) -> MVEModel:
     src = problem.source_local()
     w, b, normals, cosines = call(_mve_encoding_jit, src, topo.rings)
     check_mve_encoding(src, topo, w, b, normals, cosines)
+    if problem.base_surface is not None:
+        surface = problem.base_surface
+        b = bent_mve_heights(b, topo.rings, src, problem.to_local(surface.points), problem.to_local(surface.normals))
     A = weight_matrix(topo, w)
     A_u, A_f = problem.split_columns(A)
     lls = DirichletLeastSquares(A_u, problem.handle_rows, problem.lam)

@@ -159,3 +159,40 @@ def test_same_bucket_does_not_recompile():
     outs = [call(_mve_jit, t.pad_vertices(V), t.rings) for t, V in zip(topos, (V1, V2, V3))]
     assert COMPILE_STATS["count"] - before == 1  # compiled for the first mesh only
     assert all(np.isfinite(np.asarray(o[0])).all() for o in outs)
+
+
+def test_bending_a_flat_encoding_onto_a_cylinder_gives_the_cylinders_encoding():
+    # A flat 30x30 grid on [0, 1]² rolled onto a cylinder of radius 1 (an isometry).
+    V, F = gttjax.heightmap_mesh(np.zeros((30, 30)), 1.0 / 29)
+    V = V - np.array([0.5, 0.5, 0.0])
+    N = np.column_stack([np.sin(V[:, 0]), np.zeros(len(V)), np.cos(V[:, 0])])
+    P = N + np.column_stack([np.zeros(len(V)), V[:, 1], np.zeros(len(V))])
+    topo, Vp = _setup(V, F)
+    Pp, Np = topo.pad_vertices(P), topo.pad_vertices(N)
+    w, b = D.mve_encoding(Vp, topo.rings)
+    assert np.abs(np.asarray(b)).max() == 0.0  # flat
+    bent = np.asarray(D.bent_mve_heights(b, topo.rings, Vp, Pp, Np))
+    _, b_rolled = D.mve_encoding(Pp, topo.rings)
+    rows = slice(0, topo.n_interior)
+    b_rolled = np.asarray(b_rolled)[rows]
+    # Edge elevations up to |e| / 2R ≈ 0.017 here; the estimate is within 2% of the
+    # cylinder's own encoding.
+    assert np.abs(bent[rows] - b_rolled).max() <= 0.02 * np.abs(b_rolled).max()
+    # Decoding on the cylinder: the bent encoding puts each vertex back on it along the
+    # normal, the flat one (a plane per ring) does not.
+    n = np.asarray(D.mve_normals(Pp, topo.rings))[rows]
+
+    def off_surface(heights):
+        return np.abs(np.sum(np.asarray(D.mve_residual(Pp, topo.rings, w, heights))[rows] * n, axis=1)).max()
+
+    assert off_surface(bent) <= 1e-3 * off_surface(b)
+
+
+def test_bending_onto_a_plane_changes_nothing(grid):
+    V, F = grid
+    topo, Vp = _setup(V, F)
+    _, b = D.mve_encoding(Vp, topo.rings)
+    flat_points = V * np.array([1.0, 1.0, 0.0]) + 7.0
+    up = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+    bent = D.bent_mve_heights(b, topo.rings, Vp, topo.pad_vertices(flat_points), topo.pad_vertices(up))
+    np.testing.assert_allclose(np.asarray(bent), np.asarray(b), rtol=1e-12, atol=1e-15)

@@ -10,6 +10,7 @@ from .laplacian import (
 )
 from .mean_value import mean_value_weights, project_on_plane, ring_difference, weighted_ring_sum
 from .mve import (
+    bent_mve_heights,
     edge_normal_cosines,
     mve_coordinates,
     mve_encoding,
@@ -29,7 +30,7 @@ __all__ = [
     "cotangent_weights", "cotangent_row_sums", "uniform_weights", "laplacian_weights", "laplacian_coordinates",
     "vertex_normals", "ncc_weights", "ncc_coordinates",
     "mean_value_weights", "project_on_plane", "ring_difference", "weighted_ring_sum",
-    "ring_centroids", "ring_normal", "ring_reconstruction", "mve_normals", "edge_normal_cosines", "mve_encoding", "mve_coordinates",
+    "ring_centroids", "ring_normal", "ring_reconstruction", "mve_normals", "edge_normal_cosines", "mve_encoding", "bent_mve_heights", "mve_coordinates",
     "mve_reconstruction", "mve_residual",
     "check_mve_encoding", "check_ring_normals", "check_weights",
     "weight_matrix", "weight_matrix_from_arrays",
