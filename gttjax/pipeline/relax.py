@@ -73,10 +73,15 @@ def _corner_angles(P, Q, R):
     return np.arctan2(np.linalg.norm(np.cross(u, w), axis=-1), np.sum(u * w, axis=-1))
 
 
+def _cosines(a, b):
+    return np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+
+
 def _flip_band(V, F, band, corner_normals, max_dihedral: float, edges: set, on_boundary):
     """Lawson flips over the edges between two faces of ``band``: an edge whose opposite angles
-    add up to more than π is flipped when the two faces are nearly coplanar (their normals
-    within ``max_dihedral`` radians: the surface keeps its shape), the flip widens their
+    add up to more than π is flipped when the four corners are nearly coplanar (the normals of
+    the two faces, or of the two faces the flip makes, within ``max_dihedral`` radians: the
+    surface keeps its shape), the flip widens their
     smallest angle, and neither new face turns against the sum of its corners'
     ``corner_normals`` (the quality report's fold test). ``edges`` (all undirected
     edges of ``F`` as ``(min, max)``) is kept up to date. Returns the number of flips."""
@@ -100,8 +105,14 @@ def _flip_band(V, F, band, corner_normals, max_dihedral: float, edges: set, on_b
         ang = _corner_angles(V[opp[i]], V[u[i]], V[v[i]]) + _corner_angles(V[opp[j]], V[u[j]], V[v[j]])
         nf = np.cross(V[F[owner[i], 1]] - V[F[owner[i], 0]], V[F[owner[i], 2]] - V[F[owner[i], 0]])
         ng = np.cross(V[F[owner[j], 1]] - V[F[owner[j], 0]], V[F[owner[j], 2]] - V[F[owner[j], 0]])
-        cos = np.sum(nf * ng, axis=1) / np.maximum(np.linalg.norm(nf, axis=1) * np.linalg.norm(ng, axis=1), 1e-300)
-        cand = np.flatnonzero((ang > np.pi + 1e-9) & (cos >= cos_max) & (opp[i] != opp[j]))
+        cos = _cosines(nf, ng)
+        # The four corners are nearly coplanar when either diagonal's two faces are: a sliver's
+        # own normal is round-off (measured: a 1.3° face at a corner of camelhead's seam), but
+        # the other diagonal's well-shaped faces then show the quad is flat.
+        Pa, Pb, Pp, Pq = V[u[i]], V[v[i]], V[opp[i]], V[opp[j]]
+        cos_new = _cosines(np.cross(Pa - Pp, Pq - Pp), np.cross(Pb - Pq, Pp - Pq))
+        flat = (cos >= cos_max) | (cos_new >= cos_max)
+        cand = np.flatnonzero((ang > np.pi + 1e-9) & flat & (opp[i] != opp[j]))
         done = set()
         count = 0
         for c in cand[np.argsort(-ang[cand])].tolist():
@@ -118,9 +129,10 @@ def _flip_band(V, F, band, corner_normals, max_dihedral: float, edges: set, on_b
             nrm = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
             if np.any(np.sum(nrm * corner_normals[new].sum(axis=1), axis=1) <= 0):
                 continue
-            # Nor against the surface there (the two faces' own normals): a non-convex quad's
-            # other diagonal would lay one face over the other.
-            if np.any(nrm @ (nf[c] / np.linalg.norm(nf[c]) + ng[c] / np.linalg.norm(ng[c])) <= 0):
+            # Nor against the surface there (the two faces' area-weighted normal, in which a
+            # sliver's round-off normal weighs nothing): a non-convex quad's other diagonal
+            # would lay one face over the other.
+            if np.any(nrm @ (nf[c] + ng[c]) <= 0):
                 continue
             if _face_min_angles(P).min() <= _face_min_angles(V[F[[f, g]]]).min() + 1e-12:
                 continue
