@@ -86,6 +86,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--max-iterations", type=int, default=200, help="Gauss-Newton / NCC iteration limit (default 200)")
     t.add_argument("--no-fold-guard", action="store_true",
                    help="GTT-MVE: solve the paper's energy alone, without the barrier that keeps faces unfolded")
+    t.add_argument("--flat-encoding", action="store_true",
+                   help="GTT-MVE: encode the texture flat, as the paper does, instead of bent onto the base's "
+                        "curvature (between the handles it then sags off a curved patch)")
     t.add_argument("--no-seam-relaxation", action="store_true",
                    help="keep the texture's faces next to the seam as solved (no edge flips or tangential smoothing "
                         "of its first two rings)")
@@ -202,6 +205,7 @@ def _run_transfer(base, patch, texture, method, args, say):
                           scale_by=getattr(args, "scale_by", "area"), resolution=args.resolution,
                           max_iterations=getattr(args, "max_iterations", 200),
                           fold_guard=not getattr(args, "no_fold_guard", False),
+                          bend=not getattr(args, "flat_encoding", False),
                           relax_seam=not getattr(args, "no_seam_relaxation", False), progress=say)
     r = result.report
     q = r["quality"]

@@ -131,13 +131,13 @@ def bunny_back_guarded(bunny_back):
 
 def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back, bunny_back_guarded):
     # The bundled gravel at 5% of the patch diameter on the bunny's back (a scan): the paper's
-    # energy alone folds faces (measured: 3 at 48²); with the guard (the default) there are
-    # none. The full displacement start squeezes faces here (the relief exceeds the scan's
+    # energy alone folds faces (measured: 2 at 48², before the seam relaxation, which the
+    # guard's report also counts before); with the guard (the default) there are none. The full displacement start squeezes faces here (the relief exceeds the scan's
     # curvature radius in places), so the guard starts from part of it (measured 0.59); one
     # face folds even laid flat by the disk map and gets the finite penalty.
     V, F, patch, gravel = bunny_back
     with pytest.warns(QualityWarning):
-        plain = transfer((V, F), patch, gravel, resolution=48, fold_guard=False)
+        plain = transfer((V, F), patch, gravel, resolution=48, fold_guard=False, relax_seam=False)
     assert plain.quality["flipped_faces"] > 0
     guarded = bunny_back_guarded
     q, g = guarded.quality, guarded.report["fold_guard"]

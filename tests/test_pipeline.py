@@ -128,16 +128,31 @@ def test_flat_texture_reproduces_the_patch(key):
     tV, tF = _texture_part(result)
     dist = hausdorff_surfaces(V[patch.vertex_ids], patch.faces, tV, tF, n_points=4000)
     diameter = np.ptp(V[patch.vertex_ids], axis=0).max()
-    # The bound. A flat texture encodes a plane; pinned to the boundary alone it would span
-    # the patch like a membrane and miss it by about the patch's sagitta s (its bulge out of
-    # the boundary's plane). The handles (20% of the patch vertices) must pull it onto the
-    # patch: we require the symmetric point-to-surface Hausdorff distance to be under 0.3 s
-    # (measured: 0.03-0.25 s; the worst is the coarsest patch) and under 8% of the diameter.
-    # On the finely meshed primitives the result must be nearly exact: under 1% of d.
-    assert dist < 0.3 * _sagitta(V, patch)
+    # The bound. A flat texture encoded as it is (the paper) spans the patch like a membrane
+    # pinned at the handles and misses it by up to a fifth of the patch's sagitta s (its
+    # bulge out of the boundary's plane); encoded bent onto the base (the default) it must
+    # lie on the patch: the symmetric point-to-surface Hausdorff distance under 0.2 s
+    # (measured: 0.01-0.15 s, against 0.03-0.2 s unbent; the worst is the coarsest patch) and
+    # under 8% of the diameter. On the finely meshed primitives it must be nearly exact:
+    # under 1% of d.
+    assert dist < 0.2 * _sagitta(V, patch)
     assert dist < 0.08 * diameter
     if key in ("sphere", "cylinder"):
         assert dist < 0.01 * diameter
+
+
+def test_bent_encoding_follows_a_curved_patch_closer_than_the_flat_one():
+    # The torus's outer equator: curved both ways. Bent onto the base, the flat texture lies
+    # on the patch (measured Hausdorff 0.5% of the diameter); encoded flat, as the paper
+    # does, it sags between the handles (1.5%).
+    V, F, patch = _case("torus")
+    dist = {}
+    for bend in (True, False):
+        result = _flat("torus", "mve") if bend else transfer((V, F), patch, np.zeros((48, 48)), bend=False)
+        assert result.report["converged"]
+        dist[bend] = hausdorff_surfaces(V[patch.vertex_ids], patch.faces, *_texture_part(result), n_points=4000)
+    assert dist[True] < 0.5 * dist[False]
+    assert dist[True] < 0.01 * np.ptp(V[patch.vertex_ids], axis=0).max()
 
 
 def _texture_part(result):

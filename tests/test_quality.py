@@ -200,9 +200,11 @@ def test_ncc_reaiming_settles_with_relaxation_and_explains_when_it_does_not(spot
 def test_displacement_start_reaches_the_same_minimum_sooner():
     V, F = gttjax.load_mesh(DATA / "teddy.obj")
     patch = geodesic_disk_patch(V, F, 1516, 0.2 * np.ptp(V, axis=0).max())
-    # The paper's energy (no fold guard, which only the displacement start can feed).
-    a = transfer((V, F), patch, _bricks(), resolution=48, init="linearized", fold_guard=False)
-    b = transfer((V, F), patch, _bricks(), resolution=48, fold_guard=False)  # auto: the displacement mapping
+    # The paper's energy (its flat encoding, no fold guard, which only the displacement start
+    # can feed). (Bent onto the base, both starts take 5 iterations here.)
+    paper = dict(resolution=48, fold_guard=False, bend=False)
+    a = transfer((V, F), patch, _bricks(), init="linearized", **paper)
+    b = transfer((V, F), patch, _bricks(), **paper)  # auto: the displacement mapping
     assert b.solve.energy == pytest.approx(a.solve.energy, rel=1e-6)
     assert b.report["iterations"] < a.report["iterations"]
 

@@ -16,7 +16,7 @@ from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces
 from ..geometry.topology import boundary_loops
 from ..geometry.validation import validate_mesh
-from ..models import build_problem, solve_lap, solve_mve, solve_ncc
+from ..models import BaseSurface, build_problem, solve_lap, solve_mve, solve_ncc
 from ..solvers.result import SolveResult
 from .boundary import (
     best_start_offset,
@@ -123,7 +123,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", falloff: float = 0.0,
              scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True, relax_seam: bool = True,
-             solver: str = "gn",
+             bend: bool = True, solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
              progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
@@ -174,6 +174,15 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         (:class:`gttjax.models.FoldGuard`), from the largest unfolded fraction of the
         displacement mapping; ``report["fold_guard"]`` says whether it was used and what the
         unguarded solve gave. On by default; ``False`` solves the paper's energy alone.
+    bend : bool
+        GTT-MVE only (not in the paper): encode the texture bent onto the base — the heights
+        ``b`` of its encoding (eq. 12) also carry the base's curvature under each texture
+        vertex (:class:`gttjax.models.BaseSurface`), so a flat texture decodes to the curved
+        patch and the handles only hold its position. ``False`` encodes the texture as it is,
+        flat, as the paper does: between the handles it then spans the patch like a membrane
+        and stays off a strongly curved base (the bunny's ear tip: a flat texture 1.9 times
+        the asked relief away from the base, a terrain's relief at a quarter of its asked
+        amplitude). On by default.
     relax_seam : bool
         Not in the paper: after the solve, flip the edges of nearly coplanar face pairs and move
         the texture vertices of the two rings inside the glued boundary along the texture's
@@ -235,6 +244,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         raise A.ArgumentError(f"fold_guard must be True or False, got {fold_guard!r}")
     if not isinstance(relax_seam, (bool, np.bool_)):
         raise A.ArgumentError(f"relax_seam must be True or False, got {relax_seam!r}")
+    if not isinstance(bend, (bool, np.bool_)):
+        raise A.ArgumentError(f"bend must be True or False, got {bend!r}")
     A.choice("solver", solver, MVE_SOLVERS)
     A.choice("jacobian", jacobian, JACOBIANS)
     tol = A.real("tol", tol, low=0.0, low_open=True)
@@ -353,7 +364,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     say(f"solve ({method})")
     t = time.perf_counter()
-    problem = build_problem(V_S, F_S, b_S, V_I[glued], matched, targets, lam)
+    surface = BaseSurface(corr.base_points, corr.base_normals) if bend and method == "mve" else None
+    problem = build_problem(V_S, F_S, b_S, V_I[glued], matched, targets, lam, base_surface=surface)
     guard_report = {"enabled": False, "start_relief": None}
     if heights is not None:
         offsets, up = heights, R @ np.array([0.0, 0.0, 1.0])
@@ -425,6 +437,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "handles": int(matched.size),
         "scale": float(scale),
         "scale_by": scale_by,
+        "bent_encoding": surface is not None,
         "output_vertices": int(V_T.shape[0]),
         "output_faces": int(F_T.shape[0]),
         "watertight": bool(mesh.is_watertight),
