@@ -43,7 +43,7 @@ from ._args import choice, index_array, integer, real
 from ._config import needs_x64
 from .descriptors.laplacian import cotangent_weights
 from .descriptors.mean_value import ring_difference
-from .descriptors.mve import mve_encoding
+from .descriptors.mve import bent_mve_heights, mve_encoding
 from .descriptors.ncc import ncc_weights
 from .descriptors.rings import Rings
 from .geometry.dirichlet import dirichlet_layout, pad_to_bucket
@@ -114,12 +114,15 @@ def _prepare(topo, theta, method):
     fold barrier), so both solve one residual; GTT-LAP's and GTT-NCC's single solve (33) is the
     linear residual ``(I - W) V - δ``.
     """
-    V_source, fixed, targets, lam = theta
+    V_source, fixed, targets, lam, surface = theta
     src = _local_source(topo, V_source)
     fixed = _pad_like(topo.fixed_mask, fixed)
     targets = _pad_like(topo.handle_mask, targets)
     if method == "mve":
         w, b = mve_encoding(src, topo.rings)
+        if surface is not None:
+            points, normals = surface
+            b = bent_mve_heights(b, topo.rings, src, _local_source(topo, points), _local_source(topo, normals))
         system = mv.MVESystem(rings=topo.rings, reverse_slot=topo.reverse_slot, w=w, b=b, fixed=fixed,
                               handle_rows=topo.handle_rows, handle_targets=targets, handle_mask=topo.handle_mask,
                               lam=lam, barrier=mv.no_barrier(src.dtype))
@@ -243,7 +246,7 @@ def _check_rows(name, a, bucket, mask):
 
 @needs_x64
 def transfer_solve(topo: TransferTopology, V_source, fixed_positions, handle_targets, lam, *,
-                   method: str = "mve", x0=None, tol: float = 1e-10, max_steps: int = 100,
+                   method: str = "mve", base_surface=None, x0=None, tol: float = 1e-10, max_steps: int = 100,
                    cg_steps: int = 200, return_info: bool = False, throw: bool = False):
     """The minimiser ``x*`` (padded unknown rows) of the GTT energy, differentiable in every input.
 
@@ -263,6 +266,10 @@ def transfer_solve(topo: TransferTopology, V_source, fixed_positions, handle_tar
         λ ≥ 0 (checked: an :class:`~gttjax.errors.ArgumentError`, or under ``jit`` an
         equinox runtime error naming it).
     method : ``"mve"``, ``"lap"`` or ``"ncc"`` (the single solve (33)).
+    base_surface : ((n_vertices, 3), (n_vertices, 3)), optional
+        GTT-MVE only: the base point under each source vertex and the base's unit normal
+        there; the encoding is then bent onto the base, as the pipeline's default
+        (:class:`gttjax.models.BaseSurface`). Differentiable too.
     x0 : (rows, 3), optional
         Initial guess (default: the source's unknown vertices where they are). Gradients do
         not flow into ``x0``: the minimiser does not depend on it.
@@ -310,7 +317,16 @@ def transfer_solve(topo: TransferTopology, V_source, fixed_positions, handle_tar
                                 "gttjax transfer_solve: V_source has fewer rows than the topology's vertices")
     elif int(top) >= V_source.shape[0]:
         raise ArgumentError(f"V_source has {V_source.shape[0]} rows but the topology refers to vertex {int(top)}")
-    theta = (V_source, fixed_positions, handle_targets, lam)
+    if base_surface is not None:
+        if method != "mve":
+            raise ArgumentError(f"base_surface bends the MVE encoding; method {method!r} has none to bend")
+        if not (isinstance(base_surface, (tuple, list)) and len(base_surface) == 2):
+            raise ArgumentError("base_surface must be a pair (points, normals)")
+        base_surface = tuple(jnp.asarray(a) for a in base_surface)
+        for name, a in zip(("points", "normals"), base_surface):
+            if a.shape != V_source.shape:
+                raise ArgumentError(f"base_surface {name} must have V_source's shape {V_source.shape}, got {a.shape}")
+    theta = (V_source, fixed_positions, handle_targets, lam, base_surface)
     if x0 is None:
         x0 = jnp.where(topo.rings.row_mask[:, None], theta[0][topo.unknown_ids], 0.0)
     x0 = jax.lax.stop_gradient(jnp.asarray(x0))

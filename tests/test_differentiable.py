@@ -12,7 +12,8 @@ import pytest
 
 from gttjax.differentiable import heightmap_source, transfer_solve, transfer_topology, unknown_rows
 from gttjax.examples import cylinder_problem
-from gttjax.models import build_problem, solve_lap, solve_mve
+from gttjax.errors import ArgumentError
+from gttjax.models import BaseSurface, build_problem, solve_lap, solve_mve
 
 # Fourth-order central differences with step 1e-3: truncation O(ε⁴) ~ 1e-12 relative, while
 # the forward solves (stopped at a gradient norm 1e-12 of the initial one) leave ~1e-9 noise
@@ -93,6 +94,42 @@ def test_forward_matches_the_reference_solvers(problem, method):
 
         ref = solve_ncc(prob, reaim=False).vertices
     assert np.abs(np.asarray(x) - ref).max() < 1e-8 * np.abs(ref).max()
+
+
+@jax.jit
+def _solve_bent(topo, V_source, fixed, targets, lam, x0, points, normals):
+    return transfer_solve(topo, V_source, fixed, targets, lam, method="mve", base_surface=(points, normals), x0=x0,
+                          tol=TOL)
+
+
+def test_bent_encoding_is_the_pipelines_and_nears_the_exact_displacement(problem):
+    P, topo = problem
+    args, _ = _padded_args(P, topo)
+    # The cylinder under each source vertex (cylinder_problem: θ = (u - ½)·π/2, R = 1).
+    L = np.pi / 2
+    theta = (P.V_source[:, 0] / L - 0.5) * (np.pi / 2)
+    normals = np.stack([np.sin(theta), np.zeros_like(theta), np.cos(theta)], axis=1)
+    points = normals + np.outer(P.V_source[:, 1], [0.0, 1.0, 0.0])
+    x = unknown_rows(topo, _solve_bent(topo, *args, jnp.asarray(points), jnp.asarray(normals)))
+    prob = build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids,
+                         P.handle_targets, lam=1.0, base_surface=BaseSurface(points, normals))
+    ref = solve_mve(prob, tol=1e-12, max_iterations=100).vertices
+    assert np.abs(np.asarray(x) - ref).max() < 1e-8 * np.abs(ref).max()
+    # Bent onto the cylinder, the texture lands nearer the exact displacement mapping than
+    # encoded flat (which only the handles bend).
+    flat = unknown_rows(topo, _solve(topo, *args, "mve"))
+    exact = P.exact[prob.layout.unknown_ids]
+    assert np.abs(np.asarray(x) - exact).max() < 0.3 * np.abs(np.asarray(flat) - exact).max()  # measured 0.16
+
+
+def test_base_surface_is_refused_where_there_is_no_encoding_to_bend(problem):
+    P, topo = problem
+    args, _ = _padded_args(P, topo)
+    surface = (args[0], args[0])
+    with pytest.raises(ArgumentError, match="bends the MVE encoding"):
+        transfer_solve(topo, *args[:4], method="lap", base_surface=surface)
+    with pytest.raises(ArgumentError, match="shape"):
+        transfer_solve(topo, *args[:4], base_surface=(args[0][:5], args[0]))
 
 
 @pytest.mark.parametrize("method", ["mve", "lap", "ncc"])
