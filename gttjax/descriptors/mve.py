@@ -92,8 +92,8 @@ def mve_encoding(V: Float[Array, "nv 3"], rings: Rings):
     return w, jnp.where(rings.mask, b, 0.0)
 
 
-# The largest elevation (radians) that bending adds to an edge: past it the base's curvature
-# radius is below the texture's edge length and the estimate below means nothing.
+# The largest elevation (radians) that bending adds to a flat edge: past it the base's
+# curvature radius is below the texture's edge length and the estimate below means nothing.
 MAX_BEND = 0.5
 
 
@@ -102,33 +102,32 @@ def bent_mve_heights(b: Float[Array, "rows D"], rings: Rings, V: Float[Array, "n
                      normals: Float[Array, "nv 3"]) -> Float[Array, "rows D"]:
     """The heights ``b`` of the encoding of ``V`` bent onto a curved base surface.
 
-    ``b_ij`` is the tangent of the elevation of the edge ``v_i - v_j`` over the ring's plane
-    (eq. 12). Laid on a surface with unit normals ``n`` at points ``p``, each edge tilts
-    further by about half the turn of the normal along it: ``sin φ_ij = ½ (n_j - n_i)·(p_j -
-    p_i) / ||p_j - p_i|| · min(1, ||v_j - v_i|| / ||p_j - p_i||)`` (``|e| / 2R`` on a sphere
-    of radius ``R``, positive where the surface bends away from its normal; half the angle
-    of a crease the edge straddles). The turn is the base's, between the points under the
-    two ends; where the correspondence stretches the texture (the centre of a strongly
-    curved cap) the base points are farther apart than the solved vertices will be, and
-    the turn is scaled down to the texture's own edge length. The result is ``tan(atan(b_ij)
-    + φ_ij)``: the texture's relief on top of the base's curvature, so that decoding a flat
-    texture gives the curved base instead of a membrane spanned between the handles.
-    ``points, normals`` are per vertex in the rings' index space (the base point under each
-    texture vertex, the base's smooth normal there); φ is clipped to ``±MAX_BEND`` and is 0
-    for coincident points.
+    ``b_ij`` is the height of ``v_i`` over the neighbour ``v_j`` along the ring's normal, per
+    unit of their distance in the ring's plane (the tangent of the edge's elevation, eq. 12).
+    Laid on a surface with unit normals ``n`` at points ``p``, the surface itself falls away
+    from the tangent plane by ``½ κ t²`` over a distance ``t`` along it (``κ`` its normal
+    curvature along the edge, ``1/R`` on a sphere of radius ``R``), which adds ``½ κ t`` to
+    ``b_ij``. The curvature is the base's between the points under the two ends, ``κ_ij =
+    (n_j - n_i)·(p_j - p_i) / ||p_j - p_i||²`` (positive where the surface bends away from its
+    normal), and ``t`` is the texture edge's own length in the ring's plane, ``||v_j - v_i|| /
+    sqrt(1 + b_ij²)``, but never more than ``||p_j - p_i||`` (where the correspondence packs
+    the texture tighter than its own spacing, the turn of the normal between the points is all
+    there is). So a flat texture decodes to the curved patch itself instead of a membrane
+    spanned between the handles, and a steep edge (small ``t``) is hardly changed. ``points,
+    normals`` are per vertex in the rings' index space (the base point under each texture
+    vertex, the base's smooth normal there); the added height is clipped to
+    ``±tan(MAX_BEND)`` and is 0 for coincident points.
     """
     vc, vn, _, _ = gather_ring(V, rings)
     pc, pn, _, _ = gather_ring(points, rings)
     nc, nn, _, _ = gather_ring(normals, rings)
     e = pn - pc[:, None, :]
     length = safe_norm(e)
-    turn = 0.5 * safe_divide(jnp.sum((nn - nc[:, None, :]) * e, axis=-1), length)
-    turn = turn * jnp.minimum(1.0, safe_divide(safe_norm(vn - vc[:, None, :]), length))
-    phi = jnp.arcsin(jnp.clip(turn, -jnp.sin(MAX_BEND), jnp.sin(MAX_BEND)))
-    own = jnp.arctan(b)
-    # Keep a steep edge below vertical: never past the texture's own elevation or 89.4°.
-    limit = jnp.maximum(jnp.abs(own), 0.5 * jnp.pi - 0.01)
-    return jnp.where(rings.mask, jnp.tan(jnp.clip(own + phi, -limit, limit)), 0.0)
+    turn = safe_divide(jnp.sum((nn - nc[:, None, :]) * e, axis=-1), length)  # κ ||p_j - p_i||
+    in_plane = safe_norm(vn - vc[:, None, :]) / jnp.sqrt(1.0 + b * b)
+    added = 0.5 * turn * jnp.minimum(1.0, safe_divide(in_plane, length))
+    added = jnp.clip(added, -jnp.tan(MAX_BEND), jnp.tan(MAX_BEND))
+    return jnp.where(rings.mask, b + added, 0.0)
 
 
 @jitted_entry()
