@@ -270,12 +270,21 @@ def optimistix_solve(model, x0, *, solver: str, jacobian: str = "full", assembly
     """Minimise the MVE energy of ``model`` with optimistix from padded ``x0``.
 
     ``tol`` is optimistix's ``rtol`` (its Cauchy test on steps and residuals), ``atol`` is
-    ``1e-3·tol``. Each step's linear solve is :class:`NormalPCG` to ``cg_rtol``.
+    ``1e-3·tol``, with the unknowns measured from their start's centroid (so the test does
+    not depend on where the mesh sits). Each step's linear solve is :class:`NormalPCG` to
+    ``cg_rtol``.
     """
     start = time.perf_counter()
     fn = residual_with_block_jvp(jacobian, assembly)
-    system = model.system
-    y = jnp.asarray(x0)
+    # Solved about the start's centroid: the energy does not change under a translation, and
+    # optimistix's step test (||Δy|| <= atol + rtol ||y||) then measures the step against the
+    # patch's size wherever the mesh sits in space.
+    n = model.problem.n_unknown
+    centre = np.asarray(x0)[:n].mean(axis=0) if n else np.zeros(3)
+    real = model.system.rings.row_mask[:, None]
+    system = eqx.tree_at(lambda s: (s.fixed, s.handle_targets), model.system,
+                         (model.system.fixed - centre, model.system.handle_targets - centre))
+    y = jnp.where(real, jnp.asarray(x0) - centre, 0.0)
     hist = {"energy": [], "reconstruction": [], "constraint": []}
 
     def record(y):
@@ -299,7 +308,7 @@ def optimistix_solve(model, x0, *, solver: str, jacobian: str = "full", assembly
     # filter_jit compiles inside the first calls; CompileTimer only sees our own AOT cache,
     # so the first-call overhead of _init/_step shows up in "solve" on a cold run.
     return SolveResult(
-        vertices=np.asarray(y)[: model.problem.n_unknown],
+        vertices=np.asarray(y)[:n] + centre,
         method=f"mve/{solver}/{jacobian}-{assembly}",
         converged=bool(converged),
         reason=reason,
