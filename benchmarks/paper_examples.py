@@ -22,6 +22,9 @@
   of the relief towards the boundary (the glued boundary lies on the base; without it the
   displacement mapping has a cliff at the seam that dominates every distance).
 
+The paper's methods run as the paper poses them, the texture encoded flat (``bend=False``);
+the rows "mve bent" are gttjax's default GTT-MVE, its encoding bent onto the base.
+
 Writes the ``paper`` section of ``benchmarks/RESULTS.md`` and the plots in ``docs/``.
 """
 
@@ -44,6 +47,7 @@ from gttjax.pipeline.texture import read_heightmap
 from gttjax.pipeline.transfer import QualityWarning
 
 METHODS = ("lap", "ncc", "mve")
+BENT = "mve bent"  # gttjax's default GTT-MVE, not the paper's: its rows come after the paper's methods
 RATES = (1, 5, 20, 50, 80, 95, 99)
 LAMBDAS = (1e-6, 1e-4, 1e-2, 1, 1e1, 1e2, 1e3)
 # Examples 2-3 ramp the relief to zero over the outer 15% of the footprint: the glued boundary
@@ -89,9 +93,11 @@ BASES = {
 
 
 def _run(V, F, patch, heights, method, **kw):
+    """The paper's model (the texture encoded flat, ``bend=False``) unless ``method`` is
+    ``"mve bent"`` (gttjax's default GTT-MVE: the encoding bent onto the base)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", QualityWarning)
-        return transfer((V, F), patch, heights, method=method, **kw)
+        return transfer((V, F), patch, heights, method=method.split()[0], bend=method == BENT, **kw)
 
 
 def example1(size, seeds, n_points):
@@ -105,7 +111,7 @@ def example1(size, seeds, n_points):
         n_int = n_p - patch.boundary.size
         for rate in RATES:
             m = min(int(n_p * rate / 100), n_int)
-            for method in METHODS:
+            for method in METHODS + (BENT,):
                 d = []
                 for seed in range(seeds):
                     r = _run(V, F, patch, flat, method, rate=rate, seed=seed)
@@ -123,10 +129,11 @@ def example2(size, n_points, plot=False):
     make, centre, radius = BASES["sphere"]
     V, F = make()
     patch = geodesic_disk_patch(V, F, centre, radius)
-    for method in METHODS + ("lap (paper scaling)",):
+    for method in METHODS + ("lap (paper scaling)", BENT):
         for lam in LAMBDAS:
             t = time.perf_counter()
-            r = _run(V, F, patch, gravel, method.split()[0], resolution=size, height=0.02, lam=lam, falloff=FALLOFF)
+            r = _run(V, F, patch, gravel, method if method == BENT else method.split()[0], resolution=size,
+                     height=0.02, lam=lam, falloff=FALLOFF)
             el = time.perf_counter() - t
             rep = r.report
             corr = r.correspondence
@@ -214,7 +221,7 @@ def example3(size, n_points, plot):
         make, centre, radius = BASES[name]
         V, F = make()
         patch = geodesic_disk_patch(V, F, centre, radius)
-        for method in METHODS:
+        for method in METHODS + (BENT,):
             r = _run(V, F, patch, gravel, method, resolution=size, height=0.02, falloff=FALLOFF)
             corr = r.correspondence
             V_dt = r.vertices.copy()

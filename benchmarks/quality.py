@@ -6,6 +6,8 @@ unless stated) and prints its quality figures: folded faces, self-intersecting f
 the smallest angles on both sides of the seam, relief asked vs achieved (``relief_gain``),
 iterations and time. Then
 
+* the encoding bent onto the base (default) against the paper's flat one, and a flat texture's
+  distance from the patch both ways;
 * the fold guard (default) against the paper's energy alone, and the seam-handle option
   against the default, on the same cases;
 * the default MVE solver against ``gn-direct`` (exact steps) at tol 1e-8 on rough textures,
@@ -13,7 +15,7 @@ iterations and time. Then
 * the self-intersection check on 50k faces (median of 5);
 * renders of one result, whole and the seam close up, into ``docs/``.
 
-Run: ``pip install ".[bench]" && python benchmarks/quality.py`` (about 5 minutes on 2 cores);
+Run: ``pip install ".[bench]" && python benchmarks/quality.py`` (about 17 minutes on 2 cores);
 it prints the tables and rewrites the ``quality`` section of ``RESULTS.md``.
 """
 
@@ -33,6 +35,7 @@ import numpy as np  # noqa: E402
 import gttjax  # noqa: E402
 from gttjax.cli import DEMO_CENTER, DEMO_RADIUS, data_path  # noqa: E402
 from gttjax.geometry import geodesic_disk_patch  # noqa: E402
+from gttjax.metrics import hausdorff_surfaces, point_to_surface  # noqa: E402
 from gttjax.models import solve_mve  # noqa: E402
 from gttjax.pipeline import mesh_texture, transfer  # noqa: E402
 from gttjax.pipeline.texture import read_heightmap  # noqa: E402
@@ -112,8 +115,22 @@ HEADER = ["case", "texture", "method", "patch verts", "texture verts", "folds", 
 def main():
     tex = textures()
     rows, seam_rows, guard_rows, scale_rows, kept, kept_time = [], [], [], [], {}, {}
+    bend_rows, flat_rows = [], []
     for label, mesh, centre, radius in CASES:
         V, F, patch = load_case(mesh, centre, radius)
+        # A flat texture: how far the result lies from the patch (the reproduction of the
+        # base), bent onto the base (default) and encoded flat (the paper).
+        flat_row = [label]
+        for bend in (True, False):
+            flat, _ = run(V, F, patch, np.zeros((RESOLUTION, RESOLUTION)), resolution=RESOLUTION, bend=bend)
+            diameter = np.ptp(V[patch.vertex_ids], axis=0).max()
+            tV, tF = texture_part(flat)
+            off = np.abs(point_to_surface(tV, V[patch.vertex_ids], patch.faces))
+            flat_row += [fmt(np.median(off) / diameter * 100),
+                         fmt(hausdorff_surfaces(V[patch.vertex_ids], patch.faces, tV, tF, n_points=4000)
+                             / diameter * 100)]
+        flat_rows.append(flat_row)
+        print(flat_row, flush=True)
         for tname, h in tex.items():
             methods = ("mve", "ncc", "lap") if label.startswith("spot (demo") else ("mve",)
             for method in methods:
@@ -123,6 +140,14 @@ def main():
                 if method == "mve":
                     kept[(label, tname)] = (V, F, patch, result)
                     kept_time[(label, tname)] = sec
+            unbent, sec_flat = run(V, F, patch, h, resolution=RESOLUTION, bend=False)
+            a, b = kept[(label, tname)][3].report, unbent.report
+            bend_rows.append([label, tname, fmt(a["quality"]["relief_gain"]), fmt(b["quality"]["relief_gain"]),
+                              fmt(a["quality"]["max_distance_from_base"] / a["quality"]["relief_requested"]),
+                              fmt(b["quality"]["max_distance_from_base"] / b["quality"]["relief_requested"]),
+                              a["quality"]["flipped_faces"], b["quality"]["flipped_faces"],
+                              a["quality"]["self_intersections"], b["quality"]["self_intersections"],
+                              a["iterations"], b["iterations"], fmt(kept_time[(label, tname)]), fmt(sec_flat)])
             by_boundary, _ = run(V, F, patch, h, resolution=RESOLUTION, scale_by="boundary")
             a, b = kept[(label, tname)][3].report["quality"], by_boundary.report["quality"]
             scale_rows.append([label, tname, fmt(a["relief_gain"]), fmt(b["relief_gain"]), a["flipped_faces"],
@@ -157,7 +182,7 @@ def main():
         start = result.correspondence.displaced(t * result.correspondence.offsets)[problem.layout.unknown_ids]
         default = solve_mve(problem, tol=1e-8, init=start, max_iterations=200)
         direct = solve_mve(problem, tol=1e-8, init=start, solver="gn-direct", max_iterations=200)
-        rel = abs(default.energy - direct.energy) / direct.energy
+        rel = (default.energy - direct.energy) / direct.energy  # negative: the default went lower
         solver_rows.append([label, tname, fmt(default.energy, 10), fmt(direct.energy, 10), fmt(rel, 2),
                             default.iterations, direct.iterations, default.reason, direct.reason])
         print(solver_rows[-1], flush=True)
@@ -189,6 +214,19 @@ def main():
         + table(["case", "texture", "folds unguarded", "folds guarded", "self-int. unguarded", "self-int. guarded",
                  "relief gain unguarded", "relief gain guarded", "its unguarded", "its guarded", "start relief",
                  "time unguarded (s)", "time guarded (s)"], guard_rows)
+        + "\n\n### The encoding bent onto the base (default) against the flat one (`bend=False`, the paper's), MVE\n\n"
+        + "*distance / asked*: the largest distance of a texture vertex from the base along the base normal, "
+          "over the relief asked for (about 1 when the relief sits on the base; a texture that sags off the "
+          "base between the handles adds its sag).\n\n"
+        + table(["case", "texture", "relief gain bent", "relief gain flat", "distance / asked bent",
+                 "distance / asked flat", "folds bent", "folds flat", "self-int. bent", "self-int. flat",
+                 "its bent", "its flat", "time bent (s)", "time flat (s)"], bend_rows)
+        + f"\n\nA flat texture ({RESOLUTION}² of zeros) transferred at the defaults, in % of the patch's "
+          "diameter: the median distance of its vertices from the patch, and the symmetric Hausdorff distance "
+          "between the result and the patch (4000 sample points a side; on a coarse base it is set by the "
+          "base's facets and corners, which a fine smooth texture does not copy).\n\n"
+        + table(["case", "median bent (default)", "median flat encoding", "Hausdorff bent", "Hausdorff flat"],
+                [[r[0], r[1], r[3], r[2], r[4]] for r in flat_rows])
         + "\n\n### Texture sized by the patch's area (default) against the paper's boundary-length rule "
           "(`scale_by=\"boundary\"`), MVE\n\n"
         + table(["case", "texture", "relief gain area", "relief gain boundary", "folds area", "folds boundary",
@@ -199,13 +237,21 @@ def main():
                  "self-int. seam handles", "texture seam angle default", "texture seam angle seam handles"],
                 seam_rows)
         + "\n\n### Default MVE solver vs exact steps (`gn-direct`), tol 1e-8\n\n"
-        + table(["case", "texture", "J default", "J gn-direct", "relative difference", "its default",
+        + table(["case", "texture", "J default", "J gn-direct", "(J default - J gn-direct) / J gn-direct", "its default",
                  "its gn-direct", "stop default", "stop gn-direct"], solver_rows)
         + f"\n\nSelf-intersection check on a 50,562-face grid: median {si_time:.2f} s of 5.\n\n"
         + render_notes
     )
     print(text)
     write_section("quality", text)
+
+
+def texture_part(result):
+    """The texture's faces of a result, as their own ``(V, F)``."""
+    tex = result.base_index < 0
+    faces = result.faces[np.any(tex[result.faces], axis=1)]
+    used, inv = np.unique(faces, return_inverse=True)
+    return result.vertices[used], inv.reshape(-1, 3)
 
 
 def render(V, F, patch, result):
