@@ -19,7 +19,10 @@ achieved along the base normal with the offsets asked for:
   it the same average of the asked offsets (what a faithful result would show: drift above it
   is the carrier's, not the texture's).
 
-Writes the ``relief`` section of ``benchmarks/RESULTS.md`` (about 3 minutes on 2 cores).
+Then the terrain on every case of ``benchmarks/quality.py`` with a falloff of its relief towards
+the boundary (0, 15%, 30% of the footprint's radius).
+
+Writes the ``relief`` section of ``benchmarks/RESULTS.md`` (about 4 minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ from _common import fmt, machine, table, write_section
 from quality import CASES, RESOLUTION, load_case, textures
 from gttjax.examples import planar_grid_disk
 from gttjax.pipeline import transfer
+
+
+FALLOFFS = (0.0, 0.15, 0.3)
 
 
 def main():
@@ -69,6 +75,23 @@ def main():
     text = table(["case", "texture", "sized by", "relief gain", "std ratio", "correlation", "slide (px)", "drift / relief std",
                   "asked low-pass / relief std"],
                  rows)
+    # The terrain is mostly low-frequency relief, and its disk's boundary is not at one height:
+    # glued onto the base, the seam cuts those offsets off. A falloff of the relief towards the
+    # boundary asks only for what the seam allows.
+    falloff_rows = []
+    for label, mesh, centre, radius in CASES:
+        V, F, patch = load_case(mesh, centre, radius)
+        row = [label]
+        for falloff in FALLOFFS:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = transfer((V, F), patch, tex["terrain (USGS DEM)"], resolution=RESOLUTION, falloff=falloff)
+            row.append(fmt(r.quality["relief_gain"]))
+        falloff_rows.append(row)
+        print(" | ".join(str(v) for v in row), flush=True)
+    text += ("\n\nThe terrain on every case of `benchmarks/quality.py`, relief gain against the falloff of the "
+             "relief towards the boundary (a fraction of the footprint's radius, `falloff=`):\n\n"
+             + table(["case"] + [f"falloff {f:g}" for f in FALLOFFS], falloff_rows))
     write_section("relief", f"## Relief gain: texture size, amplitude and registration (`python benchmarks/relief_diagnosis.py`)\n\n"
                   f"{machine()}; {RESOLUTION}², relief 5% of the patch diameter, pipeline defaults. The gain is "
                   "std ratio × correlation. Sized by the boundary's length (the paper's rule) the texture is "
