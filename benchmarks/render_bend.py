@@ -1,0 +1,77 @@
+"""Before / after picture of the bent encoding: a flat texture (96² of zeros) on the bunny's ear
+tip, GTT-MVE with the paper's flat encoding (``bend=False``) and with the encoding bent onto
+the base (the default), coloured by the signed distance of the texture from the base surface
+in % of the patch's diameter (a flat texture should lie on the base: 0 everywhere).
+
+Run: ``pip install ".[viz]" && python benchmarks/render_bend.py`` (about 30 s); writes
+``docs/bend_ear_tip.png`` and prints both results' median and largest distances.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+import gttjax  # noqa: E402
+from gttjax.geometry import geodesic_disk_patch  # noqa: E402
+from gttjax.pipeline import transfer  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CLIM = 2.0  # % of the patch diameter
+
+
+def main():
+    import igl
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    V, F = gttjax.load_mesh(ROOT / "tests" / "data" / "bunny.off")
+    # benchmarks/quality.py's "bunny (ear tip)": the vertex of largest y, a quarter of the size.
+    patch = geodesic_disk_patch(V, F, int(np.argmax(V[:, 1])), 0.25 * np.ptp(V, axis=0).max())
+    diameter = np.ptp(V[patch.vertex_ids], axis=0).max()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        results = {b: transfer((V, F), patch, np.zeros((96, 96)), resolution=96, bend=b) for b in (False, True)}
+    plotter = pv.Plotter(off_screen=True, window_size=[1400, 650], shape=(1, 2))
+    for k, (bend, result) in enumerate(results.items()):
+        VT, FT = result.vertices, result.faces
+        tex = FT[len(FT) - len(result.problem.faces):]
+        used = np.unique(tex)
+        d = np.zeros(len(VT))
+        d[used] = igl.signed_distance(VT[used], V, F)[0] / diameter * 100
+        label = "bent onto the base (default)" if bend else "flat, as the paper (bend=False)"
+        print(f"{label}: median |distance| {np.median(np.abs(d[used])):.3g}%, largest {np.abs(d[used]).max():.3g}% "
+              "of the patch diameter")
+        mesh = pv.PolyData(VT, np.hstack([np.full((len(FT), 1), 3), FT]).ravel())
+        mesh.point_data["distance"] = d
+        base_part = pv.PolyData(V, np.hstack([np.full((len(F), 1), 3), F]).ravel())
+        centre = VT[tex].reshape(-1, 3).mean(axis=0)
+        normal = result.correspondence.base_normals.mean(axis=0)
+        normal /= np.linalg.norm(normal)
+        extent = np.ptp(VT[tex].reshape(-1, 3), axis=0).max()
+        plotter.subplot(0, k)
+        plotter.set_background("white")
+        plotter.add_mesh(base_part, color="#d0d0d0", opacity=0.25)
+        plotter.add_mesh(mesh.extract_cells(np.arange(len(FT) - len(tex), len(FT))), scalars="distance",
+                         cmap="coolwarm", clim=[-CLIM, CLIM], show_scalar_bar=k == 1,
+                         scalar_bar_args={"title": "distance from the base (% of the patch diameter)",
+                                          "color": "black"})
+        plotter.add_text(f"flat texture on the ear tip, encoded {label}: median "
+                         f"{np.median(np.abs(d[used])):.2f}%", font_size=9, color="black")
+        side = np.cross(normal, [0.0, 0.0, 1.0])
+        plotter.camera_position = [tuple(centre + 2.2 * extent * (0.6 * normal + 0.8 * side / np.linalg.norm(side))),
+                                   tuple(centre), (0, 1, 0)]
+    out = ROOT / "docs" / "bend_ear_tip.png"
+    plotter.screenshot(str(out))
+    plotter.close()
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
