@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import numpy as np
@@ -161,8 +162,12 @@ def test_cli_refuses_to_write_a_folded_result_unless_asked(tmp_path, capsys):
             "--height", "0.05", "--no-fold-guard", "-o", str(out), "-q"]
     assert main(args) == 4
     assert "quality checks" in capsys.readouterr().err and not out.exists()
-    assert main(args + ["--keep-bad-output"]) == 4
+    assert main(args + ["--keep-bad-output", "--report", str(tmp_path / "bent.json")]) == 4
     assert out.exists()
+    # --flat-encoding is the paper's encoding (bend=False); the default bends it onto the base.
+    assert json.loads((tmp_path / "bent.json").read_text())["bent_encoding"] is True
+    main(args + ["--keep-bad-output", "--flat-encoding", "--report", str(tmp_path / "flat.json")])
+    assert json.loads((tmp_path / "flat.json").read_text())["bent_encoding"] is False
 
 
 def test_transfer_warns_on_a_bad_result(spot_demo):
