@@ -60,7 +60,10 @@ class TransferResult:
         there (what the quality figures and the displacement-mapping reference use).
     problem : GTTProblem
         The low-level problem that was solved (texture placed on the patch, Dirichlet
-        boundary, handles), for re-solving with other solvers or settings.
+        boundary, handles), for re-solving with other solvers or settings. Its faces are
+        the texture's as solved, before the seam relaxation's edge flips: the output's
+        texture faces are the last ``len(problem.faces)`` rows of ``mesh.faces`` (in output
+        vertex ids).
     """
 
     mesh: object
