@@ -176,34 +176,51 @@ def _quiet(**kwargs) -> None:
 class _StoppingState(eqx.Module):
     newton: Any
     result: optx.RESULTS
-    small: Any  # the gradient test held at the point of this descent
+    small: Any  # a stopping test held at the point of this descent
+    energy: Any  # the energy at that point (infinite before the first)
+
+
+def _energy(f_info):
+    return 0.5 * sum(jnp.sum(leaf * leaf) for leaf in jax.tree.leaves(f_info.residual))
 
 
 class StoppingNewtonDescent(optx.NewtonDescent):
-    """``optimistix.NewtonDescent`` with a gradient test that skips the linear solve once met.
+    """``optimistix.NewtonDescent`` with stopping tests that skip the linear solve once met.
 
-    With ``gtol`` set, a point where ``||∇E||₂ ≤ gtol`` gets a zero step instead of a Newton
-    solve, and :class:`ArmijoGaussNewton` stops there: optimistix computes the next descent
-    right after accepting a point, before its solver can stop, so without this the last
-    accepted point would pay for one more full (CG) solve that is never used.
+    At each accepted point (where optimistix asks for the next descent): with ``gtol`` set,
+    the gradient test ``||∇E||₂ ≤ gtol``; with ``etol`` set, the energy test — the step that
+    reached this point lowered the energy ``E = ½||r||²`` by at most ``etol`` relative. A
+    point that meets one gets a zero step instead of a Newton solve, and
+    :class:`ArmijoGaussNewton` stops there: optimistix computes the next descent right after
+    accepting a point, before its solver can stop, so without this the last accepted point
+    would pay for one more full (CG) solve that is never used. Both tests are invariant under
+    a rigid motion of the problem.
     """
 
     gtol: Any = None
+    etol: Any = None
 
     def init(self, y, f_info_struct):
-        return _StoppingState(y, optx.RESULTS.successful, jnp.array(False))
+        return _StoppingState(y, optx.RESULTS.successful, jnp.array(False), jnp.array(jnp.inf))
 
     def query(self, y, f_info, state):
+        energy = _energy(f_info) if self.etol is not None else jnp.array(jnp.inf)
+
         def solve():
             inner = optx.NewtonDescent.query(self, y, f_info, None)
-            return _StoppingState(inner.newton, inner.result, jnp.array(False))
+            return _StoppingState(inner.newton, inner.result, jnp.array(False), energy)
 
-        if self.gtol is None:
+        if self.gtol is None and self.etol is None:
             return solve()
-        g = f_info.compute_grad()
-        small = jnp.sqrt(tree_dot(g, g)) <= self.gtol
+        small = jnp.array(False)
+        if self.gtol is not None:
+            g = f_info.compute_grad()
+            small = small | (jnp.sqrt(tree_dot(g, g)) <= self.gtol)
+        if self.etol is not None:
+            previous = state.energy
+            small = small | (jnp.isfinite(previous) & jnp.isfinite(energy) & (previous - energy <= self.etol * energy))
         return jax.lax.cond(small, lambda: _StoppingState(jax.tree.map(jnp.zeros_like, y), optx.RESULTS.successful,
-                                                          jnp.array(True)), solve)
+                                                          jnp.array(True), energy), solve)
 
     def step(self, step_size, state):
         return jax.tree.map(lambda p: -step_size * p, state.newton), state.result
@@ -218,9 +235,10 @@ class ArmijoGaussNewton(optx.AbstractGaussNewton):
     (an infinite or non-decreasing energy is refused and the step halved).
 
     Stopping: optimistix's Cauchy test on ``rtol`` / ``atol``, or, when the descent is a
-    :class:`StoppingNewtonDescent` with ``gtol``, the gradient test ``||∇E||₂ ≤ gtol`` at the
-    last accepted point (which does not depend on where the mesh sits in space, and is what
-    the implicit derivative of the minimiser assumes: ``∇E = 0``). A line search that finds
+    :class:`StoppingNewtonDescent`, its tests at the last accepted point: the gradient test
+    ``||∇E||₂ ≤ gtol`` (which does not depend on where the mesh sits in space, and is what the
+    implicit derivative of the minimiser assumes: ``∇E = 0``) and the relative energy
+    decrease test ``etol``. A line search that finds
     no decrease in ``max_backtracks`` halvings ends the solve with
     ``optimistix.RESULTS.nonlinear_divergence`` at the last accepted point.
     """
@@ -236,8 +254,11 @@ class ArmijoGaussNewton(optx.AbstractGaussNewton):
     def step(self, fn, y, args, options, state, tags):
         y, state, aux = super().step(fn, y, args, options, state, tags)
         terminate, result = state.terminate, state.result
-        if getattr(self.descent, "gtol", None) is not None:
-            terminate = state.descent_state.small
+        if isinstance(self.descent, StoppingNewtonDescent):
+            small = state.descent_state.small
+            # With a gradient test, that test alone (the implicit derivative's ∇E = 0);
+            # otherwise optimistix's Cauchy test or the energy test.
+            terminate = small if self.descent.gtol is not None else terminate | small
         if self.max_backtracks is not None:
             # No decrease in max_backtracks halvings (2^-30 of the step): the energy is at its
             # rounding floor, or the model is poor. Stop and say so (nonlinear_divergence),
@@ -252,7 +273,11 @@ class ArmijoGaussNewton(optx.AbstractGaussNewton):
 def make_solver(name: str, tol: float, cg_rtol: float, cg_max_steps: int, token):
     linear_solver = NormalPCG(rtol=cg_rtol, max_steps=cg_max_steps, token=token)
     if name == "optimistix-gn":
-        return ArmijoGaussNewton(rtol=tol, atol=tol * 1e-3, descent=optx.NewtonDescent(linear_solver=linear_solver))
+        # optimistix's Cauchy test, or the energy test of our own Gauss-Newton: at a tight tol
+        # the Cauchy test alone kept stepping at the energy's round-off floor (300²: 16 steps
+        # where the energy stopped falling after 3).
+        descent = StoppingNewtonDescent(linear_solver=linear_solver, etol=tol)
+        return ArmijoGaussNewton(rtol=tol, atol=tol * 1e-3, descent=descent)
     if name == "optimistix-lm":
         return optx.LevenbergMarquardt(rtol=tol, atol=tol * 1e-3, linear_solver=linear_solver)
     raise ValueError(f"unknown optimistix solver {name!r}")
