@@ -111,8 +111,9 @@ class BaseSurface:
 
     Without it the MVE encoding is the source's own (eq. 11-12): a flat texture encodes a
     plane, and only the handles bend it onto a curved patch, as a membrane pinned at a few
-    points (measured on the bunny's ear tip: a flat texture strays 1.9 times the asked relief
-    from the base). With it the heights ``b`` also carry the base's curvature
+    points (``benchmarks/render_bend.py``: a flat texture on the bunny's ear tip lies a median
+    0.79% of the patch diameter off the base, 0.39% bent). With it the heights ``b`` also
+    carry the base's curvature
     (:func:`gttjax.descriptors.bent_mve_heights`), and the handles only have to hold the
     position.
 

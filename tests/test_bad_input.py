@@ -27,7 +27,7 @@ from gttjax.errors import (
 from gttjax.examples import bumpy_heights, cylinder_problem
 from gttjax.geometry import geodesic_disk_patch, heightmap_mesh, patch_from_faces
 from gttjax.metrics import hausdorff_surfaces
-from gttjax.models import build_problem, initial_guess, mve_model
+from gttjax.models import BaseSurface, build_problem, initial_guess, mve_model
 from gttjax.pipeline import heightmap_texture, read_heightmap, transfer
 
 from .conftest import DATA, load
@@ -182,6 +182,20 @@ def test_ids_are_integers_in_range_never_truncated_or_wrapped(spot):
             build_problem(*args, handles, np.zeros((1, 3)))
     with pytest.raises(PatchError, match="fixed_ids"):
         build_problem(P.V_source, P.F_source, np.r_[P.fixed_ids[:-1], -1])
+
+
+def test_a_base_surface_must_match_the_source():
+    # The base surface that bends the MVE encoding: one finite row per source vertex, unit normals.
+    P = cylinder_problem(10)
+    args = (P.V_source, P.F_source, P.fixed_ids, P.fixed_positions)
+    up = np.tile([0.0, 0.0, 1.0], (len(P.V_source), 1))
+    nan_points = P.V_source.copy()
+    nan_points[3] = np.nan
+    for surface, match in ((BaseSurface(P.V_source[:-1], up[:-1]), "one row per source vertex"),
+                           (BaseSurface(nan_points, up), "finite"),
+                           (BaseSurface(P.V_source, 2.0 * up), "unit vectors")):
+        with pytest.raises(ArgumentError, match=match):
+            build_problem(*args, base_surface=surface)
 
 
 def test_images_are_read_as_grey_values(tmp_path):
