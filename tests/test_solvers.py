@@ -307,3 +307,30 @@ def test_armijo_gauss_newton_stops_when_the_line_search_finds_no_decrease():
     assert sol.result == optx.RESULTS.nonlinear_divergence
     assert int(sol.stats["num_steps"]) <= 32  # the first (accepting) step and 30 halvings
     assert np.array_equal(np.asarray(sol.value), np.asarray(y0))
+
+
+def test_energy_test_of_the_optimistix_descent_skips_the_solve_once_the_energy_stops_falling():
+    # StoppingNewtonDescent(etol): at an accepted point whose step lowered E = ½||r||² by at
+    # most etol relative, a zero step and the stop flag instead of a linear solve (optimistix's
+    # Cauchy test alone kept stepping at the round-off floor: 16 steps for 3 on the 300² map,
+    # benchmarks/solvers.py); a real decrease gets the Newton step.
+    import jax.numpy as jnp
+    import lineax as lx
+    import optimistix as optx
+
+    from gttjax.solvers.optimistix_adapter import StoppingNewtonDescent
+
+    descent = StoppingNewtonDescent(linear_solver=lx.AutoLinearSolver(well_posed=False), etol=1e-6)
+    y = jnp.array([1.0, 2.0])
+    jac = lx.MatrixLinearOperator(jnp.eye(2))
+
+    def at(residual):
+        return optx.FunctionInfo.ResidualJac(jnp.asarray(residual), jac)
+
+    first = descent.query(y, at([1.0, 1.0]), descent.init(y, None))
+    assert not bool(first.small) and float(first.energy) == 1.0  # nothing to compare with yet
+    stalled = descent.query(y, at([1.0, 1.0 - 1e-9]), first)
+    assert bool(stalled.small) and np.all(np.asarray(stalled.newton) == 0.0)
+    falling = descent.query(y, at([0.5, 0.5]), first)
+    assert not bool(falling.small)
+    np.testing.assert_allclose(np.asarray(falling.newton), [0.5, 0.5])
