@@ -4,7 +4,8 @@ the base (the default), coloured by the signed distance of the texture from the 
 in % of the patch's diameter (a flat texture should lie on the base: 0 everywhere).
 
 Run: ``pip install ".[viz]" && python benchmarks/render_bend.py`` (about 30 s); writes
-``docs/bend_ear_tip.png`` and prints both results' median and largest distances.
+``docs/bend_ear_tip.png`` and prints both results' median and largest distances and the share
+of texture vertices farther than 2%.
 """
 
 from __future__ import annotations
@@ -46,8 +47,9 @@ def main():
         d = np.zeros(len(VT))
         d[used] = igl.signed_distance(VT[used], V, F)[0] / diameter * 100
         label = "bent onto the base (default)" if bend else "flat, as the paper (bend=False)"
+        far = np.mean(np.abs(d[used]) > CLIM) * 100
         print(f"{label}: median |distance| {np.median(np.abs(d[used])):.3g}%, largest {np.abs(d[used]).max():.3g}% "
-              "of the patch diameter")
+              f"of the patch diameter; {far:.3g}% of the texture's vertices farther than {CLIM:g}%")
         mesh = pv.PolyData(VT, np.hstack([np.full((len(FT), 1), 3), FT]).ravel())
         mesh.point_data["distance"] = d
         base_part = pv.PolyData(V, np.hstack([np.full((len(F), 1), 3), F]).ravel())
