@@ -26,16 +26,26 @@ def face_normals(V, F) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
+def corner_angle(P, Q, R) -> np.ndarray:
+    """The angle at ``P`` (radians) of the triangles ``PQR``; points ``(..., 3)``, any leading shape."""
+    u, w = Q - P, R - P
+    # atan2 of |u x w| and u.w is accurate for tiny and for near-straight angles alike.
+    return np.arctan2(np.linalg.norm(np.cross(u, w), axis=-1), np.sum(u * w, axis=-1))
+
+
+def smallest_angles(P) -> np.ndarray:
+    """The smallest corner angle (radians) of triangles ``P`` given as points ``(..., 3, 3)``."""
+    return np.min([corner_angle(P[..., k, :], P[..., (k + 1) % 3, :], P[..., (k + 2) % 3, :]) for k in range(3)],
+                  axis=0)
+
+
 def triangle_angles(V, F) -> np.ndarray:
     """Corner angles ``(m, 3)`` in degrees; corner ``k`` is at vertex ``F[:, k]``."""
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
     P = V[F]
     out = np.empty(F.shape, dtype=np.float64)
     for k in range(3):
-        u = P[:, (k + 1) % 3] - P[:, k]
-        w = P[:, (k + 2) % 3] - P[:, k]
-        # atan2 of |u x w| and u.w is accurate for tiny and for near-straight angles alike.
-        out[:, k] = np.degrees(np.arctan2(np.linalg.norm(np.cross(u, w), axis=1), np.sum(u * w, axis=1)))
+        out[:, k] = np.degrees(corner_angle(P[:, k], P[:, (k + 1) % 3], P[:, (k + 2) % 3]))
     return out
 
 

@@ -21,16 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def _face_min_angles(P):
-    """Smallest corner angle (radians) of triangles ``P`` (``(..., 3, 3)``)."""
-    out = np.full(P.shape[:-2], np.pi)
-    for k in range(3):
-        u = P[..., (k + 1) % 3, :] - P[..., k, :]
-        w = P[..., (k + 2) % 3, :] - P[..., k, :]
-        ang = np.arctan2(np.linalg.norm(np.cross(u, w), axis=-1), np.sum(u * w, axis=-1))
-        out = np.minimum(out, ang)
-    return out
+from ..quality import corner_angle, smallest_angles
 
 
 def _adjacency(F, n_vertices):
@@ -67,12 +58,6 @@ def _colour(A, vertices):
     return np.asarray(colour, dtype=np.int64)
 
 
-def _corner_angles(P, Q, R):
-    """Angles at ``P`` of triangles ``PQR`` (arrays of points), radians."""
-    u, w = Q - P, R - P
-    return np.arctan2(np.linalg.norm(np.cross(u, w), axis=-1), np.sum(u * w, axis=-1))
-
-
 def _cosines(a, b):
     return np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
 
@@ -102,7 +87,7 @@ def _flip_band(V, F, band, corner_normals, max_dihedral: float, edges: set, on_b
         i, j = order[pair], order[pair + 1]  # the two half-edges of an interior edge
         if i.size == 0:
             break
-        ang = _corner_angles(V[opp[i]], V[u[i]], V[v[i]]) + _corner_angles(V[opp[j]], V[u[j]], V[v[j]])
+        ang = corner_angle(V[opp[i]], V[u[i]], V[v[i]]) + corner_angle(V[opp[j]], V[u[j]], V[v[j]])
         nf = np.cross(V[F[owner[i], 1]] - V[F[owner[i], 0]], V[F[owner[i], 2]] - V[F[owner[i], 0]])
         ng = np.cross(V[F[owner[j], 1]] - V[F[owner[j], 0]], V[F[owner[j], 2]] - V[F[owner[j], 0]])
         cos = _cosines(nf, ng)
@@ -134,7 +119,7 @@ def _flip_band(V, F, band, corner_normals, max_dihedral: float, edges: set, on_b
             # would lay one face over the other.
             if np.any(nrm @ (nf[c] + ng[c]) <= 0):
                 continue
-            if _face_min_angles(P).min() <= _face_min_angles(V[F[[f, g]]]).min() + 1e-12:
+            if smallest_angles(P).min() <= smallest_angles(V[F[[f, g]]]).min() + 1e-12:
                 continue
             F[f], F[g] = new
             edges.discard((min(a, b), max(a, b)))
@@ -209,7 +194,7 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
             """Each free vertex's smallest face angle, and the smallest cosine-like product of
             its faces' normals with the base's (and with their own normals in ``previous``)."""
             P = Vx[F[inc]]  # (free, width, 3, 3)
-            angles = np.where(pad, np.pi, _face_min_angles(P))
+            angles = np.where(pad, np.pi, smallest_angles(P))
             nrm = np.cross(P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :])
             facing = np.sum(nrm * face_ref[inc], axis=-1)
             if previous is not None:

@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.footprint import _improve_transition, _zip_loops, neighbour_mean
-from ..quality import face_normals, triangle_angles
+from ..quality import corner_angle, face_normals, triangle_angles
 from .boundary import split_loop_edges
 
 # The largest ratio of vertex counts between two consecutive rings (as in the texture's own
@@ -46,11 +46,6 @@ def _facing(V, F, V_ref, F_ref):
     _, near, _ = igl.point_mesh_squared_distance(V[F].mean(axis=1), V_ref, F_ref)
     near = np.asarray(near, dtype=np.int64)
     return np.einsum("ij,ij->i", face_normals(V, F), face_normals(V_ref, F_ref)[near]), near
-
-
-def _corner3(P, Q, R):
-    u, w = Q - P, R - P
-    return float(np.arctan2(np.linalg.norm(np.cross(u, w)), u @ w))
 
 
 def _improve_on_surface(V, F, free, V_ref, F_ref, sweeps: int = 6):
@@ -75,7 +70,7 @@ def _improve_on_surface(V, F, free, V_ref, F_ref, sweeps: int = 6):
             p, q = int(F[f, k]), int(F[g, m])
             if p == q or (p, q) in edge_face or (q, p) in edge_face:
                 continue
-            if _corner3(V[p], V[u], V[v]) + _corner3(V[q], V[v], V[u]) <= np.pi + 1e-9:
+            if corner_angle(V[p], V[u], V[v]) + corner_angle(V[q], V[v], V[u]) <= np.pi + 1e-9:
                 continue
             trial = np.array([[p, u, q], [q, v, p]])
             cos, _ = _facing(V, trial, V_ref, F_ref)
