@@ -1,7 +1,7 @@
 """GTT-MVE with optimistix: our Gauss-Newton from its parts, and ``LevenbergMarquardt``, matrix-free.
 
 The parts here are the library's optimistix core: :class:`ArmijoGaussNewton` (Newton descent
-with ``optimistix.BacktrackingArmijo``; :class:`StoppingNewtonDescent` adds a gradient test),
+with ``optimistix.BacktrackingArmijo``; :class:`StoppingNewtonDescent` adds gradient and energy tests),
 :class:`NormalPCG` (its linear solver) and :class:`SymmetricPCG` (the implicit derivative's
 Hessian solves). ``solver="optimistix-gn"`` / ``"optimistix-lm"`` of the pipeline run them
 through :func:`optimistix_solve`; :func:`gttjax.differentiable.transfer_solve` runs them in
