@@ -46,6 +46,17 @@ def median_time(fn, repeats: int = 3):
     return statistics.median(times), out
 
 
+def texture_view(result):
+    """Where a transfer's texture sits, for a camera: its faces (output vertex ids, the mesh's
+    last ``len(problem.faces)`` rows), their centre, the mean base normal under it (unit), and
+    the texture's extent (largest side of its bounding box)."""
+    VT, FT = result.vertices, result.faces
+    tex = FT[len(FT) - len(result.problem.faces):]
+    points = VT[tex].reshape(-1, 3)
+    normal = result.correspondence.base_normals.mean(axis=0)
+    return tex, points.mean(axis=0), normal / np.linalg.norm(normal), np.ptp(points, axis=0).max()
+
+
 def table(header, rows) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]

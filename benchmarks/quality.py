@@ -40,6 +40,7 @@ from gttjax.models import solve_mve  # noqa: E402
 from gttjax.pipeline import mesh_texture, transfer  # noqa: E402
 from gttjax.pipeline.texture import read_heightmap  # noqa: E402
 from gttjax.quality import self_intersecting_pairs  # noqa: E402
+from gttjax.render import polydata  # noqa: E402
 
 from _common import fmt, machine, table, write_section  # noqa: E402
 
@@ -263,7 +264,7 @@ def render(V, F, patch, result):
     pv.OFF_SCREEN = True
     VT, FT = result.vertices, result.faces
     tex_faces = np.arange(len(FT) - len(result.problem.faces), len(FT))
-    mesh = pv.PolyData(VT, np.hstack([np.full((len(FT), 1), 3), FT]).ravel())
+    mesh = polydata(VT, FT)
     colour = np.zeros(len(FT))
     colour[tex_faces] = 1
     mesh.cell_data["texture"] = colour

@@ -22,6 +22,9 @@ import numpy as np  # noqa: E402
 import gttjax  # noqa: E402
 from gttjax.geometry import geodesic_disk_patch  # noqa: E402
 from gttjax.pipeline import transfer  # noqa: E402
+from gttjax.render import polydata  # noqa: E402
+
+from _common import texture_view  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CLIM = 2.0  # % of the patch diameter
@@ -42,7 +45,7 @@ def main():
     plotter = pv.Plotter(off_screen=True, window_size=[1400, 650], shape=(1, 2))
     for k, (bend, result) in enumerate(results.items()):
         VT, FT = result.vertices, result.faces
-        tex = FT[len(FT) - len(result.problem.faces):]
+        tex, centre, normal, extent = texture_view(result)
         used = np.unique(tex)
         d = np.zeros(len(VT))
         d[used] = igl.signed_distance(VT[used], V, F)[0] / diameter * 100
@@ -50,13 +53,9 @@ def main():
         far = np.mean(np.abs(d[used]) > CLIM) * 100
         print(f"{label}: median |distance| {np.median(np.abs(d[used])):.3g}%, largest {np.abs(d[used]).max():.3g}% "
               f"of the patch diameter; {far:.3g}% of the texture's vertices farther than {CLIM:g}%")
-        mesh = pv.PolyData(VT, np.hstack([np.full((len(FT), 1), 3), FT]).ravel())
+        mesh = polydata(VT, FT)
         mesh.point_data["distance"] = d
-        base_part = pv.PolyData(V, np.hstack([np.full((len(F), 1), 3), F]).ravel())
-        centre = VT[tex].reshape(-1, 3).mean(axis=0)
-        normal = result.correspondence.base_normals.mean(axis=0)
-        normal /= np.linalg.norm(normal)
-        extent = np.ptp(VT[tex].reshape(-1, 3), axis=0).max()
+        base_part = polydata(V, F)
         plotter.subplot(0, k)
         plotter.set_background("white")
         plotter.add_mesh(base_part, color="#d0d0d0", opacity=0.25)

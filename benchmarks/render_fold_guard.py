@@ -24,6 +24,9 @@ from gttjax.geometry import geodesic_disk_patch  # noqa: E402
 from gttjax.pipeline import transfer  # noqa: E402
 from gttjax.pipeline.texture import read_heightmap  # noqa: E402
 from gttjax.quality import flipped_faces, self_intersecting_pairs  # noqa: E402
+from gttjax.render import polydata  # noqa: E402
+
+from _common import texture_view  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -58,13 +61,9 @@ def main():
         print(f"fold_guard={guard}: {q['flipped_faces']} folded faces, {q['self_intersections']} crossing pairs, "
               f"relief gain {q['relief_gain']:.3f}, {result.report['iterations']} iterations")
         VT, FT = result.vertices, result.faces
-        mesh = pv.PolyData(VT, np.hstack([np.full((len(FT), 1), 3), FT]).ravel())
+        mesh = polydata(VT, FT)
         mesh.cell_data["kind"] = colours(result)
-        tex = FT[len(FT) - len(result.problem.faces):]
-        centre = VT[tex].reshape(-1, 3).mean(axis=0)
-        normal = result.correspondence.base_normals.mean(axis=0)
-        normal /= np.linalg.norm(normal)
-        extent = np.ptp(VT[tex].reshape(-1, 3), axis=0).max()
+        _, centre, normal, extent = texture_view(result)
         plotter.subplot(0, k)
         plotter.set_background("white")
         plotter.add_mesh(mesh, scalars="kind", cmap=["#d0d0d0", "#e3a857", "#8e44ad", "#e02020"], clim=[0, 3],

@@ -32,6 +32,8 @@ from gttjax.pipeline import mesh_texture, transfer  # noqa: E402
 from paper_example4 import textures as example4_textures  # noqa: E402
 from quality import CASES, DATA, RESOLUTION, load_case  # noqa: E402
 from render_fold_guard import colours  # noqa: E402
+from _common import texture_view  # noqa: E402
+from gttjax.render import polydata  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PALETTE = ["#d0d0d0", "#e3a857", "#8e44ad", "#e02020"]
@@ -54,20 +56,13 @@ def run(V, F, patch, texture, timed=False, **kw):
 
 def view(result):
     """Camera position looking down the base normal at the texture."""
-    VT, FT = result.vertices, result.faces
-    tex = VT[FT[len(FT) - len(result.problem.faces):]].reshape(-1, 3)
-    centre = tex.mean(axis=0)
-    normal = result.correspondence.base_normals.mean(axis=0)
-    normal /= np.linalg.norm(normal)
+    _, centre, normal, extent = texture_view(result)
     up = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
-    extent = np.ptp(tex, axis=0).max()
     return [tuple(centre + 2.2 * extent * normal + 0.6 * extent * up), tuple(centre), tuple(up)]
 
 
 def draw(plotter, row, col, V, F, kind, camera, title):
-    import pyvista as pv
-
-    mesh = pv.PolyData(V, np.hstack([np.full((len(F), 1), 3), F]).ravel())
+    mesh = polydata(V, F)
     mesh.cell_data["kind"] = kind
     plotter.subplot(row, col)
     plotter.set_background("white")

@@ -25,6 +25,7 @@ from gttjax.geometry import geodesic_disk_patch  # noqa: E402
 from gttjax.pipeline import transfer  # noqa: E402
 from gttjax.pipeline.boundary import distribute_by_length, loop_edge_lengths, split_loop_edges  # noqa: E402
 from gttjax.pipeline.seam_band import refine_seam_band  # noqa: E402
+from gttjax.render import polydata  # noqa: E402
 from gttjax.pipeline.texture import mesh_texture  # noqa: E402
 from gttjax.quality import triangle_angles  # noqa: E402
 
@@ -59,7 +60,7 @@ def main():
     normal /= np.linalg.norm(normal)
     extent = np.ptp(V[patch.vertex_ids], axis=0).max()
     tex_faces = FT[len(FT) - len(result.problem.faces):]
-    texture = pv.PolyData(VT, np.hstack([np.full((len(tex_faces), 1), 3), tex_faces]).ravel())
+    texture = polydata(VT, tex_faces)
     plotter = pv.Plotter(off_screen=True, window_size=[1400, 650], shape=(1, 2))
     for k, (label, (Vb, Fb, _)) in enumerate(views.items()):
         angles = triangle_angles(Vb, Fb).min(axis=1)
@@ -67,7 +68,7 @@ def main():
         worst = float(angles[near].min())
         print(f"{label}: smallest base angle along the seam {worst:.2f}°, {int(np.sum(near & (angles < 10)))} faces "
               f"under 10°")
-        base = pv.PolyData(Vb, np.hstack([np.full((len(Fb), 1), 3), Fb]).ravel())
+        base = polydata(Vb, Fb)
         base.cell_data["sliver"] = (near & (angles < 10)).astype(float)
         plotter.subplot(0, k)
         plotter.set_background("white")

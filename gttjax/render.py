@@ -19,6 +19,13 @@ def render_mesh(path, V, F, *, highlight=None, camera=None, size=(900, 700), tit
     return path
 
 
+def polydata(V, F):
+    """A triangle mesh ``(V, F)`` as a ``pyvista.PolyData`` (needs the ``viz`` extra)."""
+    import pyvista as pv
+
+    return pv.PolyData(np.asarray(V, dtype=np.float64), np.hstack([np.full((len(F), 1), 3), np.asarray(F)]).ravel())
+
+
 def render_png(V, F, *, highlight=None, camera=None, size=(900, 700), title=None) -> bytes:
     """The PNG bytes of :func:`render_mesh`'s picture."""
     try:
@@ -26,8 +33,7 @@ def render_png(V, F, *, highlight=None, camera=None, size=(900, 700), title=None
     except ImportError as exc:  # pragma: no cover - depends on the extra
         raise ImportError("rendering needs the viz extra: pip install 'gttjax[viz]'") from exc
     pv.OFF_SCREEN = True
-    faces = np.hstack([np.full((len(F), 1), 3), np.asarray(F)]).ravel()
-    mesh = pv.PolyData(np.asarray(V, dtype=np.float64), faces)
+    mesh = polydata(V, F)
     plotter = pv.Plotter(off_screen=True, window_size=list(size))
     plotter.set_background("white")
     if highlight is not None:
