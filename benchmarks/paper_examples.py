@@ -132,8 +132,7 @@ def example2(size, n_points, plot=False):
     for method in METHODS + ("lap (paper scaling)", BENT):
         for lam in LAMBDAS:
             t = time.perf_counter()
-            r = _run(V, F, patch, gravel, method if method == BENT else method.split()[0], resolution=size,
-                     height=0.02, lam=lam, falloff=FALLOFF)
+            r = _run(V, F, patch, gravel, method, resolution=size, height=0.02, lam=lam, falloff=FALLOFF)
             el = time.perf_counter() - t
             rep = r.report
             corr = r.correspondence
