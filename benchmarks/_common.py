@@ -25,12 +25,23 @@ def machine() -> str:
             f"factorisation backend {resolve_backend()}")
 
 
-def cylinder(n: int, seed: int = 0):
-    """The benchmark problem: an n x n height map on a quarter cylinder, 20% handles, λ = 1."""
+def gravel_heights(n: int, amplitude: float = 0.02) -> np.ndarray:
+    """The bundled gravel photograph as an n x n height map (a rough texture: pixel-scale
+    relief), zero mean, largest |height| ``amplitude`` (units of the texture's side)."""
+    from gttjax.pipeline.texture import _resample, read_heightmap
+
+    h = _resample(read_heightmap(Path(__file__).resolve().parents[1] / "gttjax" / "data" / "gravel_160.png"), n)
+    h = h - h.mean()
+    return amplitude * h / np.abs(h).max()
+
+
+def cylinder(n: int, seed: int = 0, rough: bool = False):
+    """The benchmark problem: an n x n height map on a quarter cylinder, 20% handles, λ = 1;
+    smooth random bumps, or (``rough``) the bundled gravel (:func:`gravel_heights`)."""
     from gttjax.examples import cylinder_problem
     from gttjax.models import build_problem
 
-    P = cylinder_problem(n, rate=20.0, seed=seed)
+    P = cylinder_problem(n, rate=20.0, seed=seed, heights=gravel_heights(n) if rough else None)
     prob = build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids,
                          P.handle_targets, lam=1.0)
     return P, prob

@@ -17,9 +17,11 @@ COMPONENTS = {
     "  CHOLMOD symbolic analysis": ("~", "<built-in method cvxopt.cholmod.symbolic>"),
     "  CHOLMOD numeric factorisation": ("~", "<built-in method cvxopt.cholmod.numeric>"),
     "CHOLMOD solves, all (initial guess, preconditioner)": ("~", "<built-in method cvxopt.cholmod.solve>"),
-    "Gauss-Newton loop": ("gauss_newton.py", "gauss_newton"),
-    "  CG steps (matvecs + preconditioner)": ("gauss_newton.py", "__call__"),
-    "  waiting for JAX results (linearize, matvecs, energies)": ("~", "<built-in method numpy.asarray>"),
+    "Gauss-Newton loop (`gauss_newton.solve`)": ("gauss_newton.py", "solve"),
+    "  compiled optimistix steps (linearise, CG, line search)": ("gauss_newton.py", "_step"),
+    "    preconditioner applications (host callback)": ("preconditioner.py", "_apply_host"),
+    "    Gauss-Newton matrix refreshes (assemble + factor)": ("gauss_newton.py", "_factor_gauss_newton_matrix"),
+    "  energies per iterate (history)": ("gauss_newton.py", "record"),
 }
 
 

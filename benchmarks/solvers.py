@@ -1,14 +1,15 @@
 """Solver benchmark: our GTT-MVE solvers against SciPy and jaxopt peers, same problems, same run.
 
-Problems: n x n height maps on a quarter cylinder, 20% handles, λ = 1, all solvers started
-from the same initial guess (`linearized`) and stopped at tolerance 1e-8. Ours: Gauss-Newton
-with sparse-factor-preconditioned CG (`gn`), with exact sparse-Cholesky steps (`gn-direct`), and
-optimistix GaussNewton / LevenbergMarquardt with the preconditioned lineax CG. Peers:
+Problems: n x n height maps on a quarter cylinder, 20% handles, λ = 1 — smooth random bumps,
+and (``--rough-sizes``) the bundled gravel photograph — all solvers started from the same
+initial guess (`linearized`) and stopped at tolerance 1e-8. Ours (gttjax.solvers.gauss_newton):
+the Gauss-Newton with inexact preconditioned CG steps (`gn`, the default), with exact
+sparse-Cholesky steps (`gn-direct`), and optimistix LevenbergMarquardt on the same CG. Peers:
 ``scipy.optimize.least_squares(method="trf", tr_solver="lsmr")`` with the exact sparse
 Jacobian (assembled from our closed-form blocks), the same with finite differences and
 ``jac_sparsity`` (n <= 100), and jaxopt's GaussNewton (matrix-free CG, n <= 100).
 
-    python benchmarks/solvers.py [--sizes 50 100 200 300] [--repeats 3]
+    python benchmarks/solvers.py [--sizes 50 100 200 300] [--rough-sizes 150] [--repeats 3]
 
 Also measures compile time, recompilation on a second problem of the same bucket, and the
 peak memory of a 300x300 solve (in a fresh process). Rewrites its section of RESULTS.md.
@@ -33,7 +34,7 @@ from gttjax.models import initial_guess, mve_model, solve_mve
 from gttjax.solvers import mve_system as mv
 from gttjax.solvers._compile import COMPILE_STATS, call
 
-OURS = ["gn", "gn-direct", "optimistix-gn", "optimistix-lm"]
+OURS = ["gn", "gn-direct", "optimistix-lm"]
 SLOW = ("gn-direct", "optimistix-lm")  # reference paths: skipped above 200² to keep the run short
 TOL = 1e-8
 
@@ -109,17 +110,18 @@ def jaxopt_peer(prob):
     return 0.5 * float(jnp.sum(fun(z) ** 2)), int(out.state.iter_num), bool(out.state.error <= TOL)
 
 
-def run(sizes, repeats):
+def run(sizes, rough_sizes, repeats):
     rows = []
     extra = {}
-    for n in sizes:
-        P, prob = cylinder(n)
+    for n, rough in [(n, False) for n in sizes] + [(n, True) for n in rough_sizes]:
+        P, prob = cylinder(n, rough=rough)
+        label = f"{n}² gravel" if rough else f"{n}²"
         results = {}
         for name in OURS:
             if name in SLOW and n > 200:
                 continue
             first = solve_mve(prob, solver=name, tol=TOL, max_iterations=100)
-            if name == "gn":
+            if name == "gn" and not rough:
                 extra[n] = {"compile_first_call": first.timings["compile"]}
             t, res = median_time(lambda: solve_mve(prob, solver=name, tol=TOL, max_iterations=100), repeats)
             results[name] = (t, res.energy, res.iterations, res.converged)
@@ -131,10 +133,10 @@ def run(sizes, repeats):
             peers["jaxopt GaussNewton"] = median_time(lambda: jaxopt_peer(prob), repeats)
         best_peer = min(t for t, _ in peers.values())
         for name, (t, E, its, ok) in results.items():
-            rows.append([f"{n}²", f"ours: {name}", fmt(t), f"{E:.10g}", its, "yes" if ok else "no",
+            rows.append([label, f"ours: {name}", fmt(t), f"{E:.10g}", its, "yes" if ok else "no",
                          fmt(best_peer / t)])
         for name, (t, (E, its, ok)) in peers.items():
-            rows.append([f"{n}²", name, fmt(t), f"{E:.10g}", its, "yes" if ok else "no", fmt(best_peer / t)])
+            rows.append([label, name, fmt(t), f"{E:.10g}", its, "yes" if ok else "no", fmt(best_peer / t)])
         for r in rows[-len(results) - len(peers):]:
             print(r, flush=True)
     header = ["texture", "solver", "wall time (s)", "energy J reached", "iterations / nfev", "converged",
@@ -178,10 +180,12 @@ def peak_memory(n):
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", type=int, nargs="+", default=[50, 100, 200, 300])
+    p.add_argument("--rough-sizes", type=int, nargs="*", default=[150],
+                   help="sizes of the rough problem (the bundled gravel as the height map)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--memory-size", type=int, default=300)
     args = p.parse_args()
-    header, rows, extra = run(args.sizes, args.repeats)
+    header, rows, extra = run(args.sizes, args.rough_sizes, args.repeats)
     text = table(header, rows)
     print(text)
     recompiles, compile_s = recompile_check()
@@ -198,7 +202,8 @@ def main():
     )
     print(targets)
     write_section("solvers", f"## Solvers (`python benchmarks/solvers.py`)\n\n{machine()}; float64, warm, "
-                  f"median of {args.repeats} (FD peer: 1 run). Quarter-cylinder height maps, 20% handles, "
+                  f"median of {args.repeats} (FD peer: 1 run). Quarter-cylinder height maps (smooth bumps; "
+                  f"\"gravel\": the bundled gravel photo, 2% relief), 20% handles, "
                   f"λ = 1, same start (`linearized`), tolerance {TOL:g}. Every row's time includes the "
                   f"MVE encoding, the initial guess and (ours) the sparse factorisation; the exact-J peer "
                   f"uses our closed-form sparse Jacobian. The speed-up column is best peer time / this "

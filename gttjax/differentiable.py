@@ -3,18 +3,19 @@
 ``θ = (source vertices, Dirichlet positions, handle targets, λ)``. The forward pass minimises
 the GTT energy ``E(x; θ)`` (GTT-MVE (26) or GTT-LAP (24); see :mod:`gttjax.models`) with
 ``optimistix.least_squares`` and the library's one Gauss-Newton
-(:class:`~gttjax.solvers.optimistix_adapter.ArmijoGaussNewton`: Newton descent, Armijo
-backtracking, stop at ``||∇E|| <= tol ||∇E(x0)||``), the same solver the pipeline's
-``solver="optimistix-gn"`` runs. GTT-MVE's residual is the pipeline's
+(:class:`~gttjax.solvers.gauss_newton.ArmijoGaussNewton` with an
+:class:`~gttjax.solvers.gauss_newton.InexactNewtonDescent`: Newton descent, Armijo
+backtracking, stop at ``||∇E|| <= tol ||∇E(x0)||``), the solver the pipeline runs (there with
+the forcing term, the preconditioner refresh and the step/energy stopping rule too). GTT-MVE's residual is the pipeline's
 (:func:`gttjax.solvers.mve_system.residuals`). Each step solves ``(JᵀJ + 2λSᵀS) p = -∇E`` by
-:class:`~gttjax.solvers.optimistix_adapter.NormalPCG` — conjugate gradients on JVP/VJP
+:class:`~gttjax.solvers.gauss_newton.NormalPCG` — conjugate gradients on JVP/VJP
 products of the residual (autodiff), preconditioned by a sparse factor of
 ``(I - W)ᵀ(I - W) + 2λ SᵀS`` (``W`` the source's weights), factored once per solve on the host
 and applied by token (:mod:`gttjax.solvers.preconditioner`).
 
 Derivatives come from ``optimistix.ImplicitAdjoint``: the implicit function theorem on
 ``∇_x E(x*; θ) = 0``, one solve with the exact Hessian ``H = ∇²_x E(x*; θ)`` (Hessian-vector
-products; :class:`~gttjax.solvers.optimistix_adapter.SymmetricPCG` with the same
+products; :class:`~gttjax.solvers.gauss_newton.SymmetricPCG` with the same
 preconditioner, to 1e-8 relative residual, raising if it does not get there) per tangent —
 forward mode, ``jax.jvp`` — or per cotangent — reverse mode, ``jax.grad``, one adjoint solve.
 No Gauss-Newton iteration is unrolled. The derivative is exact when ``x*`` is an exact
@@ -51,7 +52,7 @@ from .descriptors.sparse import weight_matrix_from_arrays
 from .errors import ArgumentError
 from .solvers import mve_system as mv
 from .solvers import preconditioner
-from .solvers.optimistix_adapter import ArmijoGaussNewton, NormalPCG, StoppingNewtonDescent, SymmetricPCG
+from .solvers.gauss_newton import ArmijoGaussNewton, InexactNewtonDescent, NormalPCG, SymmetricPCG
 from .solvers.linear import DirichletLeastSquares
 
 METHODS = ("mve", "lap", "ncc")
@@ -200,7 +201,7 @@ def _solve(x0, topo, theta, method, tol, max_steps, cg_steps, throw):
     token = _preconditioner_token(topo, data)
     g0 = jax.lax.stop_gradient(_gradient_norm(x0, topo, data, method))
     inner = NormalPCG(rtol=GN_CG_RTOL, max_steps=cg_steps, token=token, truncated_ok=True)
-    solver = ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=StoppingNewtonDescent(linear_solver=inner, gtol=tol * g0))
+    solver = ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=InexactNewtonDescent(linear_solver=inner, gtol=tol * g0))
     adjoint = optx.ImplicitAdjoint(linear_solver=SymmetricPCG(rtol=ADJOINT_RTOL, max_steps=20 * cg_steps,
                                                               token=token))
     sol = optx.least_squares(_RESIDUAL_FNS[method], solver, x0, args=(topo, data), max_steps=max_steps,

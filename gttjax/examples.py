@@ -44,14 +44,22 @@ def bumpy_heights(n: int, amplitude: float = 0.02, seed: int = 0) -> np.ndarray:
 
 
 def cylinder_problem(n: int, *, rate: float = 20.0, angle: float = np.pi / 2, radius: float = 1.0,
-                     amplitude: float = 0.02, seed: int = 0) -> SyntheticProblem:
+                     amplitude: float = 0.02, seed: int = 0, heights=None) -> SyntheticProblem:
     """An ``n x n`` height-map texture displaced onto a cylinder piece of ``angle`` radians.
+
+    ``heights`` (an ``(n, n)`` array, in units of the texture's side) replaces the default
+    smooth random bumps of ``amplitude``.
 
     The source texture is the flat grid with heights (size 1 x 1); the target surface is
     ``S(u, v) = (R sin θ, v·L, R cos θ)``, ``θ = (u - ½)·angle``, ``L = R·angle`` (isometric to the
     square), normal ``n = (sin θ, 0, cos θ)``. ``rate`` percent of the interior vertices are handles.
     """
-    h = bumpy_heights(n, amplitude, seed)
+    if heights is None:
+        h = bumpy_heights(n, amplitude, seed)
+    else:
+        h = np.asarray(heights, dtype=np.float64)
+        if h.shape != (n, n) or not np.isfinite(h).all():
+            raise ValueError(f"heights must be a finite ({n}, {n}) array, got shape {h.shape}")
     V, F = heightmap_mesh(h, 1.0 / (n - 1))
     u, v = V[:, 0], V[:, 1]
     theta = (u - 0.5) * angle

@@ -46,11 +46,12 @@ from .geometry.dirichlet import DirichletLayout, dirichlet_layout, pad_to_bucket
 from .geometry.validation import validate_mesh
 from .solvers import mve_system as mv
 from .solvers._compile import CompileTimer, call
-from .solvers.gauss_newton import DirectStep, PreconditionedCG, gauss_newton, rms_radius
+from .solvers import gauss_newton
+from .solvers.gauss_newton import rms_radius
 from .solvers.linear import DirichletLeastSquares
 from .solvers.result import SolveResult
 
-MVE_SOLVERS = ("gn", "gn-direct", "optimistix-gn", "optimistix-lm")
+MVE_SOLVERS = gauss_newton.SOLVERS
 INITIAL_GUESSES = ("linearized", "source", "ncc", "minimal")
 
 _laplacian_weights_jit = jax.jit(laplacian_weights, static_argnames="kind")
@@ -527,9 +528,10 @@ def solve_mve(
     init : str or (n, 3) array
         Initial guess, see :func:`initial_guess`.
     solver : str
-        ``"gn"`` (our Gauss-Newton, preconditioned CG steps), ``"gn-direct"`` (the same with
-        exact sparse-Cholesky steps: the reference), ``"optimistix-gn"`` or
-        ``"optimistix-lm"`` (optimistix with a matrix-free preconditioned lineax CG).
+        ``"gn"`` (the library's Gauss-Newton: optimistix parts, inexact preconditioned CG
+        steps), ``"gn-direct"`` (the same with exact sparse-Cholesky steps: the reference) or
+        ``"optimistix-lm"`` (``optimistix.LevenbergMarquardt`` on the same CG), see
+        :mod:`gttjax.solvers.gauss_newton`.
     jacobian : str
         ``"full"`` (the exact Jacobian, with the normals' derivative), ``"frozen"``
         (Prop. 6.1) or ``"block-diagonal"`` (§6.3).
@@ -551,23 +553,10 @@ def solve_mve(
                                     f"unfolded (e.g. faces {folded[:5].tolist()}): the barrier needs an unfolded "
                                     "start; pass another init or drop the guard")
     setup = time.perf_counter() - start - ct.seconds
-    n = problem.n_unknown
-    if solver in ("gn", "gn-direct"):
-        step = PreconditionedCG(model.lls.factor.solve, n) if solver == "gn" else DirectStep(n)
-        result = gauss_newton(
-            model.system, x0, step, jacobian=jacobian, assembly=assembly, tol=tol, max_iterations=max_iterations,
-            n_unknown=n, method=f"mve/{solver}/{jacobian}-{assembly}", setup_seconds=setup,
-            progress=progress,
-        )
-    elif solver in ("optimistix-gn", "optimistix-lm"):
-        from .solvers.optimistix_adapter import optimistix_solve
-
-        result = optimistix_solve(
-            model, x0, solver=solver, jacobian=jacobian, assembly=assembly, tol=tol, max_iterations=max_iterations,
-            setup_seconds=setup,
-        )
-    else:
+    if solver not in MVE_SOLVERS:
         raise ValueError(f"unknown MVE solver {solver!r}; use one of {MVE_SOLVERS}")
+    result = gauss_newton.solve(model, x0, solver=solver, jacobian=jacobian, assembly=assembly, tol=tol,
+                                max_iterations=max_iterations, setup_seconds=setup, progress=progress)
     result.timings["compile"] += ct.seconds
     result.timings["total"] = time.perf_counter() - start
     return result

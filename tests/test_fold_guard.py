@@ -150,7 +150,7 @@ def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back, bunny_
     assert q["relief_gain"] > 0.6
 
 
-@pytest.mark.parametrize("solver", ["optimistix-gn", "optimistix-lm"])
+@pytest.mark.parametrize("solver", ["gn", "optimistix-lm"])
 def test_optimistix_solvers_do_not_step_through_the_barrier(bunny_back_guarded, solver):
     # optimistix sees only residuals: a folded face must make them infinite (as the energy
     # is), or Levenberg-Marquardt's trust region accepts a step through the barrier (the

@@ -136,7 +136,7 @@ def test_sizing_the_texture_by_area_gives_the_relief_asked_for_on_a_plane(spot_d
     assert gain["boundary"] < 0.93  # measured 0.89
 
 
-@pytest.mark.parametrize("solver", ["gn", "optimistix-gn"])
+@pytest.mark.parametrize("solver", ["gn", "optimistix-lm"])
 def test_result_does_not_depend_on_where_the_mesh_sits(spot_demo, solver):
     V, F, patch, heights = spot_demo
     shift = np.array([100.0, -50.0, 30.0])

@@ -154,8 +154,8 @@ def test_non_convergence_is_reported_not_silent(small):
     import optimistix as optx
 
     assert res.result == optx.RESULTS.nonlinear_max_steps_reached  # optimistix's code, as SolveInfo's
-    # The optimistix path reports the same reason and code.
-    res_o = solve_mve(prob, init="source", solver="optimistix-gn", tol=1e-14, max_iterations=1)
+    # Levenberg-Marquardt reports the same reason and code.
+    res_o = solve_mve(prob, init="source", solver="optimistix-lm", tol=1e-14, max_iterations=1)
     assert not res_o.converged and res_o.reason == "max_iterations"
     assert res_o.result == optx.RESULTS.nonlinear_max_steps_reached
     with pytest.warns(ConvergenceWarning, match="max_iterations"):
@@ -238,13 +238,13 @@ def test_two_solves_in_two_threads_match_the_solves_one_after_the_other():
     serial = [run(P, lam) for P, lam in problems]
     mve = {k: build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids,
                             P.handle_targets, lam=lam) for k, (P, lam) in enumerate(problems)}
-    serial_optx = [solve_mve(mve[k], solver="optimistix-gn", tol=1e-8).vertices for k in range(2)]
-    out, out_optx = [None, None], [None, None]
+    serial_gn = [solve_mve(mve[k], tol=1e-8).vertices for k in range(2)]
+    out, out_gn = [None, None], [None, None]
 
     def worker(k):
         for _ in range(2):
             out[k] = run(*problems[k])
-            out_optx[k] = solve_mve(mve[k], solver="optimistix-gn", tol=1e-8).vertices
+            out_gn[k] = solve_mve(mve[k], tol=1e-8).vertices
 
     threads = [threading.Thread(target=worker, args=(k,)) for k in range(2)]
     for t in threads:
@@ -254,7 +254,7 @@ def test_two_solves_in_two_threads_match_the_solves_one_after_the_other():
     assert not np.allclose(serial[0], serial[1])
     for k in range(2):
         assert np.array_equal(out[k], serial[k])
-        assert np.array_equal(out_optx[k], serial_optx[k])
+        assert np.array_equal(out_gn[k], serial_gn[k])
 
 
 def test_hessian_solver_of_the_implicit_derivative_refuses_an_unconverged_solve():
@@ -265,7 +265,7 @@ def test_hessian_solver_of_the_implicit_derivative_refuses_an_unconverged_solve(
     import lineax as lx
 
     from gttjax.solvers import preconditioner
-    from gttjax.solvers.optimistix_adapter import SymmetricPCG
+    from gttjax.solvers.gauss_newton import SymmetricPCG
 
     rng = np.random.default_rng(0)
     Q, _ = np.linalg.qr(rng.standard_normal((12, 12)))
@@ -289,7 +289,7 @@ def test_armijo_gauss_newton_stops_when_the_line_search_finds_no_decrease():
     import lineax as lx
     import optimistix as optx
 
-    from gttjax.solvers.optimistix_adapter import ArmijoGaussNewton
+    from gttjax.solvers.gauss_newton import ArmijoGaussNewton
 
     @jax.custom_jvp
     def residual(y):
@@ -310,7 +310,7 @@ def test_armijo_gauss_newton_stops_when_the_line_search_finds_no_decrease():
 
 
 def test_energy_test_of_the_optimistix_descent_skips_the_solve_once_the_energy_stops_falling():
-    # StoppingNewtonDescent(etol): at an accepted point whose step lowered E = ½||r||² by at
+    # InexactNewtonDescent(etol): at an accepted point whose step lowered E = ½||r||² by at
     # most etol relative, a zero step and the stop flag instead of a linear solve (optimistix's
     # Cauchy test alone kept stepping at the round-off floor: 16 steps for 3 on the 300² map,
     # benchmarks/solvers.py); a real decrease gets the Newton step.
@@ -318,9 +318,9 @@ def test_energy_test_of_the_optimistix_descent_skips_the_solve_once_the_energy_s
     import lineax as lx
     import optimistix as optx
 
-    from gttjax.solvers.optimistix_adapter import StoppingNewtonDescent
+    from gttjax.solvers.gauss_newton import InexactNewtonDescent
 
-    descent = StoppingNewtonDescent(linear_solver=lx.AutoLinearSolver(well_posed=False), etol=1e-6)
+    descent = InexactNewtonDescent(linear_solver=lx.AutoLinearSolver(well_posed=False), etol=1e-6)
     y = jnp.array([1.0, 2.0])
     jac = lx.MatrixLinearOperator(jnp.eye(2))
 

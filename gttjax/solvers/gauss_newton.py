@@ -1,61 +1,84 @@
-"""Gauss-Newton for the GTT-MVE energy (§6.3): (GN) steps, Armijo backtracking, rule (43).
+"""The one Gauss-Newton of gttjax, built from optimistix parts, and ``LevenbergMarquardt``.
 
-Each step solves ``(JᵀJ + 2λ SᵀS) p = -∇J`` (the paper's (GN)) with one of two step solvers:
+Every MVE solve goes through here: the pipeline and :func:`gttjax.models.solve_mve`
+(:func:`solve`, solvers ``"gn"``, ``"gn-direct"`` and ``"optimistix-lm"``), the benchmarks,
+and :func:`gttjax.differentiable.transfer_solve` (which runs :class:`ArmijoGaussNewton` in
+``optimistix.least_squares``). The parts:
 
-* :class:`PreconditionedCG` (default): matrix-free conjugate gradients on the block-sparse
-  operator, preconditioned by a fixed sparse Cholesky factor of
-  ``(I - W)ᵀ(I - W) + 2λ SᵀS`` (``W`` the MVE weights of the source), which is the
-  Gauss-Newton matrix of a flat texture; factored once and reused by every step. The CG
-  tolerance follows an inexact-Newton forcing sequence ``η_k = min(η_max, sqrt(||g_k||/||g_0||))``
-  so that early steps are cheap and late steps accurate.
-* :class:`DirectStep`: assemble ``JᵀJ + 2λ SᵀS`` as a sparse matrix and factor it every
-  step (sparse Cholesky): the exact reference the iterative path is measured against.
+* :class:`ArmijoGaussNewton` — an ``optimistix.AbstractGaussNewton`` with
+  ``optimistix.BacktrackingArmijo`` (``optimistix.GaussNewton`` takes unit steps: with the
+  fold guard's barrier that steps straight through it);
+* :class:`InexactNewtonDescent` — ``optimistix.NewtonDescent`` whose linear solves follow an
+  inexact-Newton forcing term, whose preconditioner is refreshed when it is poor, and which
+  holds the stopping tests (below);
+* :class:`NormalPCG` — a lineax solver: preconditioned CG on ``AᵀA`` (never formed), the
+  preconditioner a host sparse factor reached through ``jax.pure_callback`` by a token
+  (:mod:`gttjax.solvers.preconditioner`: no shared slot, so concurrent solves keep their own
+  factors); :class:`SymmetricPCG` — the same for the implicit derivative's Hessian solves;
+* the residual wrapped in ``jax.custom_jvp`` whose JVP is the block-sparse one-ring product
+  (:func:`residual_with_block_jvp`), so optimistix's linearisation never traces the
+  descriptor kernels twice and never builds a dense Jacobian.
+
+Each step solves ``(JᵀJ + 2λ SᵀS) p = -∇J`` (the paper's (GN)) by CG, preconditioned at
+first by the fixed factor of ``(I - W)ᵀ(I - W) + 2λ SᵀS`` (``W`` the MVE weights of the
+source: the Gauss-Newton matrix of a flat texture) — excellent for smooth textures, poor for
+rough ones. When a solve needs more than ``refresh_after`` CG iterations, the next one first
+factors the Gauss-Newton matrix at the current iterate (3n x 3n, coordinates coupled, with
+the fold barrier's rows) and keeps that factor until a solve again needs many. CG's relative
+tolerance is the forcing term ``η_k = min(η_max, sqrt(||g_k|| / ||g_0||))``. ``"gn-direct"``
+factors the Gauss-Newton matrix at every step: the exact reference.
 
 Armijo (42) is used in its standard form ``J(x + αp) ≤ J(x) + β α ∇J·p`` (the paper's
-printed inequality has its sign flipped: read literally it accepts any step), with
-``β = 1e-4`` and halving of ``α``.
+printed inequality has its sign flipped: read literally it accepts any step), ``β = 1e-4``,
+halving ``α``; 30 halvings without a decrease end the solve (``line_search``).
 
 Stopping. Rule (43) as printed, ``||x_k - x_{k-1}|| / ||x_k|| < tol``, depends on where the
 mesh sits in space (moving it by 100 units stops it early). Here the step is measured
 against the size of the problem, ``ℓ`` = the RMS distance of the initial unknowns from
-their centroid, so a rigid motion never changes the result: the solver stops when
+their centroid, so a rigid motion never changes the result. :func:`solve` stops when
 
 * the RMS Gauss-Newton step ``||p|| / sqrt(n) < tol · ℓ`` ("step"; the full step, not the
-  accepted ``α p``, which the line search may have cut short far from a minimiser) — and,
-  while the fold barrier is active, the energy fell by less than ``sqrt(tol)`` relative in
-  that step — or
-* the relative energy decrease ``|J_k - J_{k-1}| / J_k < tol`` ("energy"), or
+  accepted ``α p``, which the line search may have cut short far from a minimiser) while the
+  energy fell by less than ``sqrt(tol)`` relative in that step (a short step while the
+  energy still falls fast — Gauss-Newton on the fold barrier — is not a minimiser), or
+* the relative energy decrease ``(J_{k-1} - J_k) / J_k < tol`` ("energy"), or
 * the gradient ``||∇J|| < tol² · ||∇J_0||`` ("gradient"), or ``J = 0`` ("exact"),
 
-but the first two only count after a step whose linear solve was accurate (CG reached a
-forcing term of at most ``accurate_eta``): a short step from a truncated inner solve says
-nothing about the minimiser. When one of them is met after an inexact step, the next steps
-are solved accurately and the test is made again. A non-finite energy is a failure
-("non_finite"), never a convergence.
+but the first two only count after a step whose linear solve was accurate (CG reached
+``confirm_rtol``): a short step from a truncated inner solve says nothing about the
+minimiser. When one of them is met after an inexact step, the next steps are solved to
+``accurate_rtol`` (CG, or a fresh factor if CG cannot get there) and the test is made again.
+A non-finite energy is a failure ("non_finite"), never a convergence.
+
+The solve runs optimistix's ``init`` / ``step`` / ``terminate`` in a Python loop around one
+compiled step (one compilation per size bucket), which is what lets it report the energy
+history and progress per iteration.
 """
 
 from __future__ import annotations
 
+import functools
 import time
-from dataclasses import dataclass
+from typing import Any
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
+import optimistix as optx
 import scipy.sparse as sp
 
+from ..jacobians.blocks import jacobian_blocks
+from ..jacobians.operator import BlockSparseJacobian, FaceJacobian
 from . import mve_system as mv
+from . import preconditioner
 from ._compile import CompileTimer, call
+from .cg import pcg, tree_dot
 from .cholesky import SparseCholesky
 from .result import SolveResult
 
-
-def _dot(a, b) -> float:
-    """``Σ a_ij b_ij`` without BLAS: OpenBLAS's threads spin against XLA's on small vectors."""
-    return float(np.einsum("ij,ij->", a, b))
-
-
-def _norm(a) -> float:
-    return float(np.sqrt(_dot(a, a)))
+SOLVERS = ("gn", "gn-direct", "optimistix-lm")
 
 
 def rms_radius(X) -> float:
@@ -68,13 +91,6 @@ def rms_radius(X) -> float:
     return r if r > 0 else 1.0
 
 
-def coupled_solve(factor, R, n_unknown: int) -> np.ndarray:
-    """``M⁻¹`` applied to the first ``n_unknown`` rows of ``R`` (``(rows, 3)``) for a factor of a
-    ``3n x 3n`` matrix in :func:`gauss_newton_matrix`'s coordinate-major layout."""
-    n = n_unknown
-    return factor.solve(np.asarray(R)[:n].T.ravel()).reshape(3, n).T
-
-
 def gauss_newton_matrix(lin: mv.Linearization, n_unknown: int) -> sp.csc_matrix:
     """``JᵀJ + J_qᵀJ_q + 2λ SᵀS`` as a sparse ``3n x 3n`` matrix (coordinate-major unknowns)."""
     Js = lin.J.to_scipy(n_unknown)
@@ -83,243 +99,527 @@ def gauss_newton_matrix(lin: mv.Linearization, n_unknown: int) -> sp.csc_matrix:
     return (Js.T @ Js + Jq.T @ Jq + sp.diags(d)).tocsc()
 
 
-@dataclass
-class PreconditionedCG:
-    """CG on the normal equations, preconditioned by a sparse factor, refreshed when it is poor.
+# ---------------------------------------------------------------- linear solvers
+def _token_pcg(matvec, b, token, rtol, max_steps, truncated_ok=False):
+    """Preconditioned CG (the factor named by ``token``) as a lineax solver's ``compute`` result:
+    ``successful`` when ``||b - A x||₂ <= rtol ||b||₂`` (or, with ``truncated_ok``, whenever the
+    residual is finite), ``max_steps_reached`` otherwise. Stats: ``num_steps`` and the relative
+    ``residual`` reached."""
+    x, rnorm, k = pcg(matvec, b, lambda r: preconditioner.apply(token, r), rtol, max_steps)
+    bnorm = jnp.sqrt(tree_dot(b, b))
+    rel = jnp.where(bnorm > 0, rnorm / jnp.where(bnorm > 0, bnorm, 1.0), 0.0)
+    ok = (rnorm <= rtol * bnorm) | (rnorm == 0)
+    if truncated_ok:
+        ok = ok | jnp.isfinite(rnorm)
+    return x, lx.RESULTS.where(ok, lx.RESULTS.successful, lx.RESULTS.max_steps_reached), {"num_steps": k,
+                                                                                          "residual": rel}
 
-    The preconditioner starts as the fixed scalar factor ``M⁻¹ ⊗ I₃`` (``precondition`` maps an
-    ``(n, 3)`` array to ``M⁻¹`` applied column-wise; padding rows pass through). It is
-    excellent for smooth textures and poor for rough ones, whose Gauss-Newton matrix is far
-    from a flat texture's: when a step needs more than ``refresh_after`` CG iterations, the
-    next step factors the Gauss-Newton matrix ``JᵀJ + 2λSᵀS`` at the current iterate (3n x 3n,
-    coordinates coupled) and uses that factor from then on — the first step after a refresh is
-    exact, later ones need few iterations while ``J`` changes little, and a step that again
-    needs many refreshes it again.
 
-    The relative tolerance of each solve is the forcing term
-    ``η_k = min(η_max, sqrt(||g_k|| / ||g_0||))``. Once :attr:`accurate` is set (the
-    Gauss-Newton driver sets it to confirm a stop) steps are solved to ``accurate_rtol``: CG
-    with the current factor (at most ``2 * refresh_after`` iterations), or, if CG cannot get
-    there, an exact solve with a fresh factor of the Gauss-Newton matrix.
+class NormalPCG(lx.AbstractLinearSolver):
+    """Preconditioned CG on the normal equations ``AᵀA x = Aᵀb`` of a tall operator.
+
+    Stops when ``||AᵀA x - Aᵀb||₂ ≤ rtol ||Aᵀb||₂`` or after ``max_steps``. The
+    preconditioner is the host factor named by ``token`` (:mod:`gttjax.solvers.preconditioner`):
+    an array, so one compilation serves every problem of a size bucket and concurrent solves
+    keep their own factors.
+
+    As the linear solver of a Gauss-Newton descent this is an inexact-Newton inner solve: with
+    ``truncated_ok=True`` a solve that runs out of ``max_steps`` still returns its iterate as
+    successful (any CG iterate from 0 is a descent direction of ``½||A x - b||²``; the line
+    search and the outer stopping test judge the step). With ``truncated_ok=False`` it reports
+    ``max_steps_reached``.
     """
 
-    precondition: object
-    n_unknown: int
+    rtol: float
+    max_steps: int
+    token: Any
+    truncated_ok: bool = False
+
+    def init(self, operator, options):
+        lin = lx.linearise(operator)
+        return lin, lin.transpose()
+
+    def compute(self, state, vector, options):
+        lin, lin_t = state
+        b = lin_t.mv(vector)
+        return _token_pcg(lambda v: lin_t.mv(lin.mv(v)), b, self.token, self.rtol, self.max_steps, self.truncated_ok)
+
+    def transpose(self, state, options):
+        raise NotImplementedError("NormalPCG does not support differentiating through the linear solve")
+
+    def conj(self, state, options):
+        raise NotImplementedError("NormalPCG does not support complex operators")
+
+    def assume_full_rank(self):
+        return True
+
+
+class SymmetricPCG(lx.AbstractLinearSolver):
+    """Preconditioned CG on a symmetric positive definite operator, e.g. the Hessian of a
+    least-squares energy at its minimiser: the linear solver of ``optimistix.ImplicitAdjoint``
+    for the implicit function theorem's solves (forward and reverse mode).
+
+    The operator is taken to be symmetric whatever its tags (optimistix's least-squares tags
+    also reach the residual's Jacobian, which is not square, so they cannot say it), so the
+    transposed solve is the same solve. Not converged to ``rtol`` (2-norm, relative) within
+    ``max_steps``: ``max_steps_reached``, which ``lineax.linear_solve`` raises as an error — a
+    derivative from an unconverged solve is never returned silently.
+    """
+
+    rtol: float
+    max_steps: int
+    token: Any
+
+    def init(self, operator, options):
+        return lx.linearise(operator)
+
+    def compute(self, state, vector, options):
+        return _token_pcg(state.mv, vector, self.token, self.rtol, self.max_steps)
+
+    def transpose(self, state, options):
+        return state, options
+
+    def conj(self, state, options):
+        raise NotImplementedError("SymmetricPCG does not support complex operators")
+
+    def assume_full_rank(self):
+        return True
+
+
+@functools.lru_cache(maxsize=None)
+def residual_with_block_jvp(jacobian: str, assembly: str):
+    """The stacked MVE residual ``(r, c, q)`` whose JVP is the block-sparse Jacobian model.
+
+    One function object per Jacobian model (cached), so compiled steps are reused. The
+    tangent of ``system`` is ignored: this residual is for solving, not for differentiating
+    the solution with respect to the problem data.
+    """
+
+    @jax.custom_jvp
+    def residual(x, system):
+        return mv.search_residuals(x, system)
+
+    @residual.defjvp
+    def _jvp(primals, tangents):
+        x, system = primals
+        dx = tangents[0]
+        V = mv.full_vertices(x, system)
+        blocks = jacobian_blocks(V, system.rings, system.w, system.b, jacobian, assembly)
+        J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
+        out = mv.search_residuals(x, system)
+        dc = jnp.sqrt(2.0 * system.lam) * jnp.where(system.handle_mask[:, None], dx[system.handle_rows], 0.0)
+        dq = jax.jvp(lambda y: mv.barrier_residual(mv.full_vertices(y, system), system.barrier), (x,), (dx,))[1]
+        return out, (J.mv(dx), dc, dq)
+
+    def with_aux(x, system):
+        return residual(x, system), None
+
+    return with_aux
+
+
+
+@eqx.filter_jit
+def _init(fn, solver, y, system):
+    f_struct, aux_struct = jax.eval_shape(fn, y, system)
+    return solver.init(fn, y, system, {}, f_struct, aux_struct, frozenset())
+
+
+@eqx.filter_jit
+def _step(fn, solver, y, system, state):
+    y, state, _ = solver.step(fn, y, system, {}, state, frozenset())
+    done, result = solver.terminate(fn, y, system, {}, state, frozenset())
+    return y, state, done, result
+
+
+def _quiet(**kwargs) -> None:
+    return None
+
+
+# ---------------------------------------------------------------- preconditioner refresh
+def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, row_mask, previous):
+    """Host side of :meth:`GaussNewtonModel.factor`: assemble and factor, drop the factor it replaces."""
+    n = int(np.asarray(row_mask).sum())
+    lin = mv.Linearization(BlockSparseJacobian(blocks, nbr, rev, unknown), None, FaceJacobian(grads, faces), cdiag)
+    factor = SparseCholesky(gauss_newton_matrix(lin, n))
+    preconditioner.discard(previous)
+
+    def apply_inverse(R):
+        # R: (n, 3k), k right-hand sides in (n, 3) layout -> coordinate-major (3n, k) and back.
+        k = R.shape[1] // 3
+        B = np.ascontiguousarray(R.reshape(n, k, 3).transpose(2, 0, 1).reshape(3 * n, k))
+        return factor.solve(B).reshape(3, n, k).transpose(1, 2, 0).reshape(n, 3 * k)
+
+    return apply_inverse, n
+
+
+class GaussNewtonModel(eqx.Module):
+    """The Gauss-Newton model of an MVE system at a point, for :class:`InexactNewtonDescent`.
+
+    ``jacobian`` names the Jacobian model of the steps (``"full"``, ``"frozen"`` — Prop. 6.1 —
+    or ``"block-diagonal"``); the residual the solver differentiates always has the exact
+    Jacobian, so Armijo's test and the gradient test read the true gradient whatever the model.
+
+    * :meth:`operator` — the model's Jacobian of the stacked residual ``(r, c, q)`` as a lineax
+      operator (used instead of the exact one when the model is not ``"full"``);
+    * :meth:`factor` — the token of a sparse factor of the model's Gauss-Newton matrix
+      ``JᵀJ + J_qᵀJ_q + 2λ SᵀS`` (3n x 3n, coordinates coupled): the preconditioner refresh.
+      Factored on the host (CHOLMOD or SuperLU, as
+      :class:`~gttjax.solvers.cholesky.SparseCholesky` picks) in one callback; the factor it
+      replaces is released then unless it is pinned (the solve's own starting factor).
+
+    A module, not a closure: one compiled step serves every problem of a size bucket.
+    """
+
+    system: mv.MVESystem
+    jacobian: str = eqx.field(static=True)
+    assembly: str = eqx.field(static=True)
+
+    def _parts(self, y):
+        s = self.system
+        V = mv.full_vertices(y, s)
+        blocks = jacobian_blocks(V, s.rings, s.w, s.b, self.jacobian, self.assembly)
+        J = BlockSparseJacobian.from_blocks(blocks, s.rings, s.reverse_slot, s.rings.row_mask)
+        return J, mv._barrier_jacobian(V, s.barrier)
+
+    def operator(self, y):
+        J, Jq = self._parts(y)
+        s = self.system
+
+        def mv_(dx):
+            dc = jnp.sqrt(2.0 * s.lam) * jnp.where(s.handle_mask[:, None], dx[s.handle_rows], 0.0)
+            return J.mv(dx), dc, Jq.mv(dx)
+
+        return lx.FunctionLinearOperator(mv_, jax.eval_shape(lambda: y))
+
+    def factor(self, y, previous):
+        J, Jq = self._parts(y)
+        args = jax.lax.stop_gradient((J.blocks, J.neighbors, J.reverse_slot, J.unknown_mask, Jq.grads, Jq.faces,
+                                      mv.constraint_diagonal(y, self.system), self.system.rings.row_mask, previous))
+        return preconditioner.factor_token(_factor_gauss_newton_matrix, *args)
+
+
+# ---------------------------------------------------------------- the descent
+# Why a descent stopped (InexactNewtonDescent's state.reason).
+REASON_NAMES = ("", "exact", "gradient", "step", "energy")
+
+
+class _DescentState(eqx.Module):
+    newton: Any  # the last Gauss-Newton step solved (the full step; -newton is the move)
+    result: optx.RESULTS
+    small: Any  # the point of this query met a stopping test: zero step, the solver stops
+    reason: Any  # index into REASON_NAMES
+    first: Any  # no point queried yet
+    energy: Any  # E = ½||r||² at the last queried point (inf before the first)
+    g0: Any  # ||∇E|| at the first point
+    rel_step: Any  # ||newton of the step that led here|| / length
+    token: Any  # the preconditioner in use
+    refresh: Any  # factor the Gauss-Newton matrix before the next solve
+    accurate: Any  # solve to accurate_rtol (a stopping test was met after an inexact solve)
+    exact_enough: Any  # the last solve reached confirm_rtol
+    cg_steps: Any  # CG iterations of the last solve
+    refreshes: Any  # preconditioner refreshes so far
+
+
+def _energy(f_info):
+    return 0.5 * sum(jnp.sum(leaf * leaf) for leaf in jax.tree.leaves(f_info.residual))
+
+
+class InexactNewtonDescent(optx.NewtonDescent):
+    """``optimistix.NewtonDescent`` for an inexact Gauss-Newton on a preconditioned CG solver.
+
+    ``linear_solver`` is a :class:`NormalPCG`; each query may replace its ``token``
+    (preconditioner), ``rtol`` and ``max_steps``:
+
+    * ``forcing``: ``rtol = clip(sqrt(||g|| / ||g_0||), eta_min, eta_max)`` (else its own);
+    * ``model`` (a :class:`GaussNewtonModel`): the Jacobian model of the steps, when it is not
+      the exact one (the search and the tests always see the exact gradient; a model step
+      that does not descend is replaced by the preconditioned gradient ``M⁻¹∇E``);
+    * ``refresh`` (needs ``model``): when a solve needs more than ``refresh_after`` CG
+      iterations, the next query factors the model's Gauss-Newton matrix there first and
+      keeps that factor (``refresh_first``: at the first query too; ``refresh_after=0``: every
+      query — exact steps);
+    * stopping tests, made at each accepted point before its solve — a point that meets one
+      gets a zero step and :class:`ArmijoGaussNewton` stops there (optimistix queries the
+      next descent right after accepting a point, before its solver could stop; without this
+      the last point would pay for a solve that is never used): ``gtol`` (``||∇E|| <=
+      gtol``), ``grtol`` (``||∇E|| <= grtol ||∇E_0||``), ``etol`` (the step that reached this
+      point lowered ``E`` by at most ``etol`` relative), ``stol`` (that step's norm over
+      ``length`` was under ``stol`` and ``E`` fell by under ``sqrt(stol)`` relative);
+      ``E = 0`` always stops. With ``confirm_rtol`` set, ``etol`` and ``stol`` only count
+      when the solve of that step reached ``confirm_rtol``; when met after an inexact solve,
+      later solves go to ``accurate_rtol`` (at most ``2 refresh_after`` CG iterations, then a
+      refreshed factor) and the test is made again.
+
+    All tests are invariant under a rigid motion of the problem.
+    """
+
+    gtol: Any = None
+    grtol: Any = None
+    etol: Any = None
+    stol: Any = None
+    length: Any = 1.0
+    forcing: bool = eqx.field(default=False, static=True)
     eta_max: float = 0.1
     eta_min: float = 1e-10
-    max_iterations: int = 200
-    accurate: bool = False
-    refresh_after: int = 30
+    confirm_rtol: Any = None
     accurate_rtol: float = 1e-8
-    backend: str | None = "auto"
+    model: GaussNewtonModel | None = None
+    refresh: bool = eqx.field(default=False, static=True)
+    refresh_after: int = eqx.field(default=30, static=True)
+    refresh_first: bool = eqx.field(default=False, static=True)
 
-    def __post_init__(self):
-        self._g0 = None
-        self._gn = None  # factor of the Gauss-Newton matrix at some iterate, once refreshed
-        self._refresh = False
-        self.refreshes = 0
+    def init(self, y, f_info_struct):
+        f = jnp.array(False)
+        zero = jnp.array(0)
+        token = jnp.asarray(getattr(self.linear_solver, "token", 0))
+        return _DescentState(y, optx.RESULTS.successful, f, zero, jnp.array(True), jnp.array(jnp.inf),
+                             jnp.array(0.0), jnp.array(jnp.inf), token, jnp.array(self.refresh_first), f,
+                             jnp.array(True), zero, zero)
 
-    def tolerance(self, gnorm: float) -> float:
-        if self._g0 is None:
-            self._g0 = gnorm
-        return float(np.clip(np.sqrt(gnorm / self._g0), self.eta_min, self.eta_max))
+    def _solve(self, operator, f_info, token, rtol, max_steps):
+        solver = self.linear_solver
+        if isinstance(solver, NormalPCG):
+            solver = eqx.tree_at(lambda s: (s.token, s.rtol, s.max_steps), solver, (token, rtol, max_steps))
+        sol = lx.linear_solve(operator, f_info.residual, solver, throw=False)
+        # (Another lineax solver, e.g. a direct one in a test: taken as exact.)
+        its = sol.stats.get("num_steps", jnp.array(0))
+        return sol.value, optx.RESULTS.promote(sol.result), its, sol.stats.get("residual", jnp.array(0.0))
 
-    def _apply_preconditioner(self, r):
-        z = r.copy()
-        n = self.n_unknown
-        if self._gn is not None:
-            z[:n] = coupled_solve(self._gn, r, n)
+    def query(self, y, f_info, state):
+        E = _energy(f_info)
+        g = f_info.compute_grad()
+        gnorm = jnp.sqrt(tree_dot(g, g))
+        g0 = jnp.where(state.first, gnorm, state.g0)
+        drop = state.energy - E  # inf at the first point
+        rel_step = jnp.sqrt(tree_dot(state.newton, state.newton)) / self.length
+        rel_step = jnp.where(state.first, jnp.inf, rel_step)
+
+        exact = (E == 0) | (gnorm == 0)
+        grad_ok = jnp.array(False)
+        if self.gtol is not None:
+            grad_ok = grad_ok | (gnorm <= self.gtol)
+        if self.grtol is not None:
+            grad_ok = grad_ok | (gnorm <= self.grtol * g0)
+        step_ok = energy_ok = jnp.array(False)
+        if self.stol is not None:
+            step_ok = (rel_step < self.stol) & (drop <= jnp.sqrt(self.stol) * E)
+        if self.etol is not None:
+            energy_ok = drop <= self.etol * E
+        met = (step_ok | energy_ok) & ~state.first
+        accurate = state.accurate
+        if self.confirm_rtol is not None:
+            confirmed = met & state.exact_enough
+            accurate = accurate | met
         else:
-            z[:n] = self.precondition(r[:n])
-        return z
+            confirmed = met
+        stop = exact | grad_ok | confirmed
+        reason = jnp.where(exact, 1, jnp.where(grad_ok, 2, jnp.where(step_ok, 3, 4)))
+        common = dict(first=jnp.array(False), energy=E, g0=g0, rel_step=rel_step, accurate=accurate)
 
-    def fallback(self, g) -> np.ndarray:
-        """``-M⁻¹ g``: a descent direction whatever the Jacobian model."""
-        return -self._apply_preconditioner(np.asarray(g))
+        def stopped():
+            return _DescentState(newton=jax.tree.map(jnp.zeros_like, y), result=optx.RESULTS.successful,
+                                 small=jnp.array(True), reason=reason, token=state.token, refresh=state.refresh,
+                                 exact_enough=state.exact_enough, cg_steps=jnp.array(0),
+                                 refreshes=state.refreshes, **common)
 
-    def _exact(self, lin, g):
-        """Factor the Gauss-Newton matrix here, keep the factor, and solve exactly with it."""
-        self._gn = SparseCholesky(gauss_newton_matrix(lin, self.n_unknown), backend=self.backend)
-        self._refresh = False
-        self.refreshes += 1
-        return -self._apply_preconditioner(np.asarray(g)), 0, 0.0
+        def newton_solve():
+            operator = f_info.jac
+            if self.model is not None and self.model.jacobian != "full":
+                operator = self.model.operator(y)
+            rtol = getattr(self.linear_solver, "rtol", 0.0)
+            if self.forcing:
+                rtol = jnp.clip(jnp.sqrt(gnorm / g0), self.eta_min, self.eta_max)
+            rtol = jnp.where(accurate, self.accurate_rtol, rtol)
+            max_steps = getattr(self.linear_solver, "max_steps", 0)
+            if not self.refresh:
+                newton, result, its, rel = self._solve(operator, f_info, state.token, rtol, max_steps)
+                token, refreshes, refresh_next = state.token, state.refreshes, jnp.array(False)
+            else:
+                max_steps = jnp.where(accurate, max(2 * self.refresh_after, 1), max_steps)
 
-    def __call__(self, lin: mv.Linearization, g) -> tuple[np.ndarray, int, float]:
-        """The step, the CG iterations, and the relative residual reached (inf if CG broke down)."""
-        b = -np.asarray(g)
-        bnorm = _norm(b)
-        if bnorm == 0:
-            return np.zeros_like(b), 0, 0.0
-        if self._refresh:
-            return self._exact(lin, g)
-        eta = self.accurate_rtol if self.accurate else self.tolerance(bnorm)
-        # An accurate (confirming) step tries CG first — on smooth textures the flat factor
-        # gets there in a few dozen iterations, far cheaper than factoring the 3n x 3n matrix
-        # (SuperLU: 7 s at 23k unknowns) — and factors only if CG cannot.
-        cap = 2 * self.refresh_after if self.accurate else self.max_iterations
-        x, its, rel = self._cg(lin, b, bnorm, eta * bnorm, cap)
-        if its > self.refresh_after:
-            self._refresh = True
-        if self.accurate and not rel <= self.accurate_rtol:
-            return self._exact(lin, g)
-        return x, its, rel
+                # One or two attempts (one traced solve and one traced factorisation, compiled
+                # once): factor first if asked; if an accurate solve CG could not finish with
+                # the factor it had, factor here and solve again.
+                def attempt(carry):
+                    _, token, refresh_now, refreshes, _ = carry
+                    token = jax.lax.cond(refresh_now, lambda: self.model.factor(y, token), lambda: token)
+                    out = self._solve(operator, f_info, token, rtol, max_steps)
+                    again = accurate & ~(out[3] <= self.accurate_rtol) & ~refresh_now
+                    return again, token, again, refreshes + refresh_now.astype(refreshes.dtype), out
 
-    def _cg(self, lin, b, bnorm, tol, max_iterations):
-        x = np.zeros_like(b)
-        r = b.copy()
-        z = self._apply_preconditioner(r)
-        p = z.copy()
-        rz = _dot(r, z)
-        rnorm = bnorm
-        for it in range(1, max_iterations + 1):
-            Ap = np.asarray(call(mv.normal_matvec_jit, lin, jnp.asarray(p)))
-            pAp = _dot(p, Ap)
-            if not pAp > 0:  # breakdown: the model is not positive definite along p
-                return x, it, float("inf")
-            alpha = rz / pAp
-            x += alpha * p
-            r -= alpha * Ap
-            rnorm = _norm(r)
-            if rnorm <= tol:
-                return x, it, rnorm / bnorm
-            z = self._apply_preconditioner(r)
-            rz_new = _dot(r, z)
-            p = z + (rz_new / rz) * p
-            rz = rz_new
-        return x, max_iterations, rnorm / bnorm
+                dummy = jax.eval_shape(lambda: self._solve(operator, f_info, state.token, rtol, max_steps))
+                dummy = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), dummy)
+                _, token, _, refreshes, out = jax.lax.while_loop(
+                    lambda c: c[0], attempt, (jnp.array(True), state.token, state.refresh, state.refreshes, dummy))
+                newton, result, its, rel = out
+                refresh_next = its > self.refresh_after
+            if self.model is not None and self.model.jacobian != "full":
+                # A model step may point uphill: take the preconditioned gradient instead,
+                # which descends for any SPD preconditioner (and is no accurate step).
+                uphill = ~(tree_dot(g, newton) > 0)
+                newton = jax.tree.map(lambda a, b: jnp.where(uphill, a, b), preconditioner.apply(token, g), newton)
+                rel = jnp.where(uphill, jnp.inf, rel)
+            exact_enough = jnp.array(True) if self.confirm_rtol is None else rel <= self.confirm_rtol
+            return _DescentState(newton=newton, result=result, small=jnp.array(False), reason=jnp.array(0),
+                                 token=token, refresh=refresh_next, exact_enough=exact_enough, cg_steps=its,
+                                 refreshes=refreshes, **common)
 
+        return jax.lax.cond(stop, stopped, newton_solve)
 
-@dataclass
-class DirectStep:
-    """Exact (GN) step by a sparse Cholesky factorisation of ``JᵀJ + 2λ SᵀS`` each step."""
-
-    n_unknown: int
-    accurate: bool = True
-
-    def fallback(self, g) -> np.ndarray:
-        return -np.asarray(g)
-
-    def __call__(self, lin: mv.Linearization, g) -> tuple[np.ndarray, int, float]:
-        n = self.n_unknown
-        out = np.zeros_like(np.asarray(g))
-        out[:n] = -coupled_solve(SparseCholesky(gauss_newton_matrix(lin, n)), g, n)
-        return out, 0, 0.0
+    def step(self, step_size, state):
+        return jax.tree.map(lambda p: -step_size * p, state.newton), state.result
 
 
-def gauss_newton(
-    system: mv.MVESystem,
-    x0,
-    step_solver,
-    *,
-    jacobian: str = "full",
-    assembly: str = "analytic",
-    tol: float = 1e-4,
-    max_iterations: int = 50,
-    armijo: float = 1e-4,
-    max_backtracks: int = 30,
-    accurate_eta: float = 1e-6,
-    n_unknown: int | None = None,
-    method: str = "mve/gauss-newton",
-    setup_seconds: float = 0.0,
-    progress=None,
-) -> SolveResult:
-    """Minimise the MVE energy from ``x0`` (padded unknowns) with Gauss-Newton.
+class ArmijoGaussNewton(optx.AbstractGaussNewton):
+    """Gauss-Newton with Armijo backtracking, from optimistix's parts.
 
-    Returns a :class:`SolveResult` whose ``vertices`` are the first ``n_unknown`` rows.
+    ``optimistix.GaussNewton`` takes unit steps (its search is a learning rate of 1): with the
+    fold guard's barrier that steps straight through it, the energy infinite after one step
+    on a rough texture. This is the same Newton descent with ``optimistix.BacktrackingArmijo``
+    (an infinite or non-decreasing energy is refused and the step halved).
+
+    Stopping: with an :class:`InexactNewtonDescent`, its tests alone (``rtol`` / ``atol`` are
+    unused: optimistix's Cauchy test would stop on a short step from a truncated inner
+    solve); with another descent, optimistix's Cauchy test on ``rtol`` / ``atol``. A line
+    search that finds no decrease in ``max_backtracks`` halvings ends the solve with
+    ``optimistix.RESULTS.nonlinear_divergence`` at the last accepted point.
+    """
+
+    rtol: float
+    atol: float
+    descent: optx.NewtonDescent
+    norm: Any = optx.max_norm
+    search: optx.BacktrackingArmijo = optx.BacktrackingArmijo(decrease_factor=0.5, slope=1e-4)
+    verbose: Any = _quiet
+    max_backtracks: int | None = 30
+
+    def step(self, fn, y, args, options, state, tags):
+        y, state, aux = super().step(fn, y, args, options, state, tags)
+        terminate, result = state.terminate, state.result
+        if isinstance(self.descent, InexactNewtonDescent):
+            terminate = state.descent_state.small
+        if self.max_backtracks is not None:
+            # No decrease in max_backtracks halvings (2^-30 of the step): the energy is at its
+            # rounding floor, or the model is poor. Stop and say so (nonlinear_divergence),
+            # rather than halving on until max_steps.
+            stuck = state.num_steps_since_acceptance >= self.max_backtracks
+            terminate = terminate | stuck
+            result = optx.RESULTS.where(stuck, optx.RESULTS.nonlinear_divergence, result)
+        state = eqx.tree_at(lambda s: (s.terminate, s.result), state, (terminate, result))
+        return y, state, aux
+
+
+def make_solver(name: str, *, tol: float, length: float, token, system: mv.MVESystem, jacobian: str = "full",
+                assembly: str = "analytic", cg_max_steps: int = 200, confirm_rtol: float = 1e-6,
+                refresh_after: int = 30):
+    """The optimistix solver of :func:`solve`'s ``solver`` for an MVE ``system`` (see the module)."""
+    if name in ("gn", "gn-direct"):
+        direct = name == "gn-direct"
+        linear_solver = NormalPCG(rtol=1e-8 if direct else 0.1, max_steps=cg_max_steps, token=token,
+                                  truncated_ok=True)
+        f64 = functools.partial(jnp.asarray, dtype=jnp.float64)  # arrays, not static floats: one compilation
+        descent = InexactNewtonDescent(
+            linear_solver=linear_solver, grtol=f64(tol * tol), etol=f64(tol), stol=f64(tol), length=f64(length),
+            forcing=not direct,
+            confirm_rtol=f64(confirm_rtol), model=GaussNewtonModel(system, jacobian, assembly), refresh=True,
+            refresh_after=0 if direct else refresh_after, refresh_first=direct)
+        return ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=descent)
+    if name == "optimistix-lm":
+        linear_solver = NormalPCG(rtol=confirm_rtol, max_steps=cg_max_steps, token=token)
+        return optx.LevenbergMarquardt(rtol=tol, atol=tol * 1e-3, linear_solver=linear_solver)
+    raise ValueError(f"unknown MVE solver {name!r}; use one of {SOLVERS}")
+
+
+# optimistix's failure messages, as SolveResult.reason.
+_REASONS = {optx.RESULTS[optx.RESULTS.nonlinear_max_steps_reached]: "max_iterations",
+            optx.RESULTS[optx.RESULTS.nonlinear_divergence]: "line_search",
+            optx.RESULTS[optx.RESULTS.nonfinite]: "non_finite"}
+
+
+def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: str = "analytic", tol: float = 1e-4,
+          max_iterations: int = 50, cg_max_steps: int = 200, setup_seconds: float = 0.0, progress=None,
+          method: str | None = None) -> SolveResult:
+    """Minimise the MVE energy of ``model`` (:func:`gttjax.models.mve_model`) from padded ``x0``.
+
+    ``solver``: ``"gn"`` (inexact Gauss-Newton, preconditioned CG, refreshed factor),
+    ``"gn-direct"`` (a factor of the Gauss-Newton matrix every step) or ``"optimistix-lm"``
+    (``optimistix.LevenbergMarquardt`` on the same CG; optimistix's Cauchy test on ``tol``).
+    ``max_iterations`` bounds the Gauss-Newton moves; ``progress`` is called with a line per move.
+
+    The unknowns are solved about the start's centroid: the energy does not change under a
+    translation, and every stopping test then measures against the patch's size wherever the
+    mesh sits in space.
     """
     start = time.perf_counter()
-    n_unknown = x0.shape[0] if n_unknown is None else n_unknown
-    x = jnp.asarray(x0)
-    length = rms_radius(np.asarray(x0)[:n_unknown])
-    hist = {"energy": [], "reconstruction": [], "constraint": [], "barrier": [], "step": [], "alpha": [],
-            "cg_iterations": [], "gradient": []}
-    with CompileTimer() as ct:
-        R, G, B = (float(v) for v in call(mv.energy_terms_jit, x, system))
-        E = R + G + B
-        hist["energy"].append(E), hist["reconstruction"].append(R), hist["constraint"].append(G)
-        hist["barrier"].append(B)
-        converged, reason, it = False, "max_iterations", 0
-        g0 = None
+    n = model.problem.n_unknown
+    centre = np.asarray(x0)[:n].mean(axis=0) if n else np.zeros(3)
+    real = model.system.rings.row_mask[:, None]
+    system = eqx.tree_at(lambda s: (s.fixed, s.handle_targets), model.system,
+                         (model.system.fixed - centre, model.system.handle_targets - centre))
+    y = jnp.where(real, jnp.asarray(x0) - centre, 0.0)
+    length = rms_radius(np.asarray(x0)[:n]) * np.sqrt(max(n, 1))
+    keys = ("energy", "reconstruction", "constraint", "barrier")
+    hist = {k: [] for k in keys + ("step", "alpha", "cg_iterations")}
+
+    def record(y):
+        R, G, B = (float(v) for v in call(mv.energy_terms_jit, y, system))
+        for k, v in zip(keys, (R + G + B, R, G, B)):
+            hist[k].append(v)
+        return R + G + B
+
+    # The residual's JVP is the exact Jacobian (the search's slope, the gradient test); the
+    # steps use the ``jacobian`` model (InexactNewtonDescent.model).
+    fn = residual_with_block_jvp("full", assembly)
+    converged, reason, refreshes = False, "max_iterations", 0
+    with preconditioner.registered(model.lls.factor.solve, n) as token, CompileTimer() as ct:
+        E = record(y)
         if not np.isfinite(E):
-            reason = "non_finite"
-            max_iterations = 0
+            reason, max_iterations = "non_finite", 0
         elif E == 0.0:
-            converged, reason = True, "exact"
-        for it in range(1, max_iterations + 1):
-            if converged:
-                break
-            lin, g, _ = call(mv.linearize_jit, x, system, jacobian=jacobian, assembly=assembly)
-            g_np = np.asarray(g)
-            gnorm = _norm(g_np)
-            hist["gradient"].append(gnorm)
-            g0 = gnorm if g0 is None else g0
-            if not np.isfinite(gnorm):
-                reason = "non_finite"
-                break
-            if gnorm <= tol * tol * g0:
-                converged, reason = True, "gradient"
-                break
-            p, cg_its, cg_residual = step_solver(lin, g)
-            slope = _dot(g_np, p)
-            if not slope < 0:
-                # An approximate Jacobian model can point uphill; fall back to the
-                # preconditioned gradient, which descends for any SPD preconditioner.
-                p = step_solver.fallback(g_np)
-                slope = _dot(g_np, p)
-                cg_residual = float("inf")
-                hist["fallbacks"] = hist.get("fallbacks", 0) + 1
-                if not slope < 0:
-                    reason = "stationary"
-                    converged = True
-                    break
-            p = jnp.asarray(p)
-            alpha = 1.0
-            for _ in range(max_backtracks):
-                # (The energy's own compiled function at the trial point: one program fewer
-                # to compile per size bucket than a fused x + αp.)
-                x_new = x + alpha * p
-                R_new, G_new, B_new = (float(v) for v in call(mv.energy_terms_jit, x_new, system))
-                # A step that folds a guarded face has B = inf and is never accepted.
-                if R_new + G_new + B_new <= E + armijo * alpha * slope:
-                    break
-                alpha *= 0.5
-            else:
-                reason = "line_search"
-                break
-            E_new = R_new + G_new + B_new
-            if not np.isfinite(E_new):
-                reason = "non_finite"
-                break
-            # The step test reads the full (GN) step, not the accepted α p: a step cut short by
-            # the line search (a barrier in the way, a poor model) says nothing about the minimiser.
-            rel_step = _norm(np.asarray(p)[:n_unknown]) / np.sqrt(max(n_unknown, 1)) / length
-            rel_energy = abs(E - E_new) / E_new if E_new > 0 else 0.0
-            x, E = x_new, E_new
-            for key, val in (("energy", E), ("reconstruction", R_new), ("constraint", G_new), ("barrier", B_new),
-                             ("step", rel_step), ("alpha", alpha), ("cg_iterations", cg_its)):
-                hist[key].append(val)
-            if progress is not None:
-                progress(f"Gauss-Newton {it}: J = {E:.6e}, step {rel_step:.2e}, CG {cg_its}, alpha {alpha:g}")
-            accurate = cg_residual <= accurate_eta
-            if E == 0.0:
-                converged, reason = True, "exact"
-            elif (rel_step < tol and (B_new == 0 or rel_energy < np.sqrt(tol))) or rel_energy < tol:
-                # (With the fold barrier active, a short step while the energy still falls fast is
-                # not a minimiser: Gauss-Newton on a barrier term takes short steps that each cut
-                # the energy a lot.)
-                if accurate:
-                    converged, reason = True, "step" if rel_step < tol else "energy"
+            converged, reason, max_iterations = True, "exact", 0
+        if max_iterations > 0:
+            opt = make_solver(solver, tol=tol, length=length, token=token, system=system, jacobian=jacobian,
+                              assembly=assembly, cg_max_steps=cg_max_steps)
+            ours = solver != "optimistix-lm"
+            state = _init(fn, opt, y, system)
+            moves, rejected, pending_cg = -1, 0, 0  # the first accepted "step" is the start itself
+            for _ in range((max_iterations + 1) * (opt.max_backtracks + 2 if ours else 4)):
+                y, state, done, result = _step(fn, opt, y, system, state)
+                if int(state.num_steps_since_acceptance) == 0:
+                    moves += 1
+                    if moves > 0:
+                        E = record(y)
+                        hist["alpha"].append(0.5 ** rejected)
+                        hist["cg_iterations"].append(pending_cg)
+                        ds = state.descent_state
+                        hist["step"].append(float(ds.rel_step) if ours else float("nan"))
+                        if progress is not None:
+                            progress(f"Gauss-Newton {moves}: J = {E:.6e}, step {hist['step'][-1]:.2e}, "
+                                     f"CG {pending_cg}, alpha {0.5 ** rejected:g}")
+                    rejected = 0
+                    pending_cg = int(state.descent_state.cg_steps) if ours else 0
                 else:
-                    # Confirm with accurately solved steps before stopping.
-                    step_solver.accurate = True
-            if converged:
-                break
-    hist["preconditioner_refreshes"] = int(getattr(step_solver, "refreshes", 0))
+                    rejected += 1
+                if bool(done):
+                    converged = result == optx.RESULTS.successful
+                    if converged:
+                        reason = REASON_NAMES[int(state.descent_state.reason)] if ours else "optimistix"
+                    else:
+                        reason = _REASONS.get(optx.RESULTS[result], optx.RESULTS[result])
+                    break
+                if moves >= max_iterations:
+                    break
+            if ours:
+                refreshes = int(state.descent_state.refreshes)
+                preconditioner.discard(int(state.descent_state.token))
+    hist["preconditioner_refreshes"] = refreshes
     elapsed = time.perf_counter() - start
+    # filter_jit compiles inside the first calls; CompileTimer only sees our own AOT cache,
+    # so the first-call overhead of _init/_step shows up in "solve" on a cold run.
     return SolveResult(
-        vertices=np.asarray(x)[:n_unknown],
-        method=method,
-        converged=converged,
+        vertices=np.asarray(y)[:n] + centre,
+        method=method or f"mve/{solver}/{jacobian}-{assembly}",
+        converged=bool(converged),
         reason=reason,
         iterations=len(hist["step"]),
         history=hist,

@@ -59,6 +59,14 @@ def release(token: int) -> None:
         _factors.pop(int(token), None)
 
 
+def discard(token: int) -> None:
+    """Release ``token`` unless it is pinned (a :func:`registered` factor) or unknown."""
+    with _lock:
+        entry = _factors.get(int(token))
+        if entry is not None and not entry[2]:
+            del _factors[int(token)]
+
+
 @contextmanager
 def registered(solve: Callable, n: int):
     """``with registered(factor.solve, n) as token:`` — a JAX token for :func:`apply`."""
