@@ -145,8 +145,9 @@ def run(sizes, rough_sizes, repeats):
 
 
 def recompile_check():
-    _, a = cylinder(30, seed=4)
-    P_b = __import__("gttjax.examples", fromlist=["cylinder_problem"]).cylinder_problem(31, rate=18.6, seed=5)
+    # 900 vs 961 unknowns, 1922 vs 2048 faces, 180 handles each: the same size buckets.
+    _, a = cylinder(32, seed=4)
+    P_b = __import__("gttjax.examples", fromlist=["cylinder_problem"]).cylinder_problem(33, rate=18.75, seed=5)
     from gttjax.models import build_problem
 
     b = build_problem(P_b.V_source, P_b.F_source, P_b.fixed_ids, P_b.fixed_positions, P_b.handle_ids,
@@ -194,7 +195,7 @@ def main():
     targets = (
         "* Compile time of the first `gn` solve per size (s): "
         + ", ".join(f"{r[0]}: {r[1]}" for r in compile_rows) + ".\n"
-        f"* A second solve in the same size bucket (a 31² problem after a 30² one): {recompiles} new "
+        f"* A second solve in the same size bucket (a 33² problem after a 32² one): {recompiles} new "
         f"compilations, {compile_s:.3g} s compiling.\n"
         f"* A fresh process solving {args.memory_size}²: peak resident memory (VmHWM) {mem['peak_mb']:.0f} MB, cold solve "
         f"{mem['cold']:.2f} s, warm {mem['warm']:.2f} s (setup {mem['timings']['setup']:.2f}, solve "

@@ -416,11 +416,17 @@ def mve_model(problem: GTTProblem) -> MVEModel:
 
 def fold_barrier(problem: GTTProblem) -> mv.FoldBarrier:
     """The padded :class:`~gttjax.solvers.mve_system.FoldBarrier` of ``problem.guard``
-    (one that guards nothing when the problem has no guard)."""
+    (one that guards nothing when the problem has no guard: weight 0, every face unmasked,
+    but the same shapes as a guarded one, so that the paper's solve and a guarded re-solve of
+    the same texture run one compiled Gauss-Newton step)."""
     guard = problem.guard
-    if guard is None:
-        return mv.no_barrier()
     F, V = problem.faces, problem.source
+    if guard is None:
+        faces, mask = pad_to_bucket(problem.layout.to_local[F])
+        zeros = np.zeros(faces.shape[0], dtype=bool)
+        return mv.FoldBarrier(jnp.asarray(faces), jnp.zeros(faces.shape, jnp.float64),
+                              jnp.ones(faces.shape[0], jnp.float64), jnp.asarray(zeros), jnp.asarray(zeros),
+                              jnp.asarray(0.0, dtype=jnp.float64), jnp.asarray(0.1, dtype=jnp.float64))
     normals = np.asarray(guard.normals, dtype=np.float64)
     up = np.asarray(guard.source_normal, dtype=np.float64)
     if normals.shape != F.shape or not np.isfinite(normals).all():

@@ -179,3 +179,34 @@ def test_guard_changes_nothing_where_the_papers_energy_does_not_fold():
     assert g["enabled"] and not g["used"] and g["unguarded_folds"] == 0 and g["unguarded_crossings"] == 0
     np.testing.assert_array_equal(a.vertices, b.vertices)
     assert a.quality["flipped_faces"] == 0 and a.problem.guard is None
+
+
+_read_blocks = jax.jit(lambda model, x: model.blocks(model.operator(x)))
+
+
+def test_preconditioner_refresh_reads_the_exact_blocks_off_the_jacobian_operator(guarded):
+    # The refresh factors the Gauss-Newton matrix from blocks read off the step's operator by
+    # one product per colour and coordinate (no second assembly in the compiled step): every
+    # ring block and every active barrier gradient must come out exactly, because the
+    # colouring never lets two columns of one colour meet in a row.
+    from gttjax.geometry.topology import column_colouring
+    from gttjax.solvers.gauss_newton import GaussNewtonModel
+
+    prob, system, x = guarded
+    r = system.rings
+    colours = column_colouring(r.neighbors, r.mask, r.row_mask)
+    n = prob.n_unknown
+    nbr, mask = np.asarray(r.neighbors)[:n], np.asarray(r.mask)[:n]
+    for i in range(n):  # no vertex shares a colour with a neighbour or a neighbour's neighbour
+        ring = [j for j, ok in zip(nbr[i], mask[i]) if ok and j < n]
+        near = set(ring) | {k for j in ring for k, ok in zip(nbr[j], mask[j]) if ok and k < n}
+        assert colours[i] not in {colours[k] for k in near - {i}}
+    assert colours[:n].max() + 1 <= 20  # a greedy distance-2 colouring of a grid: few colours
+    model = GaussNewtonModel(system, jnp.asarray(colours), "full", "analytic")
+    J, Jq = _read_blocks(model, x)
+    lin = mv.linearize_jit(x, system, jacobian="full")[0]
+    assert float(jnp.abs(lin.Jq.grads).max()) > 0  # the barrier is active here
+    np.testing.assert_array_equal(np.asarray(J.blocks), np.asarray(lin.J.blocks))
+    unknown = (np.asarray(Jq.faces) < x.shape[0])[..., None]  # fixed corners carry no column
+    np.testing.assert_array_equal(np.where(unknown, np.asarray(Jq.grads), 0.0),
+                                  np.where(unknown, np.asarray(lin.Jq.grads), 0.0))

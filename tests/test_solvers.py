@@ -174,10 +174,14 @@ def test_result_reports_history_and_timings(reference):
 
 
 def test_second_solve_in_the_same_bucket_does_not_recompile():
-    _, a = _problem(n=30, seed=4)
-    _, b = _problem(n=31, seed=5, rate=18.6)  # 841 vs 784 unknowns, 156 handles each: same buckets
+    # 900 vs 961 unknowns, 1922 vs 2048 faces, 180 handles each: the same size buckets.
+    _, a = _problem(n=32, seed=4)
+    _, b = _problem(n=33, seed=5, rate=18.75)
     assert a.layout.n_rows == b.layout.n_rows and a.layout.n_fixed_bucket == b.layout.n_fixed_bucket
     assert a.handle_rows.size == b.handle_rows.size
+    from gttjax.models import fold_barrier
+
+    assert fold_barrier(a).faces.shape == fold_barrier(b).faces.shape
     solve_mve(a)
     before = COMPILE_STATS["count"]
     res = solve_mve(b)

@@ -8,13 +8,14 @@ means every residual evaluation is ``V = concatenate([x, fixed])`` instead of a 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from ..descriptors.rings import OneRings
 from .._args import index_array
 from ..errors import PatchError
-from .topology import build_one_rings, size_bucket
+from .topology import build_one_rings, column_colouring, size_bucket
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +39,12 @@ class DirichletLayout:
     @property
     def n_unknown(self) -> int:
         return int(self.unknown_ids.size)
+
+    @cached_property
+    def column_colours(self) -> np.ndarray:
+        """:func:`~gttjax.geometry.topology.column_colouring` of the unknowns (computed once)."""
+        r = self.topology.rings
+        return column_colouring(r.neighbors, r.mask, r.row_mask)
 
     def pad_unknowns(self, X) -> np.ndarray:
         """``(n_unknown, 3)`` → ``(n_rows, 3)`` with zero padding rows."""

@@ -6,6 +6,7 @@ import math
 
 import jax.numpy as jnp
 import numpy as np
+import scipy.sparse as sp
 
 from .._config import needs_x64
 from ..descriptors.rings import OneRings, Rings
@@ -225,3 +226,54 @@ def _pad(ring, valence, interior, nv, loops, vertex_bucket) -> OneRings:
         rings=rings,
         numpy=arrays,
     )
+
+
+def column_colouring(neighbors, mask, row_mask, seed: int = 0) -> np.ndarray:
+    """Colours of the unknowns such that no residual row touches two unknowns of one colour.
+
+    A row of the MVE Jacobian (one per unknown) touches its vertex and its one-ring; a fold
+    barrier row touches a face's corners, which are one another's neighbours. So two unknowns
+    may share a colour when they are neither neighbours nor have a neighbour in common: a
+    distance-2 colouring of the one-ring graph. Greedy (each vertex takes the smallest colour
+    its distance-2 neighbours do not have), in vectorised rounds of locally-first vertices
+    under a fixed random order (Jones-Plassmann). Padding rows get colour 0 (their Jacobian
+    row is the identity: no other column reaches it). One Jacobian-vector product per colour
+    and coordinate then recovers every block (:meth:`gttjax.solvers.gauss_newton.GaussNewtonModel.factor`).
+    """
+    nbr, mask, row_mask = np.asarray(neighbors), np.asarray(mask), np.asarray(row_mask)
+    rows = nbr.shape[0]
+    n = int(row_mask.sum())
+    colours = np.zeros(rows, dtype=np.int64)
+    if n == 0:
+        return colours
+    keep = mask[:n] & (nbr[:n] < n)
+    i = np.broadcast_to(np.arange(n)[:, None], keep.shape)[keep]
+    j = nbr[:n][keep]
+    diag = np.arange(n)
+    A = sp.csr_matrix((np.ones(i.size + n), (np.concatenate([i, diag]), np.concatenate([j, diag]))), shape=(n, n))
+    A = ((A + A.T) != 0).astype(np.int32)
+    G = (A @ A).tocsr()
+    G.setdiag(0)
+    G.eliminate_zeros()
+    G.sort_indices()
+    deg = np.diff(G.indptr)
+    used = np.zeros((n, int(deg.max(initial=0)) + 1), dtype=bool)
+    order = np.random.default_rng(seed).permutation(n)
+    out = np.full(n, -1, dtype=np.int64)
+    # Rounds over the edges between uncoloured vertices only (row-sorted; the set shrinks fast).
+    r_e, c_e = np.repeat(np.arange(n), deg), G.indices
+    uncoloured = np.ones(n, dtype=bool)
+    while uncoloured.any():
+        latest = np.full(n, -1)  # the latest uncoloured distance-2 neighbour in the order
+        if r_e.size:
+            starts = np.concatenate([[0], np.flatnonzero(np.diff(r_e)) + 1])
+            latest[r_e[starts]] = np.maximum.reduceat(order[c_e], starts)
+        sel = uncoloured & (order > latest)
+        out[sel] = np.argmin(used[sel], axis=1)
+        hit = sel[c_e]
+        used[r_e[hit], out[c_e[hit]]] = True
+        uncoloured &= ~sel
+        keep = uncoloured[r_e] & uncoloured[c_e]
+        r_e, c_e = r_e[keep], c_e[keep]
+    colours[:n] = out
+    return colours

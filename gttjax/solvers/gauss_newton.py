@@ -69,6 +69,7 @@ import numpy as np
 import optimistix as optx
 import scipy.sparse as sp
 
+from ..geometry.topology import column_colouring
 from ..jacobians.blocks import jacobian_blocks
 from ..jacobians.operator import BlockSparseJacobian, FaceJacobian
 from . import mve_system as mv
@@ -253,7 +254,7 @@ def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, 
 
 
 class GaussNewtonModel(eqx.Module):
-    """The Gauss-Newton model of an MVE system at a point, for :class:`InexactNewtonDescent`.
+    """The Gauss-Newton model of an MVE system, for :class:`InexactNewtonDescent`.
 
     ``jacobian`` names the Jacobian model of the steps (``"full"``, ``"frozen"`` — Prop. 6.1 —
     or ``"block-diagonal"``); the residual the solver differentiates always has the exact
@@ -261,29 +262,30 @@ class GaussNewtonModel(eqx.Module):
 
     * :meth:`operator` — the model's Jacobian of the stacked residual ``(r, c, q)`` as a lineax
       operator (used instead of the exact one when the model is not ``"full"``);
-    * :meth:`factor` — the token of a sparse factor of the model's Gauss-Newton matrix
-      ``JᵀJ + J_qᵀJ_q + 2λ SᵀS`` (3n x 3n, coordinates coupled): the preconditioner refresh.
-      Factored on the host (CHOLMOD or SuperLU, as
-      :class:`~gttjax.solvers.cholesky.SparseCholesky` picks) in one callback; the factor it
-      replaces is released then unless it is pinned (the solve's own starting factor).
+    * :meth:`factor` — the token of a sparse factor of the Gauss-Newton matrix
+      ``JᵀJ + J_qᵀJ_q + 2λ SᵀS`` of a step's operator (3n x 3n, coordinates coupled): the
+      preconditioner refresh. The blocks of ``J`` and ``J_q`` come from three
+      Jacobian-vector products per colour of :func:`column_colouring` (about 10-20 colours
+      on a texture), not from a second assembly of the Jacobian — which would double the
+      compiled step (measured: +1 s of compilation per size bucket). Factored on the host
+      (CHOLMOD or SuperLU, as :class:`~gttjax.solvers.cholesky.SparseCholesky` picks) in one
+      callback; the factor it replaces is released then unless it is pinned (the solve's own
+      starting factor).
 
     A module, not a closure: one compiled step serves every problem of a size bucket.
     """
 
     system: mv.MVESystem
+    colours: Any
     jacobian: str = eqx.field(static=True)
     assembly: str = eqx.field(static=True)
 
-    def _parts(self, y):
+    def operator(self, y):
         s = self.system
         V = mv.full_vertices(y, s)
         blocks = jacobian_blocks(V, s.rings, s.w, s.b, self.jacobian, self.assembly)
         J = BlockSparseJacobian.from_blocks(blocks, s.rings, s.reverse_slot, s.rings.row_mask)
-        return J, mv._barrier_jacobian(V, s.barrier)
-
-    def operator(self, y):
-        J, Jq = self._parts(y)
-        s = self.system
+        Jq = mv._barrier_jacobian(V, s.barrier)
 
         def mv_(dx):
             dc = jnp.sqrt(2.0 * s.lam) * jnp.where(s.handle_mask[:, None], dx[s.handle_rows], 0.0)
@@ -291,8 +293,34 @@ class GaussNewtonModel(eqx.Module):
 
         return lx.FunctionLinearOperator(mv_, jax.eval_shape(lambda: y))
 
-    def factor(self, y, previous):
-        J, Jq = self._parts(y)
+    def blocks(self, operator):
+        """``J``'s one-ring blocks and ``J_q``'s face gradients, read off ``operator`` (which maps
+        ``dx`` to ``(J dx, ·, J_q dx)``) by one product per colour and coordinate."""
+        s = self.system
+        rows, D = s.rings.neighbors.shape
+        unknown = s.rings.mask & (s.rings.neighbors < rows) & s.rings.row_mask[:, None]
+        nbr = jnp.where(unknown, s.rings.neighbors, 0)
+        faces = s.barrier.faces
+        corner = faces < rows
+        fcol = self.colours[jnp.minimum(faces, rows - 1)]
+        ncol = self.colours[nbr]
+        dtype = s.w.dtype
+
+        def one_colour(c, acc):
+            blocks, grads = acc
+            seed = (self.colours == c).astype(dtype)[:, None] * jnp.eye(3, dtype=dtype)[:, None, :]  # (3, rows, 3)
+            r, _, q = jax.vmap(operator.mv)(seed)  # (3, rows, 3), (3, nf)
+            # Column k of block (i, s) is J[i, nbr] e_k, read at row i where nbr has colour c.
+            b = jnp.where(((ncol == c) & unknown)[..., None, None], jnp.moveaxis(r, 0, -1)[:, None], 0.0)
+            g = jnp.where(((fcol == c) & corner)[..., None], jnp.moveaxis(q, 0, -1)[:, None, :], 0.0)
+            return blocks + b, grads + g
+
+        zero = (jnp.zeros((rows, D, 3, 3), dtype), jnp.zeros(faces.shape + (3,), dtype))
+        blocks, grads = jax.lax.fori_loop(0, jnp.max(self.colours) + 1, one_colour, zero)
+        return BlockSparseJacobian(blocks, nbr, s.reverse_slot, unknown), FaceJacobian(grads, faces)
+
+    def factor(self, operator, y, previous):
+        J, Jq = self.blocks(operator)
         args = jax.lax.stop_gradient((J.blocks, J.neighbors, J.reverse_slot, J.unknown_mask, Jq.grads, Jq.faces,
                                       mv.constraint_diagonal(y, self.system), self.system.rings.row_mask, previous))
         return preconditioner.factor_token(_factor_gauss_newton_matrix, *args)
@@ -442,7 +470,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
                 # the factor it had, factor here and solve again.
                 def attempt(carry):
                     _, token, refresh_now, refreshes, _ = carry
-                    token = jax.lax.cond(refresh_now, lambda: self.model.factor(y, token), lambda: token)
+                    token = jax.lax.cond(refresh_now, lambda: self.model.factor(operator, y, token), lambda: token)
                     out = self._solve(operator, f_info, token, rtol, max_steps)
                     again = accurate & ~(out[3] <= self.accurate_rtol) & ~refresh_now
                     return again, token, again, refreshes + refresh_now.astype(refreshes.dtype), out
@@ -509,19 +537,23 @@ class ArmijoGaussNewton(optx.AbstractGaussNewton):
         return y, state, aux
 
 
-def make_solver(name: str, *, tol: float, length: float, token, system: mv.MVESystem, jacobian: str = "full",
+def make_solver(name: str, *, tol: float, length: float, token, system: mv.MVESystem, colours=None,
+                jacobian: str = "full",
                 assembly: str = "analytic", cg_max_steps: int = 200, confirm_rtol: float = 1e-6,
                 refresh_after: int = 30):
     """The optimistix solver of :func:`solve`'s ``solver`` for an MVE ``system`` (see the module)."""
     if name in ("gn", "gn-direct"):
         direct = name == "gn-direct"
+        if colours is None:
+            colours = column_colouring(system.rings.neighbors, system.rings.mask, system.rings.row_mask)
+        colours = jnp.asarray(colours)
         linear_solver = NormalPCG(rtol=1e-8 if direct else 0.1, max_steps=cg_max_steps, token=token,
                                   truncated_ok=True)
         f64 = functools.partial(jnp.asarray, dtype=jnp.float64)  # arrays, not static floats: one compilation
         descent = InexactNewtonDescent(
             linear_solver=linear_solver, grtol=f64(tol * tol), etol=f64(tol), stol=f64(tol), length=f64(length),
             forcing=not direct,
-            confirm_rtol=f64(confirm_rtol), model=GaussNewtonModel(system, jacobian, assembly), refresh=True,
+            confirm_rtol=f64(confirm_rtol), model=GaussNewtonModel(system, colours, jacobian, assembly), refresh=True,
             refresh_after=0 if direct else refresh_after, refresh_first=direct)
         return ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=descent)
     if name == "optimistix-lm":
@@ -578,7 +610,9 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
         elif E == 0.0:
             converged, reason, max_iterations = True, "exact", 0
         if max_iterations > 0:
-            opt = make_solver(solver, tol=tol, length=length, token=token, system=system, jacobian=jacobian,
+            opt = make_solver(solver, tol=tol, length=length, token=token, system=system,
+                              colours=model.problem.layout.column_colours if solver != "optimistix-lm" else None,
+                              jacobian=jacobian,
                               assembly=assembly, cg_max_steps=cg_max_steps)
             ours = solver != "optimistix-lm"
             state = _init(fn, opt, y, system)
