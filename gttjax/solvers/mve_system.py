@@ -68,15 +68,23 @@ def fold_measure(V, barrier: FoldBarrier):
 
 
 def _barrier_parts(V, barrier: FoldBarrier):
-    d = fold_measure(V, barrier)
-    hard = barrier.mask & ~barrier.soft
-    active = hard & (d < barrier.threshold) & (d > 0)
-    safe = jnp.where(active, d, barrier.threshold)
-    q = barrier.weight * (barrier.threshold / safe - 1.0)
-    penalty = barrier.weight * (1.0 - d / barrier.threshold)
-    q = jnp.where(barrier.mask & barrier.soft & (d < barrier.threshold), penalty, q)
-    folded = jnp.any(hard & (d <= 0)) & (barrier.weight > 0)
-    return q, folded
+    def on():
+        d = fold_measure(V, barrier)
+        hard = barrier.mask & ~barrier.soft
+        active = hard & (d < barrier.threshold) & (d > 0)
+        safe = jnp.where(active, d, barrier.threshold)
+        q = barrier.weight * (barrier.threshold / safe - 1.0)
+        penalty = barrier.weight * (1.0 - d / barrier.threshold)
+        q = jnp.where(barrier.mask & barrier.soft & (d < barrier.threshold), penalty, q)
+        return q, jnp.any(hard & (d <= 0))
+
+    def off():
+        return jnp.zeros(barrier.faces.shape[0], V.dtype), jnp.array(False)
+
+    # A weight-0 barrier (a problem without a guard, which keeps a guarded one's shapes so the
+    # two share compiled programs) costs nothing per evaluation: q = 0, nothing folds. The
+    # branch is taken at run time; its JVP and transpose are conds too (so inside CG as well).
+    return jax.lax.cond(barrier.weight > 0, on, off)
 
 
 def barrier_residual(V, barrier: FoldBarrier):
