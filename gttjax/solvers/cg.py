@@ -15,11 +15,14 @@ def tree_dot(a, b):
     return sum(jnp.vdot(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
-def pcg(matvec, b, precondition, rtol, max_steps):
+def pcg(matvec, b, precondition, rtol, max_steps, min_steps=0, min_rtol=0.0):
     """Solve ``A x = b`` (``A`` SPD, given by ``matvec``) from ``x = 0``.
 
     Stops when ``||b - A x||₂ ≤ rtol ||b||₂`` or after ``max_steps`` iterations; ``precondition``
-    applies an SPD approximation of ``A⁻¹``. Returns ``(x, residual_norm, steps)``.
+    applies an SPD approximation of ``A⁻¹``. With ``min_steps``, the first ``min_steps``
+    iterations go on past ``rtol`` down to ``min_rtol`` (an inexact-Newton solve whose
+    preconditioner is excellent gets an accurate step for the price of a truncated one).
+    Returns ``(x, residual_norm, steps)``.
     """
     bnorm = jnp.sqrt(tree_dot(b, b))
     z = precondition(b)
@@ -27,7 +30,8 @@ def pcg(matvec, b, precondition, rtol, max_steps):
 
     def cond(c):
         _, r, _, _, k = c
-        return (jnp.sqrt(tree_dot(r, r)) > rtol * bnorm) & (k < max_steps)
+        rnorm = jnp.sqrt(tree_dot(r, r))
+        return ((rnorm > rtol * bnorm) | ((k < min_steps) & (rnorm > min_rtol * bnorm))) & (k < max_steps)
 
     def body(c):
         x, r, p, rz, k = c

@@ -101,12 +101,12 @@ def gauss_newton_matrix(lin: mv.Linearization, n_unknown: int) -> sp.csc_matrix:
 
 
 # ---------------------------------------------------------------- linear solvers
-def _token_pcg(matvec, b, token, rtol, max_steps, truncated_ok=False):
+def _token_pcg(matvec, b, token, rtol, max_steps, truncated_ok=False, min_steps=0, min_rtol=0.0):
     """Preconditioned CG (the factor named by ``token``) as a lineax solver's ``compute`` result:
     ``successful`` when ``||b - A x||₂ <= rtol ||b||₂`` (or, with ``truncated_ok``, whenever the
     residual is finite), ``max_steps_reached`` otherwise. Stats: ``num_steps`` and the relative
     ``residual`` reached."""
-    x, rnorm, k = pcg(matvec, b, lambda r: preconditioner.apply(token, r), rtol, max_steps)
+    x, rnorm, k = pcg(matvec, b, lambda r: preconditioner.apply(token, r), rtol, max_steps, min_steps, min_rtol)
     bnorm = jnp.sqrt(tree_dot(b, b))
     rel = jnp.where(bnorm > 0, rnorm / jnp.where(bnorm > 0, bnorm, 1.0), 0.0)
     ok = (rnorm <= rtol * bnorm) | (rnorm == 0)
@@ -128,13 +128,16 @@ class NormalPCG(lx.AbstractLinearSolver):
     ``truncated_ok=True`` a solve that runs out of ``max_steps`` still returns its iterate as
     successful (any CG iterate from 0 is a descent direction of ``½||A x - b||²``; the line
     search and the outer stopping test judge the step). With ``truncated_ok=False`` it reports
-    ``max_steps_reached``.
+    ``max_steps_reached``. With ``min_steps``, the first ``min_steps`` iterations go on past
+    ``rtol`` down to ``min_rtol`` (:func:`~gttjax.solvers.cg.pcg`).
     """
 
     rtol: float
     max_steps: int
     token: Any
     truncated_ok: bool = False
+    min_steps: int = 0
+    min_rtol: float = 0.0
 
     def init(self, operator, options):
         lin = lx.linearise(operator)
@@ -143,7 +146,8 @@ class NormalPCG(lx.AbstractLinearSolver):
     def compute(self, state, vector, options):
         lin, lin_t = state
         b = lin_t.mv(vector)
-        return _token_pcg(lambda v: lin_t.mv(lin.mv(v)), b, self.token, self.rtol, self.max_steps, self.truncated_ok)
+        return _token_pcg(lambda v: lin_t.mv(lin.mv(v)), b, self.token, self.rtol, self.max_steps, self.truncated_ok,
+                          self.min_steps, self.min_rtol)
 
     def transpose(self, state, options):
         raise NotImplementedError("NormalPCG does not support differentiating through the linear solve")
@@ -547,8 +551,12 @@ def make_solver(name: str, *, tol: float, length: float, token, system: mv.MVESy
         if colours is None:
             colours = column_colouring(system.rings.neighbors, system.rings.mask, system.rings.row_mask)
         colours = jnp.asarray(colours)
+        # min_steps: an inexact solve whose preconditioner is excellent (the flat-texture
+        # factor on a smooth texture reaches 1e-6 in about 5 iterations) is made accurate for
+        # little more, so no extra step is needed to confirm the stop (benchmarks/solvers.py:
+        # 200² smooth, 5 -> 2 Gauss-Newton steps; rough textures unchanged).
         linear_solver = NormalPCG(rtol=1e-8 if direct else 0.1, max_steps=cg_max_steps, token=token,
-                                  truncated_ok=True)
+                                  truncated_ok=True, min_steps=0 if direct else 8, min_rtol=confirm_rtol)
         f64 = functools.partial(jnp.asarray, dtype=jnp.float64)  # arrays, not static floats: one compilation
         descent = InexactNewtonDescent(
             linear_solver=linear_solver, grtol=f64(tol * tol), etol=f64(tol), stol=f64(tol), length=f64(length),
