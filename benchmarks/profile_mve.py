@@ -8,19 +8,38 @@ from __future__ import annotations
 import argparse
 import cProfile
 import pstats
+import time
 
 from _common import cylinder, fmt, machine, table, write_section
 from gttjax.models import solve_mve
+from gttjax.solvers import gauss_newton, preconditioner
+
+# Host callbacks run on XLA's threads, which cProfile does not see: timed by wrappers instead
+# (installed before the first solve traces them).
+HOST = {"apply": 0.0, "refresh": 0.0}
+
+
+def _timed(name, fn):
+    def wrapped(*a):
+        t0 = time.perf_counter()
+        out = fn(*a)
+        HOST[name] += time.perf_counter() - t0
+        return out
+
+    return wrapped
+
+
+preconditioner._apply_host = _timed("apply", preconditioner._apply_host)
+gauss_newton._factor_gauss_newton_matrix = _timed("refresh", gauss_newton._factor_gauss_newton_matrix)
 
 COMPONENTS = {
     "set-up (`mve_model`: encoding, checks, weight matrix, factorisation)": ("models.py", "mve_model"),
     "  CHOLMOD symbolic analysis": ("~", "<built-in method cvxopt.cholmod.symbolic>"),
     "  CHOLMOD numeric factorisation": ("~", "<built-in method cvxopt.cholmod.numeric>"),
-    "CHOLMOD solves, all (initial guess, preconditioner)": ("~", "<built-in method cvxopt.cholmod.solve>"),
     "Gauss-Newton loop (`gauss_newton.solve`)": ("gauss_newton.py", "solve"),
-    "  compiled optimistix steps (linearise, CG, line search)": ("gauss_newton.py", "_step"),
-    "    preconditioner applications (host callback)": ("preconditioner.py", "_apply_host"),
-    "    Gauss-Newton matrix refreshes (assemble + factor)": ("gauss_newton.py", "_factor_gauss_newton_matrix"),
+    "  compiled optimistix steps (linearise, CG, line search)": ("equinox/_jit.py", "__call__"),
+    "    preconditioner applications (host callback)": ("host", "apply"),
+    "    Gauss-Newton matrix refreshes (host callback: assemble + factor)": ("host", "refresh"),
     "  energies per iterate (history)": ("gauss_newton.py", "record"),
 }
 
@@ -31,6 +50,7 @@ def main():
     args = p.parse_args()
     _, prob = cylinder(args.size)
     solve_mve(prob, tol=1e-8)  # warm: compile
+    HOST.update(apply=0.0, refresh=0.0)
     prof = cProfile.Profile()
     prof.enable()
     res = solve_mve(prob, tol=1e-8)
@@ -39,12 +59,16 @@ def main():
     total = res.timings["total"]
     rows = []
     for label, (file, func) in COMPONENTS.items():
-        cum = sum(v[3] for (f, _, name), v in stats.items() if name == func and (file == "~" or f.endswith(file)))
+        if file == "host":
+            cum = HOST[func]
+        else:
+            cum = sum(v[3] for (f, _, name), v in stats.items() if name == func and (file == "~" or f.endswith(file)))
         rows.append([label, fmt(cum), f"{100 * cum / total:.0f}%"])
     text = table(["component", "seconds", "share of the solve"], rows)
     note = (f"Total {total:.2f} s (setup {res.timings['setup']:.2f} s, iterations {res.timings['solve']:.2f} s), "
             f"{res.iterations} Gauss-Newton iterations, {sum(res.history['cg_iterations'])} CG iterations in all. "
-            "Indented rows are part of the row above them; the CHOLMOD-solve row spans set-up and loop.")
+            "Indented rows are part of the row above them; the host callbacks run on XLA's threads and are "
+            "timed by wrappers (cProfile sees only the main thread).")
     print(text), print(note)
     write_section("profile", f"## Where a {args.size}² GTT-MVE solve spends its time (`python benchmarks/profile_mve.py`)\n\n"
                   f"{machine()}; warm, one profiled solve (cProfile adds some overhead).\n\n{text}\n\n{note}\n")

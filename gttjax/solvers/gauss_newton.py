@@ -408,10 +408,14 @@ class InexactNewtonDescent(optx.NewtonDescent):
                              jnp.array(0.0), jnp.array(jnp.inf), token, jnp.array(self.refresh_first), f,
                              jnp.array(True), zero, zero)
 
-    def _solve(self, operator, f_info, token, rtol, max_steps):
+    def _solve(self, operator, f_info, token, rtol, max_steps, flat=True):
         solver = self.linear_solver
         if isinstance(solver, NormalPCG):
-            solver = eqx.tree_at(lambda s: (s.token, s.rtol, s.max_steps), solver, (token, rtol, max_steps))
+            # min_steps only with the starting (flat-texture) factor: after a refresh each CG
+            # iteration is a solve with the 3n x 3n factor, and the texture is a rough one.
+            min_steps = jnp.where(flat, solver.min_steps, 0)
+            solver = eqx.tree_at(lambda s: (s.token, s.rtol, s.max_steps, s.min_steps), solver,
+                                 (token, rtol, max_steps, min_steps))
         sol = lx.linear_solve(operator, f_info.residual, solver, throw=False)
         # (Another lineax solver, e.g. a direct one in a test: taken as exact.)
         its = sol.stats.get("num_steps", jnp.array(0))
@@ -475,7 +479,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
                 def attempt(carry):
                     _, token, refresh_now, refreshes, _ = carry
                     token = jax.lax.cond(refresh_now, lambda: self.model.factor(operator, y, token), lambda: token)
-                    out = self._solve(operator, f_info, token, rtol, max_steps)
+                    out = self._solve(operator, f_info, token, rtol, max_steps,
+                                      flat=(refreshes == 0) & ~refresh_now)
                     again = accurate & ~(out[3] <= self.accurate_rtol) & ~refresh_now
                     return again, token, again, refreshes + refresh_now.astype(refreshes.dtype), out
 
