@@ -338,3 +338,29 @@ def test_energy_test_of_the_optimistix_descent_skips_the_solve_once_the_energy_s
     falling = descent.query(y, at([0.5, 0.5]), first)
     assert not bool(falling.small)
     np.testing.assert_allclose(np.asarray(falling.newton), [0.5, 0.5])
+
+
+def test_cg_goes_on_past_a_loose_tolerance_while_within_min_steps():
+    # pcg(min_steps, min_rtol): an inexact-Newton solve stops at rtol, except within its first
+    # min_steps iterations, where it goes on down to min_rtol (cheap when the preconditioner is
+    # good). Here: a 40 x 40 SPD system, Jacobi-preconditioned.
+    import jax.numpy as jnp
+
+    from gttjax.solvers.cg import pcg
+
+    rng = np.random.default_rng(0)
+    Q, _ = np.linalg.qr(rng.standard_normal((40, 40)))
+    A = jnp.asarray(Q @ np.diag(np.linspace(1, 3, 40)) @ Q.T)
+    b = jnp.asarray(rng.standard_normal(40))
+    d = jnp.diag(A)
+
+    def solve(**kw):
+        x, r, k = pcg(lambda v: A @ v, b, lambda v: v / d, 0.1, 100, **kw)
+        return float(r / jnp.linalg.norm(b)), int(k)
+
+    loose, k_loose = solve()
+    assert 1e-2 < loose <= 0.1 and k_loose <= 3
+    tight, k_tight = solve(min_steps=30, min_rtol=1e-6)
+    assert tight <= 1e-6 and k_loose < k_tight <= 30
+    capped, k_capped = solve(min_steps=4, min_rtol=1e-12)  # min_rtol out of reach: stops at min_steps
+    assert k_capped == 4 and capped < loose
