@@ -135,8 +135,9 @@ def main():
                   f"λ = 1, initial guess `linearized`, our Gauss-Newton with CHOLMOD-preconditioned CG.\n\n"
                   f"{text}\n\n![Jacobian models](jacobian.png)\n\nOn a rough real texture the models part ways "
                   f"(one run each, rule (43) at its default 1e-4, at most 40 iterations): the frozen (Prop. 6.1) "
-                  f"and block-diagonal models omit the normals' derivative, which the steep gravel makes large, "
-                  f"and stall.\n\n{rough}\n")
+                  f"and block-diagonal models omit the normals' derivative, which the steep gravel makes large: "
+                  f"their steps stop lowering the energy (the relative-decrease test ends them) short of the "
+                  f"full model's minimum.\n\n{rough}\n")
 
 
 if __name__ == "__main__":
