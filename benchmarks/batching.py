@@ -15,13 +15,12 @@ the preconditioner's callbacks; the rest is the compiled JAX work).
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import fmt, machine, median_time, table, write_section
+from _common import fmt, machine, median_time, table, timed_into, write_section
 import gttjax.differentiable as differentiable
 import gttjax.solvers.preconditioner as preconditioner
 from gttjax.differentiable import heightmap_source, transfer_solve, transfer_topology
@@ -31,21 +30,11 @@ from gttjax.examples import cylinder_problem
 HOST = {"factor": 0.0, "apply": 0.0}
 
 
-def _timed(name, fn):
-    def wrapped(*a):
-        t0 = time.perf_counter()
-        out = fn(*a)
-        HOST[name] += time.perf_counter() - t0
-        return out
-
-    return wrapped
-
-
 def main():
     # Time the host side (factorisations and preconditioner applications) of every solve: the
     # callbacks are looked up when the solves are traced, so wrap them before compiling.
-    differentiable._build_factor = _timed("factor", differentiable._build_factor)
-    preconditioner._apply_host = _timed("apply", preconditioner._apply_host)
+    differentiable._build_factor = timed_into(HOST, "factor", differentiable._build_factor)
+    preconditioner._apply_host = timed_into(HOST, "apply", preconditioner._apply_host)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--size", type=int, default=64)
     p.add_argument("--batch", type=int, default=16)

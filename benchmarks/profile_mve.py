@@ -8,9 +8,8 @@ from __future__ import annotations
 import argparse
 import cProfile
 import pstats
-import time
 
-from _common import cylinder, fmt, machine, table, write_section
+from _common import cylinder, fmt, machine, table, timed_into, write_section
 from gttjax.models import solve_mve
 from gttjax.solvers import gauss_newton, preconditioner
 
@@ -19,18 +18,8 @@ from gttjax.solvers import gauss_newton, preconditioner
 HOST = {"apply": 0.0, "refresh": 0.0}
 
 
-def _timed(name, fn):
-    def wrapped(*a):
-        t0 = time.perf_counter()
-        out = fn(*a)
-        HOST[name] += time.perf_counter() - t0
-        return out
-
-    return wrapped
-
-
-preconditioner._apply_host = _timed("apply", preconditioner._apply_host)
-gauss_newton._factor_gauss_newton_matrix = _timed("refresh", gauss_newton._factor_gauss_newton_matrix)
+preconditioner._apply_host = timed_into(HOST, "apply", preconditioner._apply_host)
+gauss_newton._factor_gauss_newton_matrix = timed_into(HOST, "refresh", gauss_newton._factor_gauss_newton_matrix)
 
 COMPONENTS = {
     "set-up (`mve_model`: encoding, checks, weight matrix, factorisation)": ("models.py", "mve_model"),
