@@ -212,7 +212,7 @@ def residual_with_block_jvp(jacobian: str, assembly: str):
         blocks = jacobian_blocks(V, system.rings, system.w, system.b, jacobian, assembly)
         J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
         out = mv.search_residuals(x, system)
-        dc = jnp.sqrt(2.0 * system.lam) * jnp.where(system.handle_mask[:, None], dx[system.handle_rows], 0.0)
+        dc = mv.handle_tangent(dx, system)
         dq = jax.jvp(lambda y: mv.barrier_residual(mv.full_vertices(y, system), system.barrier), (x,), (dx,))[1]
         return out, (J.mv(dx), dc, dq)
 
@@ -292,8 +292,7 @@ class GaussNewtonModel(eqx.Module):
         Jq = mv._barrier_jacobian(V, s.barrier)
 
         def mv_(dx):
-            dc = jnp.sqrt(2.0 * s.lam) * jnp.where(s.handle_mask[:, None], dx[s.handle_rows], 0.0)
-            return J.mv(dx), dc, Jq.mv(dx)
+            return J.mv(dx), mv.handle_tangent(dx, s), Jq.mv(dx)
 
         return lx.FunctionLinearOperator(mv_, jax.eval_shape(lambda: y))
 

@@ -111,6 +111,11 @@ def full_vertices(x, system: MVESystem):
     return jnp.concatenate([x, system.fixed])
 
 
+def handle_tangent(dx, system: MVESystem):
+    """``sqrt(2λ) S dx``: the handle rows' part of the stacked residual's JVP (padding handles 0)."""
+    return jnp.sqrt(2.0 * system.lam) * jnp.where(system.handle_mask[:, None], dx[system.handle_rows], 0.0)
+
+
 def _residuals_and_folded(x, system: MVESystem):
     V = full_vertices(x, system)
     r = mve_residual(V, system.rings, system.w, system.b)
@@ -202,12 +207,6 @@ def linearize(x, system: MVESystem, jacobian: str, assembly: str = "analytic"):
     return lin, grad, _energies(r, c, q, folded)
 
 
-def normal_matvec(lin: Linearization, p):
-    """``(JᵀJ + J_qᵀJ_q + 2λ SᵀS) p``: the Gauss-Newton matrix (GN) applied to ``p``."""
-    return lin.matvec(p)
-
-
 residuals_jit = jax.jit(residuals)
 energy_terms_jit = jax.jit(energy_terms)
 linearize_jit = jax.jit(linearize, static_argnames=("jacobian", "assembly"))
-normal_matvec_jit = jax.jit(normal_matvec)
