@@ -74,7 +74,7 @@ from ..jacobians.blocks import jacobian_blocks
 from ..jacobians.operator import BlockSparseJacobian, FaceJacobian
 from . import mve_system as mv
 from . import preconditioner
-from ._compile import CompileTimer, call
+from ._compile import CompileTimer
 from .cg import pcg, tree_dot
 from .cholesky import SparseCholesky
 from .result import SolveResult
@@ -223,17 +223,28 @@ def residual_with_block_jvp(jacobian: str, assembly: str):
 
 
 
+def _energy_terms(residual):
+    """``(R, λ g, B)`` of a stacked residual ``(r, sqrt(2λ) c, q)`` (``q`` infinite on a folded
+    guarded face, so ``B`` is too), as :func:`mve_system.energy_terms` computes them."""
+    r, c, q = residual
+    return 0.5 * jnp.sum(r * r), 0.5 * jnp.sum(c * c), 0.5 * jnp.sum(q * q)
+
+
 @eqx.filter_jit
 def _init(fn, solver, y, system):
+    """The solver's state at ``y`` and the energy terms there."""
     f_struct, aux_struct = jax.eval_shape(fn, y, system)
-    return solver.init(fn, y, system, {}, f_struct, aux_struct, frozenset())
+    state = solver.init(fn, y, system, {}, f_struct, aux_struct, frozenset())
+    return state, _energy_terms(fn(y, system)[0])
 
 
 @eqx.filter_jit
 def _step(fn, solver, y, system, state):
+    """One optimistix step; also the energy terms of the last accepted point (its residual is
+    in the state already: the history costs no second evaluation)."""
     y, state, _ = solver.step(fn, y, system, {}, state, frozenset())
     done, result = solver.terminate(fn, y, system, {}, state, frozenset())
-    return y, state, done, result
+    return y, state, done, result, _energy_terms(state.f_info.residual)
 
 
 def _quiet(**kwargs) -> None:
@@ -605,8 +616,8 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
     keys = ("energy", "reconstruction", "constraint", "barrier")
     hist = {k: [] for k in keys + ("step", "alpha", "cg_iterations")}
 
-    def record(y):
-        R, G, B = (float(v) for v in call(mv.energy_terms_jit, y, system))
+    def record(terms):
+        R, G, B = (float(v) for v in terms)
         for k, v in zip(keys, (R + G + B, R, G, B)):
             hist[k].append(v)
         return R + G + B
@@ -615,26 +626,26 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
     # steps use the ``jacobian`` model (InexactNewtonDescent.model).
     fn = residual_with_block_jvp("full", assembly)
     converged, reason, refreshes = False, "max_iterations", 0
+    ours = solver != "optimistix-lm"
     with preconditioner.registered(model.lls.factor.solve, n) as token, CompileTimer() as ct:
-        E = record(y)
+        opt = make_solver(solver, tol=tol, length=length, token=token, system=system,
+                          colours=model.problem.layout.column_colours if ours else None,
+                          jacobian=jacobian,
+                          assembly=assembly, cg_max_steps=cg_max_steps)
+        state, terms = _init(fn, opt, y, system)
+        E = record(terms)
         if not np.isfinite(E):
             reason, max_iterations = "non_finite", 0
         elif E == 0.0:
             converged, reason, max_iterations = True, "exact", 0
         if max_iterations > 0:
-            opt = make_solver(solver, tol=tol, length=length, token=token, system=system,
-                              colours=model.problem.layout.column_colours if solver != "optimistix-lm" else None,
-                              jacobian=jacobian,
-                              assembly=assembly, cg_max_steps=cg_max_steps)
-            ours = solver != "optimistix-lm"
-            state = _init(fn, opt, y, system)
             moves, rejected, pending_cg = -1, 0, 0  # the first accepted "step" is the start itself
             for _ in range((max_iterations + 1) * (opt.max_backtracks + 2 if ours else 4)):
-                y, state, done, result = _step(fn, opt, y, system, state)
+                y, state, done, result, terms = _step(fn, opt, y, system, state)
                 if int(state.num_steps_since_acceptance) == 0:
                     moves += 1
                     if moves > 0:
-                        E = record(y)
+                        E = record(terms)
                         hist["alpha"].append(0.5 ** rejected)
                         hist["cg_iterations"].append(pending_cg)
                         ds = state.descent_state

@@ -208,5 +208,4 @@ def linearize(x, system: MVESystem, jacobian: str, assembly: str = "analytic"):
 
 
 residuals_jit = jax.jit(residuals)
-energy_terms_jit = jax.jit(energy_terms)
 linearize_jit = jax.jit(linearize, static_argnames=("jacobian", "assembly"))
