@@ -10,9 +10,11 @@ into setup / compile / iterations — and stitch).
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -52,13 +54,23 @@ def main():
         rows.append([name, rep["texture_vertices"], rep["iterations"]] + [fmt(med[s]) for s in STAGES] +
                     [fmt(solver["setup"]), fmt(solver["solve"])])
         print(rows[-1], flush=True)
-    t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "gttjax.cli", "demo", "-o", "/tmp/gttjax-bench-demo", "-q", "--no-render"],
-                   check=True)
-    cold = time.perf_counter() - t
+    # A fresh process, twice: with an empty compilation cache (a first run), then with the
+    # programs the first run kept (every later run of the command line).
+    fresh = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+        env["GTTJAX_COMPILATION_CACHE"] = cache
+        for _ in range(2):
+            t = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "gttjax.cli", "demo", "-o", "/tmp/gttjax-bench-demo", "-q",
+                            "--no-render"], check=True, env=env)
+            fresh.append(time.perf_counter() - t)
     text = table(["case", "texture vertices", "GN iterations"] + [f"{s} (s)" for s in STAGES] +
                  ["solve: setup (s)", "solve: iterations (s)"], rows)
-    note = (f"`gttjax demo --no-render` as a fresh process (imports, JIT compilation and all): {cold:.2f} s.")
+    note = (f"`gttjax demo --no-render` as a fresh process (imports, JIT compilation and all): {fresh[0]:.2f} s "
+            f"the first time, {fresh[1]:.2f} s once the command line's compilation cache holds the programs of "
+            "that first run (the Gauss-Newton step, which calls back into Python for its preconditioner, is "
+            "compiled in every process).")
     print(text), print(note)
     write_section("pipeline", f"## Pipeline (`python benchmarks/pipeline.py`)\n\n{machine()}; warm (compiled), "
                   f"median of {args.repeats}. GTT-MVE on the demo patch of Spot (geodesic disk, radius "

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 import sys
 import time
 from importlib import resources
@@ -285,6 +286,43 @@ def _transfer(args) -> int:
     return _finish(result, problem, args, lambda: _write_outputs(result, args.output, args.report, args.render, say))
 
 
+CACHE_ENV = "GTTJAX_COMPILATION_CACHE"
+
+
+def compilation_cache_dir(environ=None, jax_dir=None) -> str | None:
+    """The folder the command line keeps compiled XLA programs in, or ``None`` for none.
+
+    ``GTTJAX_COMPILATION_CACHE`` names it (``0``, ``off`` or empty: no cache); else
+    ``$XDG_CACHE_HOME/gttjax/xla`` (``~/.cache/gttjax/xla``). When JAX already has a cache
+    folder (``jax_dir``: ``JAX_COMPILATION_CACHE_DIR`` or the caller's configuration), that
+    one is left alone (``None``).
+    """
+    environ = os.environ if environ is None else environ
+    if jax_dir:
+        return None
+    value = environ.get(CACHE_ENV)
+    if value is not None:
+        return None if value.strip().lower() in ("", "0", "off", "false", "no") else value
+    root = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(root, "gttjax", "xla")
+
+
+def _enable_compilation_cache(jax) -> None:
+    """Keep compiled programs between runs (a later ``gttjax`` process loads them instead of
+    compiling; see ``benchmarks/pipeline.py``). Programs that call back into Python — the
+    Gauss-Newton step, whose preconditioner is a host factor — are not cacheable by JAX and
+    are compiled in every process. A folder that cannot be made means no cache, not an error."""
+    folder = compilation_cache_dir(jax_dir=jax.config.jax_compilation_cache_dir)
+    if folder is None:
+        return
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError:
+        return
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+
+
 def main(argv=None) -> int:
     import jax
 
@@ -293,6 +331,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     # The library leaves JAX's configuration to its caller; the command line is the caller.
     jax.config.update("jax_enable_x64", True)
+    _enable_compilation_cache(jax)
     try:
         return _demo(args) if args.command == "demo" else _transfer(args)
     except BadResult as exc:

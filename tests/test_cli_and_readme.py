@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 import gttjax
-from gttjax.cli import main
+from gttjax.cli import compilation_cache_dir, main
 
 from .conftest import DATA
 
@@ -113,12 +114,27 @@ def test_readme_command_line_example_runs_verbatim(tmp_path):
     # fresh clone has it; only the output names are sent to a temporary folder.
     text = (ROOT / "README.md").read_text()
     block = re.findall(r"```bash\n(.*?)```", text, flags=re.S)[2]
+    # As on a user's machine: no JAX cache folder set, so the command line keeps its own.
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["GTTJAX_COMPILATION_CACHE"] = str(tmp_path / "xla")
     exe = shutil.which("gttjax") or str(Path(sys.executable).with_name("gttjax"))
     for line in block.strip().splitlines():
         argv = line.split()
         assert argv[0] == "gttjax"
         argv = [str(tmp_path / a) if a in ("out.ply", "out.json") else a for a in argv[1:]]
         res = subprocess.run([exe, *argv, *(["-q"] if "--help" not in argv else [])], cwd=ROOT,
-                             capture_output=True, text=True, timeout=300)
+                             capture_output=True, text=True, timeout=300, env=env)
         assert res.returncode == 0, res.stderr
     assert (tmp_path / "out.ply").is_file() and json.loads((tmp_path / "out.json").read_text())["quality"]["ok"]
+    assert any((tmp_path / "xla").iterdir()), "the command line kept no compiled program"
+
+
+def test_command_line_compilation_cache_folder():
+    home = os.path.join(os.path.expanduser("~"), ".cache", "gttjax", "xla")
+    assert compilation_cache_dir({}) == home
+    assert compilation_cache_dir({"XDG_CACHE_HOME": "/c"}) == os.path.join("/c", "gttjax", "xla")
+    assert compilation_cache_dir({"GTTJAX_COMPILATION_CACHE": "/x", "XDG_CACHE_HOME": "/c"}) == "/x"
+    for off in ("0", "off", "", "False"):
+        assert compilation_cache_dir({"GTTJAX_COMPILATION_CACHE": off}) is None
+    # JAX's own folder (JAX_COMPILATION_CACHE_DIR, or the caller's jax.config) is left alone.
+    assert compilation_cache_dir({"GTTJAX_COMPILATION_CACHE": "/x"}, jax_dir="/j") is None
