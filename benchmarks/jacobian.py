@@ -64,7 +64,7 @@ def run(sizes, repeats):
         for jac in MODELS:
             solve_mve(prob, jacobian=jac, tol=1e-8, max_iterations=60)  # warm
             t, res = median_time(lambda: solve_mve(prob, jacobian=jac, tol=1e-8, max_iterations=60), repeats)
-            row.append(f"{res.iterations} / {fmt(t)} s" + ("" if res.converged else " (not converged)"))
+            row.append(f"{res.iterations} / {fmt(t)} s" + ("" if res.converged else f" (not converged: {res.reason})"))
             plot.setdefault(jac, []).append((n, t, res.history["energy"]))
         rows.append(row)
         print(row, flush=True)
@@ -89,7 +89,8 @@ def rough_texture(repeats, resolution=80, height=0.03):
     for jac in MODELS:
         solve_mve(prob, jacobian=jac, max_iterations=40)  # warm
         t, res = median_time(lambda: solve_mve(prob, jacobian=jac, max_iterations=40), repeats)
-        row.append(f"{res.iterations} / {fmt(t)} s, J = {res.energy:.4g}" + ("" if res.converged else " (not converged)"))
+        row.append(f"{res.iterations} / {fmt(t)} s, J = {res.energy:.4g}" +
+                   ("" if res.converged else f" (not converged: {res.reason})"))
         print(row, flush=True)
     return table(["texture", "unknowns"] + [f"GN {m}: iterations / time / energy" for m in MODELS], [row])
 
@@ -136,8 +137,9 @@ def main():
                   f"{text}\n\n![Jacobian models](jacobian.png)\n\nOn a rough real texture the models part ways "
                   f"(one run each, rule (43) at its default 1e-4, at most 40 iterations): the frozen (Prop. 6.1) "
                   f"and block-diagonal models omit the normals' derivative, which the steep gravel makes large: "
-                  f"their steps stop lowering the energy (the relative-decrease test ends them) short of the "
-                  f"full model's minimum.\n\n{rough}\n")
+                  f"their steps stop lowering the energy short of the full model's minimum, and the solve "
+                  f"says so: where an exact Gauss-Newton step would still gain more than tol x J "
+                  f"(½ ∇Jᵀ M⁻¹ ∇J, M the preconditioner) it ends \"stalled\", not converged.\n\n{rough}\n")
 
 
 if __name__ == "__main__":

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+import gttjax
 from gttjax.descriptors import laplacian_weights, weight_matrix
 from gttjax.errors import ConvergenceError
 from gttjax.examples import cylinder_problem
@@ -49,8 +52,35 @@ def test_every_mve_solver_reaches_the_same_minimiser(small, reference, solver):
 def test_every_jacobian_model_reaches_the_same_minimiser(small, reference, jacobian, assembly):
     _, prob = small
     res = solve_mve(prob, jacobian=jacobian, assembly=assembly, tol=1e-10, max_iterations=200)
-    assert res.converged, res.reason
+    # A model Jacobian's steps end near, not at, the minimiser (their fixed point is where
+    # J̃ᵀr = 0): converged when an exact step would gain under tol, else "stalled".
+    assert res.converged or (jacobian != "full" and res.reason == "stalled"), res.reason
     assert np.abs(res.vertices - reference.vertices).max() < 1e-6 * np.abs(reference.vertices).max()
+    if res.converged:
+        assert res.energy - reference.energy <= 1e-8 * reference.energy
+
+
+def _rough_cylinder(n=32, amplitude=0.04):
+    from gttjax.pipeline.texture import _resample, read_heightmap
+
+    h = _resample(read_heightmap(Path(gttjax.__file__).parent / "data" / "gravel_160.png"), n)
+    h = amplitude * (h - h.mean()) / np.abs(h - h.mean()).max()
+    P = cylinder_problem(n, rate=20.0, seed=0, heights=h)
+    return build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids, P.handle_targets,
+                         lam=1.0)
+
+
+def test_a_model_jacobian_that_stops_short_of_the_minimum_says_so():
+    # Steep gravel: the frozen (Prop. 6.1) and block-diagonal models omit the normals'
+    # derivative, which is large here, and their steps stop lowering the energy well above the
+    # minimum. That is "stalled", not a convergence; the exact model converges.
+    prob = _rough_cylinder()
+    exact = solve_mve(prob, solver="gn-direct", tol=1e-10)
+    assert solve_mve(prob).converged
+    for jacobian in ("frozen", "block-diagonal"):
+        res = solve_mve(prob, jacobian=jacobian, max_iterations=40)
+        assert res.energy >= (1 + 1e-3) * exact.energy  # well above the minimum...
+        assert not res.converged and res.reason == "stalled", (jacobian, res.reason)  # ...and it says so
 
 
 @pytest.mark.parametrize("init", ["linearized", "source", "ncc", "minimal", "array"])

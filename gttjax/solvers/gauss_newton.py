@@ -48,7 +48,11 @@ but the first two only count after a step whose linear solve was accurate (CG re
 ``confirm_rtol``): a short step from a truncated inner solve says nothing about the
 minimiser. When one of them is met after an inexact step, the next steps are solved to
 ``accurate_rtol`` (CG, or a fresh factor if CG cannot get there) and the test is made again.
-A non-finite energy is a failure ("non_finite"), never a convergence.
+A non-finite energy is a failure ("non_finite"), never a convergence. With a model Jacobian
+(``jacobian="frozen"`` or ``"block-diagonal"``) the steps' fixed point is not the minimiser:
+a step or energy stop there also needs the decrease an exact Gauss-Newton step would still
+bring, ``½ ∇Jᵀ M⁻¹ ∇J`` (``M`` the preconditioner), to be under ``tol · J``, or the solve
+ends "stalled", not converged (it stopped short of the minimum; ``benchmarks/jacobian.py``).
 
 The solve runs optimistix's ``init`` / ``step`` / ``terminate`` in a Python loop around one
 compiled step (one compilation per size bucket), which is what lets it report the energy
@@ -342,7 +346,7 @@ class GaussNewtonModel(eqx.Module):
 
 # ---------------------------------------------------------------- the descent
 # Why a descent stopped (InexactNewtonDescent's state.reason).
-REASON_NAMES = ("", "exact", "gradient", "step", "energy")
+REASON_NAMES = ("", "exact", "gradient", "step", "energy", "stalled")
 
 
 class _DescentState(eqx.Module):
@@ -390,7 +394,10 @@ class InexactNewtonDescent(optx.NewtonDescent):
       ``E = 0`` always stops. With ``confirm_rtol`` set, ``etol`` and ``stol`` only count
       when the solve of that step reached ``confirm_rtol``; when met after an inexact solve,
       later solves go to ``accurate_rtol`` (at most ``2 refresh_after`` CG iterations, then a
-      refreshed factor) and the test is made again.
+      refreshed factor) and the test is made again. With ``check_gap`` (for a model Jacobian
+      that is not the exact one), a stop on ``etol`` or ``stol`` where an exact Gauss-Newton
+      step would still lower ``E`` by more than ``etol E`` (``½ ∇Eᵀ M⁻¹ ∇E``, ``M`` the
+      preconditioner) is "stalled" (reason 5): the solve stops there, not converged.
 
     All tests are invariant under a rigid motion of the problem.
     """
@@ -405,6 +412,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
     eta_min: float = 1e-10
     confirm_rtol: Any = None
     accurate_rtol: float = 1e-8
+    check_gap: bool = eqx.field(default=False, static=True)
     model: GaussNewtonModel | None = None
     refresh: bool = eqx.field(default=False, static=True)
     refresh_after: int = eqx.field(default=30, static=True)
@@ -460,6 +468,18 @@ class InexactNewtonDescent(optx.NewtonDescent):
             confirmed = met
         stop = exact | grad_ok | confirmed
         reason = jnp.where(exact, 1, jnp.where(grad_ok, 2, jnp.where(step_ok, 3, 4)))
+        if self.check_gap and self.etol is not None:
+            # The steps of a model Jacobian (frozen, block-diagonal) can stop lowering the
+            # energy short of the minimiser: their fixed point (J̃ᵀr = 0) is no stationary point
+            # of E. A stop on the step or energy test then also needs the decrease an exact
+            # Gauss-Newton step would still bring, ½ ∇Eᵀ M⁻¹ ∇E (M the preconditioner, about the
+            # Gauss-Newton matrix), to be within etol of E; else the solve is "stalled": it
+            # stops there and says it did not converge.
+            def gap():
+                return 0.5 * tree_dot(g, preconditioner.apply(state.token, g))
+
+            short = jax.lax.cond(confirmed & ~exact & ~grad_ok, gap, lambda: jnp.zeros((), E.dtype)) > self.etol * E
+            reason = jnp.where(confirmed & ~exact & ~grad_ok & short, 5, reason)
         common = dict(first=jnp.array(False), energy=E, g0=g0, rel_step=rel_step, accurate=accurate)
 
         def stopped():
@@ -576,7 +596,8 @@ def make_solver(name: str, *, tol: float, length: float, token, system: mv.MVESy
         descent = InexactNewtonDescent(
             linear_solver=linear_solver, grtol=f64(tol * tol), etol=f64(tol), stol=f64(tol), length=f64(length),
             forcing=not direct,
-            confirm_rtol=f64(confirm_rtol), model=GaussNewtonModel(system, colours, jacobian, assembly), refresh=True,
+            confirm_rtol=f64(confirm_rtol), check_gap=jacobian != "full",
+            model=GaussNewtonModel(system, colours, jacobian, assembly), refresh=True,
             refresh_after=0 if direct else refresh_after, refresh_first=direct)
         return ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=descent)
     if name == "optimistix-lm":
@@ -661,6 +682,7 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
                     converged = result == optx.RESULTS.successful
                     if converged:
                         reason = REASON_NAMES[int(state.descent_state.reason)] if ours else "optimistix"
+                        converged = reason != "stalled"
                     else:
                         reason = _REASONS.get(optx.RESULTS[result], optx.RESULTS[result])
                     break
