@@ -394,3 +394,21 @@ def test_cg_goes_on_past_a_loose_tolerance_while_within_min_steps():
     assert tight <= 1e-6 and k_loose < k_tight <= 30
     capped, k_capped = solve(min_steps=4, min_rtol=1e-12)  # min_rtol out of reach: stops at min_steps
     assert k_capped == 4 and capped < loose
+
+
+def test_a_refresh_that_would_not_fit_in_memory_is_refused_and_the_solve_still_converges(monkeypatch):
+    # The 3n x 3n factor of a preconditioner refresh needs memory; when it would not fit, the
+    # host refuses it (hands the factor in use back) and the solve goes on with more CG.
+    from gttjax.solvers import gauss_newton, preconditioner
+
+    prob = _rough_cylinder(amplitude=0.08)
+    refreshed = solve_mve(prob, tol=1e-8)
+    assert refreshed.converged and refreshed.history["preconditioner_refreshes"] >= 1
+    monkeypatch.setattr(gauss_newton, "REFRESH_BYTES_PER_NONZERO", 1e30)
+    held = set(preconditioner._factors)
+    refused = solve_mve(prob, tol=1e-8)
+    assert refused.converged, refused.reason
+    assert refused.history["preconditioner_refreshes"] == 0
+    assert max(refused.history["cg_iterations"]) > 60  # CG had its full budget, not the refresh's
+    assert abs(refused.energy - refreshed.energy) <= 1e-8 * refreshed.energy
+    assert set(preconditioner._factors) == held  # no factor left behind

@@ -256,12 +256,31 @@ def _quiet(**kwargs) -> None:
 
 
 # ---------------------------------------------------------------- preconditioner refresh
+# Peak memory of factoring the 3n x 3n Gauss-Newton matrix, per non-zero of the matrix: 134-153
+# bytes with SuperLU and 108-115 with CHOLMOD at 66k-118k rows (gravel 150²-200², fresh
+# processes), growing slowly with the size (the fill does). A refresh that would need more than
+# REFRESH_MEMORY_SHARE of the available memory is not made: the solve goes on with the factor
+# it has (more CG iterations, no out-of-memory kill).
+REFRESH_BYTES_PER_NONZERO = 200
+REFRESH_MEMORY_SHARE = 0.5
+
+
 def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, row_mask, previous):
-    """Host side of :meth:`GaussNewtonModel.factor`: assemble and factor, drop the factor it replaces."""
+    """Host side of :meth:`GaussNewtonModel.factor`: assemble and factor, drop the factor it
+    replaces first (so that two factors are never held at once). When the factor would not fit
+    in memory (:data:`REFRESH_BYTES_PER_NONZERO`), the preconditioner in use is kept: its own
+    token is handed back, which tells :class:`InexactNewtonDescent` to stop asking."""
+    from ..pipeline.texture import available_memory
+
     n = int(np.asarray(row_mask).sum())
     lin = mv.Linearization(BlockSparseJacobian(blocks, nbr, rev, unknown), None, FaceJacobian(grads, faces), cdiag)
-    factor = SparseCholesky(gauss_newton_matrix(lin, n))
+    M = gauss_newton_matrix(lin, n)
+    avail = available_memory()
+    if avail is not None and REFRESH_BYTES_PER_NONZERO * M.nnz > REFRESH_MEMORY_SHARE * avail:
+        return int(previous)  # refused: the descent goes on with this factor
     preconditioner.discard(previous)
+    factor = SparseCholesky(M)
+    del M
 
     def apply_inverse(R):
         # R: (n, 3k), k right-hand sides in (n, 3) layout -> coordinate-major (3n, k) and back.
@@ -364,6 +383,7 @@ class _DescentState(eqx.Module):
     exact_enough: Any  # the last solve reached confirm_rtol
     cg_steps: Any  # CG iterations of the last solve
     refreshes: Any  # preconditioner refreshes so far
+    unrefreshable: Any  # a refresh was refused (the factor would not fit in memory): no more tries
 
 
 def _energy(f_info):
@@ -424,7 +444,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
         token = jnp.asarray(getattr(self.linear_solver, "token", 0))
         return _DescentState(y, optx.RESULTS.successful, f, zero, jnp.array(True), jnp.array(jnp.inf),
                              jnp.array(0.0), jnp.array(jnp.inf), token, jnp.array(self.refresh_first), f,
-                             jnp.array(True), zero, zero)
+                             jnp.array(True), zero, zero, f)
 
     def _solve(self, operator, f_info, token, rtol, max_steps, flat=True):
         solver = self.linear_solver
@@ -486,7 +506,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
             return _DescentState(newton=jax.tree.map(jnp.zeros_like, y), result=optx.RESULTS.successful,
                                  small=jnp.array(True), reason=reason, token=state.token, refresh=state.refresh,
                                  exact_enough=state.exact_enough, cg_steps=jnp.array(0),
-                                 refreshes=state.refreshes, **common)
+                                 refreshes=state.refreshes, unrefreshable=state.unrefreshable, **common)
 
         def newton_solve():
             operator = f_info.jac
@@ -500,26 +520,36 @@ class InexactNewtonDescent(optx.NewtonDescent):
             if not self.refresh:
                 newton, result, its, rel = self._solve(operator, f_info, state.token, rtol, max_steps)
                 token, refreshes, refresh_next = state.token, state.refreshes, jnp.array(False)
+                off = state.unrefreshable
             else:
+                full_steps = max_steps
                 max_steps = jnp.where(accurate, max(2 * self.refresh_after, 1), max_steps)
 
                 # One or two attempts (one traced solve and one traced factorisation, compiled
                 # once): factor first if asked; if an accurate solve CG could not finish with
-                # the factor it had, factor here and solve again.
+                # the factor it had, factor here and solve again. A refused factorisation (the
+                # host hands the same token back: it would not fit in memory) ends the
+                # refreshes of this solve, and CG gets its full max_steps instead.
                 def attempt(carry):
-                    _, token, refresh_now, refreshes, _ = carry
-                    token = jax.lax.cond(refresh_now, lambda: self.model.factor(operator, y, token), lambda: token)
-                    out = self._solve(operator, f_info, token, rtol, max_steps,
-                                      flat=(refreshes == 0) & ~refresh_now)
-                    again = accurate & ~(out[3] <= self.accurate_rtol) & ~refresh_now
-                    return again, token, again, refreshes + refresh_now.astype(refreshes.dtype), out
+                    _, token, refresh_now, refreshes, off, _ = carry
+                    refresh_now = refresh_now & ~off
+                    new = jax.lax.cond(refresh_now, lambda: self.model.factor(operator, y, token), lambda: token)
+                    refused = refresh_now & (new == token)
+                    done = refresh_now & ~refused
+                    off = off | refused
+                    refreshes = refreshes + done.astype(refreshes.dtype)
+                    out = self._solve(operator, f_info, new, rtol, jnp.where(off, full_steps, max_steps),
+                                      flat=refreshes == 0)
+                    again = accurate & ~(out[3] <= self.accurate_rtol) & ~done & ~off
+                    return again, new, again, refreshes, off, out
 
                 dummy = jax.eval_shape(lambda: self._solve(operator, f_info, state.token, rtol, max_steps))
                 dummy = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), dummy)
-                _, token, _, refreshes, out = jax.lax.while_loop(
-                    lambda c: c[0], attempt, (jnp.array(True), state.token, state.refresh, state.refreshes, dummy))
+                _, token, _, refreshes, off, out = jax.lax.while_loop(
+                    lambda c: c[0], attempt,
+                    (jnp.array(True), state.token, state.refresh, state.refreshes, state.unrefreshable, dummy))
                 newton, result, its, rel = out
-                refresh_next = its > self.refresh_after
+                refresh_next = (its > self.refresh_after) & ~off
             if self.model is not None and self.model.jacobian != "full":
                 # A model step may point uphill: take the preconditioned gradient instead,
                 # which descends for any SPD preconditioner (and is no accurate step).
@@ -529,7 +559,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
             exact_enough = jnp.array(True) if self.confirm_rtol is None else rel <= self.confirm_rtol
             return _DescentState(newton=newton, result=result, small=jnp.array(False), reason=jnp.array(0),
                                  token=token, refresh=refresh_next, exact_enough=exact_enough, cg_steps=its,
-                                 refreshes=refreshes, **common)
+                                 refreshes=refreshes, unrefreshable=off, **common)
 
         return jax.lax.cond(stop, stopped, newton_solve)
 

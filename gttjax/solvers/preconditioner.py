@@ -121,20 +121,24 @@ def apply(token, r):
 def factor_token(build: Callable, *arrays):
     """Factor on the host from (traced) ``arrays`` and return the token of the factor.
 
-    ``build(*numpy_arrays)`` returns ``(solve, n)``. Jittable and vmappable (one factor per
-    batch member, in one host call).
+    ``build(*numpy_arrays)`` returns ``(solve, n)``, or an ``int``: an existing token, handed
+    back as it is (the build declined to factor). Jittable and vmappable (one factor per batch
+    member, in one host call).
     """
     ranks = [np.ndim(a) for a in arrays]  # per member: under vmap the host sees batch axes in front
+
+    def token_of(built):
+        return int(built) if isinstance(built, (int, np.integer)) else register(*built, pinned=False)
 
     def host(*arrays):
         arrays = [np.asarray(a) for a in arrays]
         batch = np.broadcast_shapes(*[a.shape[: a.ndim - s] for a, s in zip(arrays, ranks)])
         if batch == ():
-            return np.asarray(register(*build(*arrays), pinned=False), dtype=np.int64)
+            return np.asarray(token_of(build(*arrays)), dtype=np.int64)
         out = np.empty(batch, dtype=np.int64)
         for idx in np.ndindex(*batch):
             member = [a[idx] if a.ndim > s else a for a, s in zip(arrays, ranks)]
-            out[idx] = register(*build(*member), pinned=False)
+            out[idx] = token_of(build(*member))
         return out
 
     return jax.pure_callback(host, jax.ShapeDtypeStruct((), jnp.int64), *arrays, vmap_method="broadcast_all")
