@@ -24,7 +24,8 @@ first by the fixed factor of ``(I - W)ᵀ(I - W) + 2λ SᵀS`` (``W`` the MVE we
 source: the Gauss-Newton matrix of a flat texture) — excellent for smooth textures, poor for
 rough ones. When a solve needs more than ``refresh_after`` CG iterations, the next one first
 factors the Gauss-Newton matrix at the current iterate (3n x 3n, coordinates coupled, with
-the fold barrier's rows) and keeps that factor until a solve again needs many. CG's relative
+the fold barrier's rows) and keeps that factor until a solve again needs many (a factor that
+would not fit in memory is refused, and CG goes on with the one it has). CG's relative
 tolerance is the forcing term ``η_k = min(η_max, sqrt(||g_k|| / ||g_0||))``. ``"gn-direct"``
 factors the Gauss-Newton matrix at every step: the exact reference.
 
