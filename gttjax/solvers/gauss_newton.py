@@ -259,17 +259,25 @@ def _quiet(**kwargs) -> None:
 # ---------------------------------------------------------------- preconditioner refresh
 # Peak memory of factoring the 3n x 3n Gauss-Newton matrix, per non-zero of the matrix: 134-153
 # bytes with SuperLU and 108-115 with CHOLMOD at 66k-118k rows (gravel 150²-200², fresh
-# processes), growing slowly with the size (the fill does). A refresh that would need more than
-# REFRESH_MEMORY_SHARE of the available memory is not made: the solve goes on with the factor
-# it has (more CG iterations, no out-of-memory kill).
+# processes), and far more beyond (SuperLU at 274k rows, the 400² disk: over 14 GB for a matrix
+# of about 19M non-zeros, the run stopped there). The estimate is REFRESH_BYTES_PER_NONZERO per
+# non-zero, times (rows / REFRESH_ROWS)² above REFRESH_ROWS rows (deliberately pessimistic); a
+# refresh that would need more than REFRESH_MEMORY_SHARE of the available memory is not made:
+# the solve goes on with the factor it has (more CG iterations, no out-of-memory kill).
 REFRESH_BYTES_PER_NONZERO = 200
+REFRESH_ROWS = 100_000
 REFRESH_MEMORY_SHARE = 0.5
+
+
+def refresh_bytes(rows: int, nonzeros: int) -> float:
+    """The memory a refresh's factor is estimated to need (see :data:`REFRESH_BYTES_PER_NONZERO`)."""
+    return REFRESH_BYTES_PER_NONZERO * nonzeros * max(1.0, rows / REFRESH_ROWS) ** 2
 
 
 def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, row_mask, previous):
     """Host side of :meth:`GaussNewtonModel.factor`: assemble and factor, drop the factor it
     replaces first (so that two factors are never held at once). When the factor would not fit
-    in memory (:data:`REFRESH_BYTES_PER_NONZERO`), the preconditioner in use is kept: its own
+    in memory (:func:`refresh_bytes`), the preconditioner in use is kept: its own
     token is handed back, which tells :class:`InexactNewtonDescent` to stop asking."""
     from ..pipeline.texture import available_memory
 
@@ -277,7 +285,7 @@ def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, 
     lin = mv.Linearization(BlockSparseJacobian(blocks, nbr, rev, unknown), None, FaceJacobian(grads, faces), cdiag)
     M = gauss_newton_matrix(lin, n)
     avail = available_memory()
-    if avail is not None and REFRESH_BYTES_PER_NONZERO * M.nnz > REFRESH_MEMORY_SHARE * avail:
+    if avail is not None and refresh_bytes(M.shape[0], M.nnz) > REFRESH_MEMORY_SHARE * avail:
         return int(previous)  # refused: the descent goes on with this factor
     preconditioner.discard(previous)
     factor = SparseCholesky(M)
