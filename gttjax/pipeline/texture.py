@@ -122,9 +122,12 @@ class Texture:
 MAX_IMAGE_PIXELS = 64_000_000  # an image file larger than 8000 x 8000 is not decoded
 MAX_TEXTURE_VERTICES = 1024 * 1024  # a texture mesh: 1024² pixels of a square footprint
 # Peak memory of a transfer grows with the texture: `python benchmarks/memory.py` (2 cores,
-# SuperLU, Spot, GTT-MVE) measured 0.60 / 1.28 / 4.93 GB at 6k / 23k / 91k texture vertices,
-# fitted by 0.19 GB + 51.6 kB per vertex; the estimate below rounds both up.
-BASE_BYTES = 250e6
+# SuperLU, Spot, GTT-MVE) measured 0.60 / 1.28 / 4.93 GB at 6k / 23k / 91k texture vertices on
+# the former host loop, and 0.85 / 1.66 GB at 6k / 23k on the one Gauss-Newton (whose
+# preconditioner refresh is refused when its factor would not fit: see
+# gttjax.solvers.gauss_newton.refresh_bytes; benchmarks/RESULTS.md). The estimate below lies
+# above every one of them.
+BASE_BYTES = 560e6
 BYTES_PER_TEXTURE_VERTEX = 52e3
 
 
