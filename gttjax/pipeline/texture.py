@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .._args import choice, integer, real
+from .._memory import available_memory
 from ..errors import GTTError, MeshIOError, ResourceError, TextureError
 from ..geometry.footprint import footprint_area, footprint_mesh, footprint_perimeter
 from ..geometry.io import MESH_SUFFIXES, load_mesh
@@ -129,36 +130,6 @@ MAX_TEXTURE_VERTICES = 1024 * 1024  # a texture mesh: 1024² pixels of a square 
 # above every one of them.
 BASE_BYTES = 560e6
 BYTES_PER_TEXTURE_VERTEX = 52e3
-
-
-def available_memory() -> float | None:
-    """Bytes of memory available to this process (MemAvailable, capped by a cgroup limit)."""
-    avail = None
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    avail = float(line.split()[1]) * 1024
-                    break
-    except OSError:
-        try:
-            import os
-
-            avail = float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-        except (ValueError, OSError, AttributeError):
-            return None
-    for limit_file, usage_file in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
-                                   ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
-                                    "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
-        try:
-            limit = Path(limit_file).read_text().strip()
-            if limit != "max" and float(limit) < 1e18:
-                free = float(limit) - float(Path(usage_file).read_text().strip())
-                avail = free if avail is None else min(avail, free)
-            break
-        except (OSError, ValueError):
-            continue
-    return avail
 
 
 def check_texture_size(n_vertices: int, what: str = "the texture") -> None:

@@ -74,6 +74,7 @@ import numpy as np
 import optimistix as optx
 import scipy.sparse as sp
 
+from .._memory import available_memory
 from ..geometry.topology import column_colouring
 from ..jacobians.blocks import jacobian_blocks
 from ..jacobians.operator import BlockSparseJacobian, FaceJacobian
@@ -229,10 +230,9 @@ def residual_with_block_jvp(jacobian: str, assembly: str):
 
 
 def _energy_terms(residual):
-    """``(R, λ g, B)`` of a stacked residual ``(r, sqrt(2λ) c, q)`` (``q`` infinite on a folded
-    guarded face, so ``B`` is too), as :func:`mve_system.energy_terms` computes them."""
-    r, c, q = residual
-    return 0.5 * jnp.sum(r * r), 0.5 * jnp.sum(c * c), 0.5 * jnp.sum(q * q)
+    """``(R, λ g, B)`` of the solver's stacked residual :func:`mve_system.search_residuals`
+    (its ``q`` is already infinite on a folded guarded face, so ``B`` is too)."""
+    return mv._energies(*residual, folded=jnp.array(False))
 
 
 @eqx.filter_jit
@@ -279,8 +279,6 @@ def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, 
     replaces first (so that two factors are never held at once). When the factor would not fit
     in memory (:func:`refresh_bytes`), the preconditioner in use is kept: its own
     token is handed back, which tells :class:`InexactNewtonDescent` to stop asking."""
-    from ..pipeline.texture import available_memory
-
     n = int(np.asarray(row_mask).sum())
     lin = mv.Linearization(BlockSparseJacobian(blocks, nbr, rev, unknown), None, FaceJacobian(grads, faces), cdiag)
     M = gauss_newton_matrix(lin, n)
@@ -289,7 +287,6 @@ def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, 
         return int(previous)  # refused: the descent goes on with this factor
     preconditioner.discard(previous)
     factor = SparseCholesky(M)
-    del M
 
     def apply_inverse(R):
         # R: (n, 3k), k right-hand sides in (n, 3) layout -> coordinate-major (3n, k) and back.
@@ -507,8 +504,9 @@ class InexactNewtonDescent(optx.NewtonDescent):
             def gap():
                 return 0.5 * tree_dot(g, preconditioner.apply(state.token, g))
 
-            short = jax.lax.cond(confirmed & ~exact & ~grad_ok, gap, lambda: jnp.zeros((), E.dtype)) > self.etol * E
-            reason = jnp.where(confirmed & ~exact & ~grad_ok & short, 5, reason)
+            by_test = confirmed & ~exact & ~grad_ok
+            short = jax.lax.cond(by_test, gap, lambda: jnp.zeros((), E.dtype)) > self.etol * E
+            reason = jnp.where(by_test & short, 5, reason)
         common = dict(first=jnp.array(False), energy=E, g0=g0, rel_step=rel_step, accurate=accurate)
 
         def stopped():
