@@ -29,7 +29,6 @@ COMPONENTS = {
     "  compiled optimistix steps (linearise, CG, line search)": ("equinox/_jit.py", "__call__"),
     "    preconditioner applications (host callback)": ("host", "apply"),
     "    Gauss-Newton matrix refreshes (host callback: assemble + factor)": ("host", "refresh"),
-    "  energies per iterate (history)": ("gauss_newton.py", "record"),
 }
 
 
