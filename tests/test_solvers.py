@@ -412,3 +412,17 @@ def test_a_refresh_that_would_not_fit_in_memory_is_refused_and_the_solve_still_c
     assert max(refused.history["cg_iterations"]) > 60  # CG had its full budget, not the refresh's
     assert abs(refused.energy - refreshed.energy) <= 1e-8 * refreshed.energy
     assert set(preconditioner._factors) == held  # no factor left behind
+
+
+@pytest.mark.parametrize("shift", [0.0, 1000.0])
+def test_a_start_at_an_exact_minimiser_stops_at_once_as_exact(small, shift):
+    # Handles and boundary at the source's own places: the source is a zero of the energy and
+    # the solve starts there (a flat texture on a plane). Round-off is not something to
+    # iterate on, wherever the mesh sits in space.
+    P, _ = small
+    V = P.V_source + shift
+    prob = build_problem(V, P.F_source, P.fixed_ids, V[P.fixed_ids], P.handle_ids, V[P.handle_ids], lam=1.0)
+    res = solve_mve(prob, init="source", tol=1e-10, max_iterations=50)
+    assert res.converged and res.reason == "exact", (res.reason, res.history["energy"])
+    assert res.iterations <= 1
+    assert np.abs(res.vertices - V[prob.layout.unknown_ids]).max() < 1e-9 * (1.0 + shift)

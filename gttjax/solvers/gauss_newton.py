@@ -43,7 +43,10 @@ their centroid, so a rigid motion never changes the result. :func:`solve` stops 
   energy fell by less than ``sqrt(tol)`` relative in that step (a short step while the
   energy still falls fast — Gauss-Newton on the fold barrier — is not a minimiser), or
 * the relative energy decrease ``(J_{k-1} - J_k) / J_k < tol`` ("energy"), or
-* the gradient ``||∇J|| < tol² · ||∇J_0||`` ("gradient"), or ``J = 0`` ("exact"),
+* the gradient ``||∇J|| < tol² · ||∇J_0||`` ("gradient"), or ``J`` at round-off level
+  ("exact": ``J ≤ ½ m (1000 ε X)²`` for ``m`` residual rows, ``ε`` the machine epsilon and
+  ``X`` the largest coordinate, or ``ℓ`` if larger: a texture that is its own minimiser,
+  a flat one on a plane say, starts there, and without it every test would read round-off),
 
 but the first two only count after a step whose linear solve was accurate (CG reached
 ``confirm_rtol``): a short step from a truncated inner solve says nothing about the
@@ -371,6 +374,9 @@ class GaussNewtonModel(eqx.Module):
 
 # ---------------------------------------------------------------- the descent
 # Why a descent stopped (InexactNewtonDescent's state.reason).
+# A residual within this many ulps of the coordinates per row is a zero (see the module notes).
+ROUNDOFF_ULPS = 1000.0
+
 REASON_NAMES = ("", "exact", "gradient", "step", "energy", "stalled")
 
 
@@ -474,7 +480,12 @@ class InexactNewtonDescent(optx.NewtonDescent):
         rel_step = jnp.sqrt(tree_dot(state.newton, state.newton)) / self.length
         rel_step = jnp.where(state.first, jnp.inf, rel_step)
 
-        exact = (E == 0) | (gnorm == 0)
+        m = sum(leaf.size for leaf in jax.tree_util.tree_leaves(f_info.residual))
+        n_y = sum(leaf.size for leaf in jax.tree_util.tree_leaves(y))
+        coordinate = jnp.maximum(max(jnp.max(jnp.abs(leaf)) for leaf in jax.tree_util.tree_leaves(y)),
+                                 self.length / np.sqrt(max(n_y // 3, 1)))
+        floor = 0.5 * m * (ROUNDOFF_ULPS * jnp.finfo(E.dtype).eps * coordinate) ** 2
+        exact = (E <= floor) | (gnorm == 0)
         grad_ok = jnp.array(False)
         if self.gtol is not None:
             grad_ok = grad_ok | (gnorm <= self.gtol)
