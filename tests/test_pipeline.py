@@ -100,6 +100,7 @@ def _assert_output_properties(V, F, patch, result):
     base_closed = gttjax.build_one_rings(F, len(V)).boundary_loops == ()
     mesh = trimesh.Trimesh(out_V, out_F, process=False)
     assert mesh.is_watertight == base_closed
+    assert result.report["watertight"] == mesh.is_watertight  # the report's, without trimesh's pass
     if base_closed:
         assert mesh.is_winding_consistent
 

@@ -153,3 +153,13 @@ def test_spot_seams_are_merged(meshes):
     V, F = meshes["spot.obj"]
     assert V.shape[0] == 2930 and F.shape[0] == 5856  # the data README's counts
     assert build_one_rings(F, len(V)).boundary_loops == ()  # watertight after merging
+
+
+def test_validated_mesh_counts_the_boundary_edges_it_sorts_anyway():
+    # One pass over the half-edges serves every check and says whether the mesh is closed.
+    from gttjax.geometry.validation import validated_mesh
+
+    assert validated_mesh(SQUARE_V, SQUARE_F)[2] == 4
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+    F = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])  # a closed tetrahedron
+    assert validated_mesh(V, F)[2] == 0

@@ -93,6 +93,13 @@ def validate_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarray
     OrientationError
         Two faces traverse a shared edge in the same direction.
     """
+    V, F, _ = validated_mesh(V, F, allow_unreferenced=allow_unreferenced)
+    return V, F
+
+
+def validated_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
+    """:func:`validate_mesh`, and the number of boundary edges it found on the way (0: the mesh
+    is closed), so that a caller who needs both sorts the half-edges once."""
     V, F = check_mesh_arrays(V, F, what=None)
     check_faces_not_degenerate(V, F, what=None)
     canon = np.sort(F, axis=1)
@@ -109,33 +116,54 @@ def validate_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarray
             f"vertices {_ids(np.flatnonzero(~used))} belong to no face; remove them "
             "(load_mesh does so by default)"
         )
-    _check_edges(F, V.shape[0])
-    _check_vertex_fans(F, V.shape[0], used)
-    return V, F
+    edges = _check_edges(F, V.shape[0])
+    _check_vertex_fans(F, V.shape[0], used, edges)
+    return V, F, int(edges.lone.size)
 
 
-def _check_edges(F: np.ndarray, nv: int) -> None:
-    src = F.ravel()
-    dst = F[:, [1, 2, 0]].ravel()
-    und = np.minimum(src, dst) * nv + np.maximum(src, dst)
-    uniq, inv, counts = np.unique(und, return_inverse=True, return_counts=True)
-    if (counts > 2).any():
-        k = uniq[counts > 2]
+class _Edges:
+    """The half-edges of ``F`` sorted by their undirected edge, once for every check.
+
+    Half-edge ``h = 3f + k`` runs from ``F[f, k]`` to ``F[f, (k + 1) % 3]``. ``order`` sorts
+    them by undirected edge (stable); ``h1, h2`` are the two half-edges of each edge shared by
+    two faces, ``lone`` those of the boundary edges. One sort of the 3m half-edges serves the
+    edge, orientation, fan and watertightness checks (each used to sort them again).
+    """
+
+    def __init__(self, F: np.ndarray, nv: int):
+        self.src = F.ravel()
+        self.dst = F[:, [1, 2, 0]].ravel()
+        und = np.minimum(self.src, self.dst).astype(np.int64) * nv + np.maximum(self.src, self.dst)
+        self.order = np.argsort(und, kind="stable")
+        su = und[self.order]
+        starts = np.flatnonzero(np.concatenate([[True], su[1:] != su[:-1]])) if su.size else np.zeros(0, np.int64)
+        self.counts = np.diff(np.append(starts, su.size))
+        self.keys = su[starts]
+        self.nv = nv
+        two = starts[self.counts == 2]
+        self.h1, self.h2 = self.order[two], self.order[two + 1]
+        self.lone = self.order[starts[self.counts == 1]]
+
+
+def _check_edges(F: np.ndarray, nv: int, edges: _Edges | None = None) -> _Edges:
+    e = _Edges(F, nv) if edges is None else edges
+    if (e.counts > 2).any():
+        k = e.keys[e.counts > 2]
         raise NonManifoldError(
             f"edges {', '.join(f'({x // nv}, {x % nv})' for x in k[:5])} are shared by more than "
             f"two faces ({k.size} such edges)"
         )
-    directed = src * nv + dst
-    d_uniq, d_counts = np.unique(directed, return_counts=True)
-    if (d_counts > 1).any():
-        k = d_uniq[d_counts > 1]
+    same = e.src[e.h1] == e.src[e.h2]  # both faces traverse the edge the same way
+    if same.any():
+        pairs = zip(e.src[e.h1[same]].tolist(), e.dst[e.h1[same]].tolist())
         raise OrientationError(
-            f"faces are not consistently oriented: edges {', '.join(f'({x // nv}, {x % nv})' for x in k[:5])} "
+            f"faces are not consistently oriented: edges {', '.join(f'({a}, {b})' for a, b in list(pairs)[:5])} "
             "are traversed twice in the same direction"
         )
+    return e
 
 
-def _check_vertex_fans(F: np.ndarray, nv: int, used: np.ndarray) -> None:
+def _check_vertex_fans(F: np.ndarray, nv: int, used: np.ndarray, edges: _Edges | None = None) -> None:
     """Every vertex's faces form one fan (run after :func:`_check_edges`).
 
     Corners (face, vertex) are joined across each interior edge to the corner of the same
@@ -146,13 +174,10 @@ def _check_vertex_fans(F: np.ndarray, nv: int, used: np.ndarray) -> None:
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
+    e = _Edges(F, nv) if edges is None else edges
     m = F.shape[0]
-    src = F.ravel()
-    dst = F[:, [1, 2, 0]].ravel()
-    und = np.minimum(src, dst).astype(np.int64) * nv + np.maximum(src, dst)
-    order = np.argsort(und, kind="stable")
-    paired = np.flatnonzero(und[order][1:] == und[order][:-1])
-    h1, h2 = order[paired], order[paired + 1]  # the two half-edges of an interior edge
+    src = e.src
+    h1, h2 = e.h1, e.h2  # the two half-edges of an interior edge
     # Half-edge h = 3f + k runs from corner 3f + k to corner 3f + (k + 1) % 3; its twin runs
     # the other way, so start joins end and end joins start.
     def end(h):

@@ -14,8 +14,7 @@ from .._config import needs_x64
 from ..errors import GTTError, PatchError, QualityError, TextureError
 from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces
-from ..geometry.topology import boundary_loops
-from ..geometry.validation import validate_mesh
+from ..geometry.validation import validated_mesh
 from ..models import BaseSurface, build_problem, solve_lap, solve_mve, solve_ncc
 from ..solvers.result import SolveResult
 from .boundary import (
@@ -97,12 +96,15 @@ class TransferResult:
 
 
 def _as_base(base):
+    """The base as validated arrays and whether it is closed (one pass over its half-edges)."""
     if isinstance(base, (str, bytes)) or hasattr(base, "__fspath__"):
-        return load_mesh(base)
-    if hasattr(base, "vertices") and hasattr(base, "faces"):
-        return validate_mesh(np.asarray(base.vertices), np.asarray(base.faces))
-    V, F = base
-    return validate_mesh(V, F)
+        V, F = load_mesh(base, validate=False)
+    elif hasattr(base, "vertices") and hasattr(base, "faces"):
+        V, F = np.asarray(base.vertices), np.asarray(base.faces)
+    else:
+        V, F = base
+    V, F, boundary_edges = validated_mesh(V, F)
+    return V, F, boundary_edges == 0
 
 
 def _as_texture(texture, options) -> Texture:
@@ -258,12 +260,11 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     t0 = time.perf_counter()
 
     say("patch")
-    V_I, F_I = _as_base(base)
+    V_I, F_I, was_watertight = _as_base(base)
     V_base, F_base = V_I, F_I
     P = _as_patch(F_I, patch)
     tex = _as_texture(texture, dict(height=height, relief=relief, resolution=resolution, footprint=footprint,
                                     falloff=falloff))
-    was_watertight = _is_watertight(F_I)
     times["patch"] = time.perf_counter() - t0
 
     say("boundary")
@@ -444,7 +445,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "bent_encoding": surface is not None,
         "output_vertices": int(V_T.shape[0]),
         "output_faces": int(F_T.shape[0]),
-        "watertight": bool(mesh.is_watertight),
+        # _check_output verified the stitched edges; the base's others are the input's own.
+        "watertight": bool(was_watertight),
         "iterations": int(result.iterations),
         "converged": bool(result.converged),
         "reason": result.reason,
@@ -609,10 +611,6 @@ def _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, 
     d = np.stack([off @ t_S, off @ b_Sf, off_c @ n_S], axis=1)
     t_all, b_all = tangent_frames(V_I[P.vertex_ids], P.faces, patch_uv, base_normals[P.vertex_ids])
     return p_k + d[:, :1] * t_all[chosen] + d[:, 1:2] * b_all[chosen] + d[:, 2:] * n_k
-
-
-def _is_watertight(F) -> bool:
-    return not boundary_loops(F, int(F.max()) + 1)
 
 
 def _check_output(F, n_vertices, touched, was_watertight) -> None:
