@@ -163,8 +163,9 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
     # and so does every shortest path to its points: exact geodesics on the faces reaching
     # into that ball give the same distances inside it, at a cost that follows the patch,
     # not the base.
-    corner = np.linalg.norm(V[F] - V[source], axis=2)
-    near = np.flatnonzero(corner.min(axis=1) <= radius + _longest_edges(V, F))
+    gap = V - V[source]
+    corner = np.sqrt(np.einsum("ij,ij->i", gap, gap)[F].min(axis=1))  # nearest corner of each face
+    near = np.flatnonzero(corner <= radius + _longest_edges(V, F))
     sub_v, sub_f = np.unique(F[near], return_inverse=True)
     sub_f = np.ascontiguousarray(sub_f.reshape(-1, 3), dtype=np.int64)
     local = np.array([np.searchsorted(sub_v, source)], dtype=np.int64)
@@ -199,7 +200,8 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
 def _longest_edges(V, F) -> np.ndarray:
     """Longest edge of each face: no point of a face is farther than this from its corners."""
     P = V[F]
-    return np.linalg.norm(P - np.roll(P, 1, axis=1), axis=2).max(axis=1)
+    e = P - P[:, [1, 2, 0]]
+    return np.sqrt(np.einsum("ijk,ijk->ij", e, e).max(axis=1))
 
 
 def _fill_holes(F: np.ndarray, faces: np.ndarray) -> np.ndarray:
