@@ -119,7 +119,10 @@ def test_guard_arguments_are_checked(guarded):
 @pytest.fixture(scope="module")
 def bunny_back():
     V, F = gttjax.load_mesh(DATA / "bunny.off")
-    patch = geodesic_disk_patch(V, F, 3310, 0.2 * np.ptp(V, axis=0).max())
+    # The geodesic disk as selected, its sharp boundary corners kept (smooth=False): at them
+    # the paper's energy folds faces here, which the guard has to remove (on the smoothed
+    # patch it folds none at 48²).
+    patch = geodesic_disk_patch(V, F, 3310, 0.2 * np.ptp(V, axis=0).max(), smooth=False)
     return V, F, patch, read_heightmap(data_path("gravel_160.png"))
 
 
@@ -132,7 +135,8 @@ def bunny_back_guarded(bunny_back):
 def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back, bunny_back_guarded):
     # The bundled gravel at 5% of the patch diameter on the bunny's back (a scan): the paper's
     # energy alone folds faces (measured: 2 at 48², before the seam relaxation, which the
-    # guard's report also counts before); with the guard (the default) there are none. The full displacement start squeezes faces here (the relief exceeds the scan's
+    # guard's report also counts before); with the guard (the default) there are none. The
+    # full displacement start squeezes faces here (the relief exceeds the scan's
     # curvature radius in places), so the guard starts from part of it (measured 0.59); one
     # face folds even laid flat by the disk map and gets the finite penalty.
     V, F, patch, gravel = bunny_back

@@ -306,13 +306,45 @@ def test_geodesic_disk_equals_the_one_from_whole_mesh_geodesics(name, frac):
     V, F = load(name)
     r = frac * np.ptp(V, axis=0).max()
     source = int(np.argmax(V[:, 2]))
-    patch = geodesic_disk_patch(V, F, source, r)
+    patch = geodesic_disk_patch(V, F, source, r, smooth=False)
     d = np.asarray(igl.exact_geodesic(V, F, np.array([source]), np.array([], dtype=np.int64),
                                       np.arange(len(V)), np.array([], dtype=np.int64))).ravel()
     faces = np.flatnonzero((d <= r)[F].all(axis=1))
     comp = gttjax.geometry.patch._face_components(F[faces])
     faces = faces[comp == comp[np.flatnonzero((F[faces] == source).any(axis=1))[0]]]
     assert np.array_equal(patch.face_ids, np.unique(_fill_holes(F, faces)))
+
+
+def _inside_shares(V, F, patch):
+    """At each boundary vertex, the share of its total angle inside the patch."""
+    from gttjax.quality import triangle_angles
+
+    total = np.bincount(F.ravel(), np.radians(triangle_angles(V, F)).ravel(), minlength=len(V))
+    Fp = F[patch.face_ids]
+    inside = np.bincount(Fp.ravel(), np.radians(triangle_angles(V, Fp)).ravel(), minlength=len(V))
+    b = patch.vertex_ids[patch.boundary]
+    return inside[b] / total[b]
+
+
+@pytest.mark.parametrize("name, frac, centre", [("bunny.off", 0.2, 3310), ("fertility.off", 0.08, "top")])
+def test_geodesic_disk_boundary_has_its_sharpest_corners_evened_out(name, frac, centre):
+    # A boundary of whole faces zigzags; at its sharpest corners the glued texture is squeezed
+    # into slivers (measured on Fertility: corners of 45° and 322° inside the patch, the
+    # texture's smallest seam angle 2.8° with bricks, 10.3° on the smoothed patch).
+    V, F = load(name)
+    c = int(np.argmax(V[:, 2])) if centre == "top" else centre
+    r = frac * np.ptp(V, axis=0).max()
+    raw = geodesic_disk_patch(V, F, c, r, smooth=False)
+    smooth = geodesic_disk_patch(V, F, c, r)
+    s_raw, s = _inside_shares(V, F, raw), _inside_shares(V, F, smooth)
+    extreme = lambda x: int(((x < 0.2) | (x > 0.8)).sum())  # noqa: E731
+    assert extreme(s_raw) >= 3 and extreme(s) <= 1
+    assert s.min() > s_raw.min() and s.max() < s_raw.max()
+    # Still a disk around the same centre, a few boundary faces from the geodesic one.
+    assert c in smooth.vertex_ids[smooth.interior]
+    assert np.setxor1d(raw.face_ids, smooth.face_ids).size <= 0.1 * raw.face_ids.size
+    again = gttjax.geometry.smooth_patch_boundary(V, F, smooth, keep_vertex=c)
+    assert np.array_equal(again.face_ids, smooth.face_ids)  # a fixed point
 
 
 def test_heat_geodesic_disk_is_close_to_the_exact_one():

@@ -118,7 +118,8 @@ def patch_from_vertices(F_base, vertex_ids) -> Patch:
 EXACT_GEODESIC_LIMIT = 20_000  # vertices near the centre above which "auto" uses the heat method
 
 
-def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "auto") -> Patch:
+def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "auto",
+                        smooth: bool = True) -> Patch:
     """The faces within geodesic distance ``radius`` of ``center`` (a vertex id or a point).
 
     Distances are exact polyhedral geodesics from the nearest vertex (``igl.exact_geodesic``),
@@ -126,6 +127,11 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
     Euclidean ball of the same radius), so the cost follows the patch, not the base;
     a face belongs to the patch when all three vertices are within ``radius``. Holes that this
     leaves (faces outside enclosed by the patch) are filled so that the patch is a disk.
+
+    ``smooth`` (default): then even out the boundary's corners (:func:`smooth_patch_boundary`):
+    a boundary of whole faces zigzags, with corners from 45° to 320° inside the patch (Fertility,
+    radius 8%), and the texture glued along it is squeezed into slivers at those corners (its
+    smallest seam angle 2.8° there). The boundary moves by at most a few edges.
 
     ``method``: ``"exact"`` (MMP, ``igl.exact_geodesic``), ``"heat"`` (the heat method,
     ``igl.heat_geodesics_*``: approximate, its distances within about 3% of the radius of the
@@ -190,11 +196,97 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
         comp = _face_components(F[faces])
         faces = faces[comp == comp[np.flatnonzero(touching)[0]]]
     try:
-        return patch_from_faces(F, _fill_holes_near(F, faces, near))
+        patch = patch_from_faces(F, _fill_holes_near(F, faces, near))
     except PatchError:
         # A hole reaching out of the ball (the patch rings the root of an ear, say): only the
         # whole base can tell it from the outside.
-        return patch_from_faces(F, _fill_holes(F, faces))
+        patch = patch_from_faces(F, _fill_holes(F, faces))
+    if smooth:
+        patch = smooth_patch_boundary(V, F, patch, keep_vertex=source, candidates=near)
+    return patch
+
+
+SMOOTH_LOW, SMOOTH_HIGH = 0.2, 0.8  # share of a vertex's total angle inside the patch (72°, 288° flat)
+
+
+def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, candidates=None,
+                          max_passes: int = 8) -> Patch:
+    """Even out the sharpest corners of a patch's boundary by adding and removing faces there.
+
+    At each boundary vertex the share of its total angle that lies inside the patch is
+    measured. At a notch (over 0.8 inside: the outside comes in as a wedge of a face or two)
+    those outside faces join the patch; at a spike (under 0.2: the patch reaches out as a
+    wedge) its faces there leave it. A change is made only where it keeps the patch a disk
+    (the wedge's inner vertices outside the patch when growing, interior when shrinking) and
+    never touches ``keep_vertex``; passes repeat until none applies (at most ``max_passes``).
+    Vertices on the base's own boundary are left alone.
+
+    ``candidates``: base faces the patch may grow into (default: all); passing the faces
+    around the patch keeps the cost to the patch's size on a large base.
+    """
+    V = np.asarray(V_base, dtype=np.float64)
+    F = np.asarray(F_base, dtype=np.int64)
+    from ..quality import triangle_angles
+
+    cand = np.arange(F.shape[0]) if candidates is None else np.union1d(candidates, patch.face_ids)
+    Fc = F[cand]
+    corner = np.radians(triangle_angles(V, Fc))
+    nv = V.shape[0]
+    total = np.bincount(Fc.ravel(), corner.ravel(), minlength=nv)
+    n_faces_at = np.bincount(Fc.ravel(), minlength=nv)
+    # A vertex's fan is closed when it has as many distinct edges as faces.
+    src, dst = Fc.ravel(), Fc[:, [1, 2, 0]].ravel()
+    und = np.unique(np.minimum(src, dst) * nv + np.maximum(src, dst))
+    closed = np.bincount(np.concatenate([und // nv, und % nv]), minlength=nv) == n_faces_at
+    # Faces (rows of Fc) at each vertex.
+    order = np.argsort(Fc.ravel(), kind="stable")
+    start = np.concatenate([[0], np.cumsum(n_faces_at)])
+    faces_at = lambda v: order[start[v]:start[v + 1]] // 3  # noqa: E731
+
+    inside = np.isin(cand, patch.face_ids)
+    in_count = np.bincount(Fc[inside].ravel(), minlength=nv)
+    inside_angle = np.bincount(Fc[inside].ravel(), corner[inside].ravel(), minlength=nv)
+    keep = -1 if keep_vertex is None else int(keep_vertex)
+    last_good = inside.copy()
+    for _ in range(max_passes):
+        changed = 0
+        boundary = np.flatnonzero((in_count > 0) & (in_count < n_faces_at) & closed)
+        share = inside_angle[boundary] / np.maximum(total[boundary], 1e-300)
+        for v, sh in zip(boundary.tolist(), share.tolist()):
+            grow = sh > SMOOTH_HIGH
+            if not (grow or sh < SMOOTH_LOW) or v == keep:
+                continue
+            fan = faces_at(v)
+            wedge = fan[~inside[fan]] if grow else fan[inside[fan]]
+            others = np.setdiff1d(Fc[wedge].ravel(), [v])
+            if keep in others.tolist():
+                continue
+            if grow:
+                # The wedge's two ends are on the boundary, its inner vertices outside.
+                ok = int((in_count[others] > 0).sum()) == 2
+            else:
+                # The wedge's inner vertices are interior (they become boundary), its two ends
+                # stay in the patch.
+                k_in = np.bincount(Fc[wedge].ravel(), minlength=nv)[others]
+                interior = in_count[others] == n_faces_at[others]
+                stays = in_count[others] - k_in > 0
+                ok = int(stays.sum()) == 2 and bool(np.all(interior | stays)) and int(interior.sum()) == others.size - 2
+            if not ok or wedge.size == 0:
+                continue
+            sign = 1 if grow else -1
+            inside[wedge] = grow
+            np.add.at(in_count, Fc[wedge].ravel(), sign)
+            np.add.at(inside_angle, Fc[wedge].ravel(), sign * corner[wedge].ravel())
+            changed += 1
+        if not changed:
+            break
+        try:
+            patch = patch_from_faces(F, cand[inside])
+            last_good = inside.copy()
+        except PatchError:
+            inside = last_good
+            break
+    return patch_from_faces(F, cand[last_good]) if not np.array_equal(last_good, np.isin(cand, patch.face_ids)) else patch
 
 
 def _longest_edges(V, F) -> np.ndarray:
