@@ -87,6 +87,21 @@ def test_footprint_mesh_boundary_follows_the_given_spacing(footprint):
     assert triangle_angles(flat, F).min() > 5.0
 
 
+def test_footprint_mesh_grades_a_fine_boundary_onto_a_coarse_map():
+    # A 1.15M-vertex base's patch boundary (655 vertices, edges 0.5-3x their median) on a 128²
+    # map: the boundary is finer than the pixel grid, and the grid's staircase came within a
+    # pixel of the outline. The rebuild widened every ring but that last one, which stayed as
+    # it was: the same 195 inverted triangles three times, then an error. It widens too now.
+    from pathlib import Path
+
+    frac = np.load(Path(__file__).parent / "data" / "fertility_x4_boundary_fractions.npy")
+    V, F, b = footprint_mesh(np.zeros((128, 128)), "disk", frac)
+    gttjax.validate_mesh(V, F)
+    assert b.size == frac.size
+    flat = np.column_stack([V[:, :2], np.zeros(len(V))])
+    assert triangle_angles(flat, F).min() > 5.0
+
+
 def test_assess_flags_a_blow_up_and_non_finite_output():
     V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0.3, 0.3, 0.0]])
     F = np.array([[0, 1, 3], [1, 2, 3], [2, 0, 3]])

@@ -312,7 +312,9 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
         counts[0], counts[-1] = n_o, n_i
         spacing = perimeter / counts
         widths = widen * _GAP * np.maximum(spacing[:-1], spacing[1:])
-        widths[-1] = max(widths[-1], 1.2 * h)  # the staircase wanders up to ~0.7 h from a smooth curve
+        # The staircase wanders up to ~0.7 h from a smooth curve; a rebuild widens this too (a fine
+        # patch boundary on a coarse map has its inner loop within a pixel of the outline).
+        widths[-1] = max(widths[-1], widen * 1.2 * h)
         new_inset = widths.sum()
         if abs(new_inset - inset) < 0.25 * h:
             break
