@@ -97,9 +97,11 @@ def main():
         plotter.add_mesh(base, color="#d0d0d0", show_edges=True, edge_color="#555555", line_width=0.5)
         plotter.add_mesh(tex, scalars="sliver", cmap=["#e3a857", "#e02020"], clim=[0, 1], show_scalar_bar=False,
                          show_edges=True, edge_color="#555555", line_width=0.5)
+        if (angles < 10).any():  # thin: outline them too, or they vanish under the edges
+            plotter.add_mesh(polydata(VT, FT[seam[angles < 10]]), color="#e02020", style="wireframe", line_width=5)
         plotter.add_text(f"{label}\npatch corners {lo:.0f}-{hi:.0f}°; texture seam angle "
                          f"{result.quality['texture_seam_min_angle']:.1f}° (red: under 10°)", font_size=9, color="black")
-        plotter.camera_position = [tuple(focus + 0.9 * radius * normal), tuple(focus), (0, 0, 1)]
+        plotter.camera_position = [tuple(focus + 2.2 * radius * normal), tuple(focus), (0, 0, 1)]
     out = ROOT / "docs" / "seam_corners_fertility.png"
     plotter.screenshot(str(out))
     plotter.close()
