@@ -21,16 +21,6 @@ from .conftest import load
 # test_quality.py; the other tests check other properties of outputs that may fail it.
 pytestmark = pytest.mark.filterwarnings("ignore::gttjax.pipeline.transfer.QualityWarning")
 
-# The cylinder patch's boundary has edges 25x apart in length (183 vertices): the footprint's
-# transition rings cannot grade from it to a 48x48 grid without inverting, and the pipeline
-# refuses it with a TextureError (known; strict, so a fix must remove it).
-UNGRADABLE = {"cylinder"}
-
-
-def _known(keys, reason):
-    return [pytest.param(k, marks=pytest.mark.xfail(strict=True, reason=reason)) if k in keys else k for k in CASES]
-
-
 def _tube():
     cyl = trimesh.creation.cylinder(radius=1.0, height=3.0, sections=48)
     V, F = trimesh.remesh.subdivide_to_size(cyl.vertices, cyl.faces, max_edge=0.15)
@@ -113,13 +103,15 @@ def _sagitta(V, patch):
     return np.abs((V[patch.vertex_ids] - c) @ normal).max()
 
 
-@pytest.mark.parametrize("key", _known(UNGRADABLE, "boundary too irregular for the transition rings"))
+# (The cylinder's patch boundary, edges 25x apart in length over 183 vertices, was refused
+# by the footprint's grading until its rebuild widened the last ring too.)
+@pytest.mark.parametrize("key", CASES)
 def test_flat_texture_does_not_fold_or_self_intersect(key):
     q = _flat(key, "mve").report["quality"]
     assert q["flipped_faces"] == 0 and q["self_intersections"] == 0, q["problems"]
 
 
-@pytest.mark.parametrize("key", _known(UNGRADABLE, "boundary too irregular for the transition rings"))
+@pytest.mark.parametrize("key", CASES)
 def test_flat_texture_reproduces_the_patch(key):
     V, F, patch = _case(key)
     result = _flat(key, "mve")
