@@ -116,13 +116,22 @@ def _candidate_pairs(V, F, query) -> np.ndarray:
     few large base faces next to many small texture faces do not inflate every search
     radius; each pair of bins is searched at once in C (``sparse_distance_matrix``).
     """
-    P = V[F]
-    lo, hi = P.min(axis=1), P.max(axis=1)
+    Pq = V[F[query]]
+    q_lo, q_hi = Pq.min(axis=(0, 1)), Pq.max(axis=(0, 1))
     # Only faces whose box meets the query faces' box can pair with them (a small textured
-    # region of a large base touches few base faces).
-    reach = np.flatnonzero(np.all((lo <= hi[query].max(axis=0)) & (hi >= lo[query].min(axis=0)), axis=1))
-    centre = P[reach].mean(axis=1)
-    radius = np.linalg.norm(P[reach] - centre[:, None, :], axis=2).max(axis=1)
+    # region of a large base touches few base faces). Per axis, a face's box reaches that box
+    # when one of its corners is below its top and one above its bottom: six bits per vertex,
+    # OR-ed over each face's corners, so the millions of faces far away cost a byte gather
+    # each, not a gather of their coordinates.
+    bits = np.zeros(V.shape[0], dtype=np.uint8)
+    for k in range(3):
+        bits |= (V[:, k] <= q_hi[k]).astype(np.uint8) << k
+        bits |= (V[:, k] >= q_lo[k]).astype(np.uint8) << (k + 3)
+    reach = np.flatnonzero((bits[F[:, 0]] | bits[F[:, 1]] | bits[F[:, 2]]) == 63)
+    P = V[F[reach]]
+    lo_r, hi_r = P.min(axis=1), P.max(axis=1)
+    centre = P.mean(axis=1)
+    radius = np.linalg.norm(P - centre[:, None, :], axis=2).max(axis=1)
     level = np.floor(np.log2(np.maximum(radius, 1e-300) / max(radius.max(), 1e-300))).astype(np.int64)
     level = np.maximum(level, -40)
     in_query = np.zeros(F.shape[0], dtype=bool)
@@ -148,7 +157,9 @@ def _candidate_pairs(V, F, query) -> np.ndarray:
     key = np.sort((a * F.shape[0] + b)[a != b])  # 1-D keys sort far faster than rows
     key = key[np.concatenate([[True], key[1:] != key[:-1]])] if key.size else key
     pairs = np.stack([key // F.shape[0], key % F.shape[0]], axis=1)
-    overlap = np.all((lo[pairs[:, 0]] <= hi[pairs[:, 1]]) & (lo[pairs[:, 1]] <= hi[pairs[:, 0]]), axis=1)
+    local = np.searchsorted(reach, pairs)  # every paired face is one of reach (ascending)
+    a, b = local[:, 0], local[:, 1]
+    overlap = np.all((lo_r[a] <= hi_r[b]) & (lo_r[b] <= hi_r[a]), axis=1)
     return pairs[overlap]
 
 
