@@ -216,7 +216,8 @@ BLOW_UP_FACTOR = 3.0  # largest distance from the base, in units of (relief + 10
 
 def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normals, texture_vertices,
                     requested_offsets, patch_diameter: float, handle_positions=None,
-                    handle_targets=None, base_seam_min_angle: float = 180.0, energy: float = 0.0) -> dict:
+                    handle_targets=None, base_seam_min_angle: float = 180.0, energy: float = 0.0,
+                    base_size: float | None = None) -> dict:
     """Quality figures of a textured mesh and a verdict (``ok``, ``problems``).
 
     Parameters
@@ -245,6 +246,10 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         face below 10° is only a problem when it is worse than the base there).
     energy : float
         The solver's final energy (non-finite is a failure).
+    base_size : float, optional
+        The base's size (its bounding box's diagonal). A relief that reaches beyond it is a
+        problem even when it is the one asked for: the output is then mostly texture (a
+        ``height`` meant in mesh units, say, where it is a fraction of the patch diameter).
 
     Returns
     -------
@@ -327,6 +332,10 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
     if distance > bound:
         problems.append(f"the texture strays {distance:.4g} from the base, more than {BLOW_UP_FACTOR:g} x (relief "
                         f"{relief_requested:.4g} + 10% of the patch size): a blow-up")
+    if base_size is not None and relief_measured > base_size:
+        problems.append(f"the relief reaches {relief_measured:.4g} (peak to valley), more than the base's own size "
+                        f"{base_size:.4g} (its bounding box's diagonal): check height= (a fraction of the patch "
+                        "diameter) or relief= (mesh units)")
     out["ok"] = not problems
     out["problems"] = problems
     return out

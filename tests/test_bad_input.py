@@ -287,6 +287,9 @@ def test_a_thousandfold_spike_is_flagged_not_passed(spot):
     with pytest.warns(QualityWarning):
         result = transfer((V, F), patch, spike, height=50.0)  # 1000x the default relief
     assert not result.quality["ok"]
+    # Whatever the solve makes of it (a face or two folds with one factorisation backend and
+    # none with the other), a relief beyond the base's own size is named.
+    assert any("more than the base's own size" in p for p in result.quality["problems"]), result.quality["problems"]
     with pytest.raises(gttjax.errors.QualityError):
         result.raise_if_bad()
 

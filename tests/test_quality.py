@@ -112,6 +112,13 @@ def test_assess_flags_a_blow_up_and_non_finite_output():
     far[3, 2] = 50.0
     bad = assess_transfer(far, F, [0, 1, 2], [0, 1, 2], V, n, np.arange(4), np.zeros(4), 1.0)
     assert not bad["ok"] and any("blow-up" in p for p in bad["problems"])
+    # A relief beyond the base's own size is named even where it is the one asked for.
+    tall = V.copy()
+    tall[3, 2] = 5.0
+    big = assess_transfer(tall, F, [0, 1, 2], [0, 1, 2], V, n, np.arange(4), tall[:, 2], 10.0, base_size=2.0)
+    assert not big["ok"] and any("more than the base's own size" in p for p in big["problems"])
+    assert assess_transfer(tall, F, [0, 1, 2], [0, 1, 2], V, n, np.arange(4), tall[:, 2], 10.0,
+                           base_size=6.0)["ok"]
     far[3, 2] = np.nan
     assert not assess_transfer(far, F, [0, 1, 2], [0, 1, 2], V, n, np.arange(4), np.zeros(4), 1.0)["ok"]
 

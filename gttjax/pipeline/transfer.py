@@ -493,6 +493,7 @@ def _assess(V_T, F_T, F_S, texture_index, corr, asked, b_S, patch_diameter, prob
         asked, patch_diameter,
         handle_positions=None if handles is None else V_T[texture_index[handles]],
         handle_targets=problem.handle_targets, base_seam_min_angle=base_min, energy=result.energy,
+        base_size=float(np.linalg.norm(np.ptp(V_base, axis=0))),
     )
 
 
