@@ -185,10 +185,9 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         vertex (:class:`gttjax.models.BaseSurface`), so a flat texture decodes to the curved
         patch and the handles only hold its position. ``False`` encodes the texture as it is,
         flat, as the paper does: between the handles it then spans the patch like a membrane
-        and stays off a strongly curved base (``benchmarks/quality.py``: a terrain on the
-        bunny's ear tip at 0.24 of its asked relief flat, 0.51 bent; a flat texture's median
-        distance from the patch 0.05-0.79% of its diameter flat, 0.03-0.39% bent). On by
-        default.
+        and stays off a strongly curved base (``benchmarks/quality.py``: a flat texture's
+        median distance from the patch 0.04-1.93% of its diameter flat, 0.03-1.05% bent, the
+        largest on the bunny's ear tip). On by default.
     relax_seam : bool
         Not in the paper: after the solve, flip the edges of nearly coplanar face pairs and move
         the texture vertices of the two rings inside the glued boundary along the texture's
