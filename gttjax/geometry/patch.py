@@ -10,7 +10,7 @@ import scipy.sparse as sp
 from .._args import index_array, real
 from ..errors import PatchError
 from .topology import boundary_loops, euler_characteristic, isin_sorted
-from .validation import check_faces_not_degenerate, check_mesh_arrays
+from .validation import _Edges, check_faces_not_degenerate, check_mesh_arrays
 
 
 @dataclass(frozen=True)
@@ -235,8 +235,7 @@ def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, can
     total = np.bincount(Fc.ravel(), corner.ravel(), minlength=nv)
     n_faces_at = np.bincount(Fc.ravel(), minlength=nv)
     # A vertex's fan is closed when it has as many distinct edges as faces.
-    src, dst = Fc.ravel(), Fc[:, [1, 2, 0]].ravel()
-    und = np.unique(np.minimum(src, dst) * nv + np.maximum(src, dst))
+    und = _Edges(Fc, nv).keys
     closed = np.bincount(np.concatenate([und // nv, und % nv]), minlength=nv) == n_faces_at
     # Faces (rows of Fc) at each vertex.
     order = np.argsort(Fc.ravel(), kind="stable")
@@ -247,7 +246,6 @@ def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, can
     in_count = np.bincount(Fc[inside].ravel(), minlength=nv)
     inside_angle = np.bincount(Fc[inside].ravel(), corner[inside].ravel(), minlength=nv)
     keep = -1 if keep_vertex is None else int(keep_vertex)
-    last_good = inside.copy()
     for _ in range(max_passes):
         changed = 0
         boundary = np.flatnonzero((in_count > 0) & (in_count < n_faces_at) & closed)
@@ -282,11 +280,9 @@ def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, can
             break
         try:
             patch = patch_from_faces(F, cand[inside])
-            last_good = inside.copy()
         except PatchError:
-            inside = last_good
-            break
-    return patch_from_faces(F, cand[last_good]) if not np.array_equal(last_good, np.isin(cand, patch.face_ids)) else patch
+            break  # the last pass's patch stands
+    return patch
 
 
 def _longest_edges(V, F) -> np.ndarray:

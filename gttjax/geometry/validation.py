@@ -139,14 +139,14 @@ class _Edges:
         starts = np.flatnonzero(np.concatenate([[True], su[1:] != su[:-1]])) if su.size else np.zeros(0, np.int64)
         self.counts = np.diff(np.append(starts, su.size))
         self.keys = su[starts]
-        self.nv = nv
         two = starts[self.counts == 2]
         self.h1, self.h2 = self.order[two], self.order[two + 1]
         self.lone = self.order[starts[self.counts == 1]]
 
 
-def _check_edges(F: np.ndarray, nv: int, edges: _Edges | None = None) -> _Edges:
-    e = _Edges(F, nv) if edges is None else edges
+def _check_edges(F: np.ndarray, nv: int) -> _Edges:
+    """Every edge in at most two faces, traversed once each way; the sorted half-edges."""
+    e = _Edges(F, nv)
     if (e.counts > 2).any():
         k = e.keys[e.counts > 2]
         raise NonManifoldError(

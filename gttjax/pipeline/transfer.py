@@ -629,10 +629,8 @@ def _check_output(F, n_vertices, touched, was_watertight) -> None:
     at = np.zeros(n_vertices, dtype=bool)
     at[touched] = True
     local = F[at[F].any(axis=1)]
-    _check_edges(local, n_vertices)
+    edges = _check_edges(local, n_vertices)
     if was_watertight:
-        src, dst = local.ravel(), local[:, [1, 2, 0]].ravel()
-        mine = at[src] | at[dst]
-        key = np.minimum(src, dst)[mine].astype(np.int64) * n_vertices + np.maximum(src, dst)[mine]
-        if np.any(np.unique(key, return_counts=True)[1] != 2):
+        mine = at[edges.keys // n_vertices] | at[edges.keys % n_vertices]  # an edge at a touched vertex
+        if np.any(edges.counts[mine] != 2):
             raise GTTError("internal error: the base was watertight but the stitched mesh is not")
