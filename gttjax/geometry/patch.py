@@ -169,9 +169,7 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
     # and so does every shortest path to its points: exact geodesics on the faces reaching
     # into that ball give the same distances inside it, at a cost that follows the patch,
     # not the base.
-    gap = V - V[source]
-    corner = np.sqrt(np.einsum("ij,ij->i", gap, gap)[F].min(axis=1))  # nearest corner of each face
-    near = np.flatnonzero(corner <= radius + _longest_edges(V, F))
+    near = _faces_reaching(V, F, V[source], radius)
     sub_v, sub_f = np.unique(F[near], return_inverse=True)
     sub_f = np.ascontiguousarray(sub_f.reshape(-1, 3), dtype=np.int64)
     local = np.array([np.searchsorted(sub_v, source)], dtype=np.int64)
@@ -187,7 +185,7 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
         d = igl.heat_geodesics_solve(data, local)
     dist[sub_v] = np.asarray(d).ravel()
     inside = dist <= radius
-    faces = np.flatnonzero(inside[F].all(axis=1))
+    faces = np.flatnonzero(inside[F[:, 0]] & inside[F[:, 1]] & inside[F[:, 2]])
     if faces.size == 0:
         raise PatchError(f"no face lies within geodesic distance {radius} of vertex {source}; increase the radius")
     # Keep the component around the centre: a radius can also catch far-away pieces.
@@ -246,6 +244,7 @@ def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, can
     in_count = np.bincount(Fc[inside].ravel(), minlength=nv)
     inside_angle = np.bincount(Fc[inside].ravel(), corner[inside].ravel(), minlength=nv)
     keep = -1 if keep_vertex is None else int(keep_vertex)
+    passes = []  # the inside mask after each pass that changed something
     for _ in range(max_passes):
         changed = 0
         boundary = np.flatnonzero((in_count > 0) & (in_count < n_faces_at) & closed)
@@ -278,18 +277,50 @@ def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, can
             changed += 1
         if not changed:
             break
+        passes.append(inside.copy())
+    # The local checks keep the patch a disk; the whole check runs once, on the last pass's
+    # patch (each pass's check cost more than the pass: 1.1 s of 8 checks at 1.15M vertices),
+    # and walks back through the passes only if it fails.
+    for mask in reversed(passes):
         try:
-            patch = patch_from_faces(F, cand[inside])
+            return patch_from_faces(F, cand[mask])
         except PatchError:
-            break  # the last pass's patch stands
+            continue
     return patch
+
+
+def _faces_reaching(V, F, centre, radius) -> np.ndarray:
+    """Ids of the faces that may reach into the ball of ``radius`` around ``centre``: their
+    bounding box meets the ball's, and their nearest corner is within ``radius`` plus their
+    longest edge (no point of a face is farther than that from its corners).
+
+    The box test costs a byte per vertex and per corner, so the edges are measured on the
+    few faces it keeps, not on the whole base (0.3-0.8 s of a 2.3M-face base's patch
+    selection otherwise).
+    """
+    # Bit 2k: coordinate k below the ball's box, bit 2k + 1: above it. A face's box misses the
+    # ball's when its three corners share a bit.
+    bits = np.zeros(V.shape[0], dtype=np.uint8)
+    for k in range(3):
+        bits |= (V[:, k] < centre[k] - radius).astype(np.uint8) << (2 * k)
+        bits |= (V[:, k] > centre[k] + radius).astype(np.uint8) << (2 * k + 1)
+    boxed = np.flatnonzero((bits[F[:, 0]] & bits[F[:, 1]] & bits[F[:, 2]]) == 0)
+    Fb = F[boxed]
+    gap = V - centre
+    d2 = np.einsum("ij,ij->i", gap, gap)
+    corner = np.sqrt(np.minimum(np.minimum(d2[Fb[:, 0]], d2[Fb[:, 1]]), d2[Fb[:, 2]]))
+    return boxed[corner <= radius + _longest_edges(V, Fb)]
 
 
 def _longest_edges(V, F) -> np.ndarray:
     """Longest edge of each face: no point of a face is farther than this from its corners."""
-    P = V[F]
-    e = P - P[:, [1, 2, 0]]
-    return np.sqrt(np.einsum("ijk,ijk->ij", e, e).max(axis=1))
+    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]  # three (m, 3) gathers, not one (m, 3, 3) and a copy
+
+    def squared(X, Y):
+        d = X - Y
+        return np.einsum("ij,ij->i", d, d)
+
+    return np.sqrt(np.maximum(np.maximum(squared(A, B), squared(B, C)), squared(C, A)))
 
 
 def _fill_holes(F: np.ndarray, faces: np.ndarray) -> np.ndarray:
