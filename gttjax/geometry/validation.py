@@ -68,7 +68,13 @@ def check_faces_not_degenerate(V, F, face_ids=None, *, what: str | None = "mesh"
     repeated = (sub[:, 0] == sub[:, 1]) | (sub[:, 1] == sub[:, 2]) | (sub[:, 2] == sub[:, 0])
     if repeated.any():
         raise DegenerateGeometryError(f"{_prefix(what)}faces {_ids(ids[repeated])} repeat a vertex")
-    double_area = np.linalg.norm(np.cross(V[sub[:, 1]] - V[sub[:, 0]], V[sub[:, 2]] - V[sub[:, 0]]), axis=1)
+    # The cross product column by column: the same values as np.cross on (m, 3) rows, at 40%
+    # of its time on a 2.3M-face base.
+    x = [np.ascontiguousarray(V[:, k]) for k in range(3)]
+    u = [x[k][sub[:, 1]] - x[k][sub[:, 0]] for k in range(3)]
+    w = [x[k][sub[:, 2]] - x[k][sub[:, 0]] for k in range(3)]
+    double_area = np.sqrt((u[1] * w[2] - u[2] * w[1]) ** 2 + (u[2] * w[0] - u[0] * w[2]) ** 2
+                          + (u[0] * w[1] - u[1] * w[0]) ** 2)
     scale = max(float(np.ptp(V, axis=0).max()), np.finfo(float).tiny)
     zero = double_area <= 1e-14 * scale * scale
     if zero.any():
@@ -106,8 +112,10 @@ def validated_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarra
     n = V.shape[0]
     # One integer per face (exact while n³ fits in int64) sorts far faster than rows.
     keys = (canon[:, 0] * n + canon[:, 1]) * n + canon[:, 2] if n < 2_000_000 else canon
-    _, first, counts = np.unique(keys, axis=0 if keys.ndim == 2 else None, return_index=True, return_counts=True)
-    if (counts > 1).any():
+    sorted_keys = np.sort(keys, axis=0) if keys.ndim == 1 else keys[np.lexsort(keys.T[::-1])]
+    repeat = sorted_keys[1:] == sorted_keys[:-1]
+    if (repeat if repeat.ndim == 1 else repeat.all(axis=1)).any():  # only then find which (a slower sort)
+        _, first, counts = np.unique(keys, axis=0 if keys.ndim == 2 else None, return_index=True, return_counts=True)
         raise DegenerateGeometryError(f"faces {_ids(first[counts > 1])} appear more than once")
     used = np.zeros(V.shape[0], dtype=bool)
     used[F.ravel()] = True
@@ -125,7 +133,7 @@ class _Edges:
     """The half-edges of ``F`` sorted by their undirected edge, once for every check.
 
     Half-edge ``h = 3f + k`` runs from ``F[f, k]`` to ``F[f, (k + 1) % 3]``. ``order`` sorts
-    them by undirected edge (stable); ``h1, h2`` are the two half-edges of each edge shared by
+    them by undirected edge; ``h1, h2`` are the two half-edges of each edge shared by
     two faces, ``lone`` those of the boundary edges. One sort of the 3m half-edges serves the
     edge, orientation, fan and watertightness checks (each used to sort them again).
     """
@@ -134,7 +142,9 @@ class _Edges:
         self.src = F.ravel()
         self.dst = F[:, [1, 2, 0]].ravel()
         und = np.minimum(self.src, self.dst).astype(np.int64) * nv + np.maximum(self.src, self.dst)
-        self.order = np.argsort(und, kind="stable")
+        # Not a stable sort (a third faster): which of an edge's two half-edges comes first
+        # matters to no check.
+        self.order = np.argsort(und)
         su = und[self.order]
         starts = np.flatnonzero(np.concatenate([[True], su[1:] != su[:-1]])) if su.size else np.zeros(0, np.int64)
         self.counts = np.diff(np.append(starts, su.size))
