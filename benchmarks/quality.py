@@ -116,7 +116,7 @@ HEADER = ["case", "texture", "method", "patch verts", "texture verts", "folds", 
 def main():
     tex = textures()
     rows, seam_rows, guard_rows, scale_rows, kept, kept_time = [], [], [], [], {}, {}
-    bend_rows, flat_rows = [], []
+    bend_rows, flat_rows, outline_rows = [], [], []
     for label, mesh, centre, radius in CASES:
         V, F, patch = load_case(mesh, centre, radius)
         # A flat texture: how far the result lies from the patch (the reproduction of the
@@ -149,6 +149,14 @@ def main():
                               a["quality"]["flipped_faces"], b["quality"]["flipped_faces"],
                               a["quality"]["self_intersections"], b["quality"]["self_intersections"],
                               a["iterations"], b["iterations"], fmt(kept_time[(label, tname)]), fmt(sec_flat)])
+            rounded, sec_round = run(V, F, patch, h, resolution=RESOLUTION, outline="round")
+            a, b = kept[(label, tname)][3].report, rounded.report
+            outline_rows.append([label, tname, a["outline"], fmt(a["quality"]["texture_seam_min_angle"]),
+                                 fmt(b["quality"]["texture_seam_min_angle"]), fmt(a["quality"]["relief_gain"]),
+                                 fmt(b["quality"]["relief_gain"]), a["quality"]["flipped_faces"],
+                                 b["quality"]["flipped_faces"], a["quality"]["self_intersections"],
+                                 b["quality"]["self_intersections"], a["texture_vertices"], b["texture_vertices"],
+                                 a["iterations"], b["iterations"], fmt(kept_time[(label, tname)]), fmt(sec_round)])
             by_boundary, _ = run(V, F, patch, h, resolution=RESOLUTION, scale_by="boundary")
             a, b = kept[(label, tname)][3].report["quality"], by_boundary.report["quality"]
             scale_rows.append([label, tname, fmt(a["relief_gain"]), fmt(b["relief_gain"]), a["flipped_faces"],
@@ -228,6 +236,14 @@ def main():
           "base's facets and corners, which a fine smooth texture does not copy).\n\n"
         + table(["case", "median bent (default)", "median flat encoding", "Hausdorff bent", "Hausdorff flat"],
                 [[r[0], r[1], r[3], r[2], r[4]] for r in flat_rows])
+        + "\n\n### The texture cut to the patch boundary's corners (`outline=\"patch\"`, default) against the "
+          "plain circle (`outline=\"round\"`), MVE\n\n"
+          "*outline used*: `patch`, or `round` where the default fell back to the circle (a boundary finer than "
+          "two pixels per edge). *texture seam angle*: the smallest angle of the texture faces along the seam.\n\n"
+        + table(["case", "texture", "outline used", "texture seam angle patch", "texture seam angle round",
+                 "relief gain patch", "relief gain round", "folds patch", "folds round", "self-int. patch",
+                 "self-int. round", "texture verts patch", "texture verts round", "its patch", "its round",
+                 "time patch (s)", "time round (s)"], outline_rows)
         + "\n\n### Texture sized by the patch's area (default) against the paper's boundary-length rule "
           "(`scale_by=\"boundary\"`), MVE\n\n"
         + table(["case", "texture", "relief gain area", "relief gain boundary", "folds area", "folds boundary",

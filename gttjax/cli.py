@@ -77,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--footprint", choices=("disk", "square"), default="disk",
                    help="part of the height map glued to the patch: its inscribed disk (default, for round "
                         "patches) or square (for square patches chosen by faces)")
+    t.add_argument("--outline", choices=("patch", "round"), default="patch",
+                   help="cut a disk footprint to the footprint's circle with the patch boundary's corners "
+                        "(default: no slivers at the corners of a staircase boundary) or to the plain circle")
     t.add_argument("--falloff", type=float, default=0.0,
                    help="ramp the relief to zero over this fraction of the footprint's radius at its boundary")
     t.add_argument("--scale-by", choices=("area", "boundary"), default="area",
@@ -202,7 +205,8 @@ def _run_transfer(base, patch, texture, method, args, say):
         result = transfer(base, patch, texture, method=method, rate=getattr(args, "rate", 20.0),
                           lam=getattr(args, "lam", None), seed=getattr(args, "seed", 0),
                           height=getattr(args, "height", 0.05), relief=getattr(args, "relief", None),
-                          footprint=getattr(args, "footprint", "disk"), falloff=getattr(args, "falloff", 0.0),
+                          footprint=getattr(args, "footprint", "disk"), outline=getattr(args, "outline", "patch"),
+                          falloff=getattr(args, "falloff", 0.0),
                           scale_by=getattr(args, "scale_by", "area"), resolution=args.resolution,
                           max_iterations=getattr(args, "max_iterations", 200),
                           fold_guard=not getattr(args, "no_fold_guard", False),

@@ -12,7 +12,7 @@ import gttjax
 from gttjax.cli import DEMO_CENTER, DEMO_RADIUS, data_path, main
 from gttjax.examples import planar_grid_disk
 from gttjax.geometry import geodesic_disk_patch
-from gttjax.geometry.footprint import footprint_mesh
+from gttjax.geometry.footprint import NOTCH_DEPTH, cornered_circle, developed_outline, footprint_mesh, star_shaped
 from gttjax.pipeline import transfer
 from gttjax.pipeline.texture import read_heightmap
 from gttjax.pipeline.transfer import QualityWarning
@@ -102,6 +102,56 @@ def test_footprint_mesh_grades_a_fine_boundary_onto_a_coarse_map():
     assert triangle_angles(flat, F).min() > 5.0
 
 
+def _interior_angles(P):
+    """Interior angle (degrees) at each vertex of a counter-clockwise polygon."""
+    a, c = np.roll(P, 1, axis=0) - P, np.roll(P, -1, axis=0) - P
+    return np.degrees(np.mod(np.arctan2(a[:, 0] * c[:, 1] - a[:, 1] * c[:, 0], (a * c).sum(1)), 2 * np.pi))
+
+
+def _fractions(P):
+    seg = np.linalg.norm(np.roll(P, -1, axis=0) - P, axis=1)
+    return np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
+
+
+def test_developed_outline_of_a_planar_patch_is_its_boundary():
+    # A conformal map of a flat patch is a similarity: the staircase boundary comes back as it is.
+    V, F, patch = planar_grid_disk(31)
+    P = developed_outline(V[patch.vertex_ids], patch.faces, patch.boundary)
+    B = V[patch.vertex_ids[patch.boundary], :2]
+    B = B - B.mean(axis=0)
+    P0 = P - P.mean(axis=0)
+    # Best similarity P0 -> B (complex least squares: B = z P0).
+    zP, zB = P0[:, 0] + 1j * P0[:, 1], B[:, 0] + 1j * B[:, 1]
+    z = np.vdot(zP, zB) / np.vdot(zP, zP)
+    assert np.abs(z * zP - zB).max() < 1e-8 * np.abs(zB).max()
+    assert P[0, 1] == pytest.approx(0.0, abs=1e-12) and P[0, 0] > 0 and star_shaped(P)
+
+
+def test_cornered_circle_keeps_the_corners_of_a_staircase():
+    V, F, patch = planar_grid_disk(31)
+    P = developed_outline(V[patch.vertex_ids], patch.faces, patch.boundary)
+    frac = _fractions(P)
+    C = cornered_circle(P, frac)
+    corners = _interior_angles(P)
+    assert corners.min() < 100 and corners.max() > 260  # the grid's staircase: 90° and 270° steps
+    r = np.hypot(C[:, 0], C[:, 1])
+    assert r.max() == pytest.approx(1.0) and r.min() >= 1.0 - NOTCH_DEPTH - 1e-12
+    salient = corners < 175
+    # The salient corners about keep their angles (measured: 11° off on average, 14° at most,
+    # the notches' floor costs some); on the plain circle they are straightened out to 180°.
+    off = np.abs(_interior_angles(C)[salient] - corners[salient])
+    assert off.mean() < 13 and off.max() < 18
+    circle = np.column_stack([np.cos(2 * np.pi * frac), np.sin(2 * np.pi * frac)])
+    assert np.abs(_interior_angles(circle)[salient] - corners[salient]).max() > 60
+    # The footprint rings grade from it to the pixel grid, its points the boundary's own.
+    R = 0.5
+    Vt, Ft, b = footprint_mesh(np.zeros((64, 64)), "disk", frac, outline=R * C)
+    gttjax.validate_mesh(Vt, Ft)
+    assert np.allclose(Vt[b, :2], R * C)
+    flat = np.column_stack([Vt[:, :2], np.zeros(len(Vt))])
+    assert triangle_angles(flat, Ft).min() > 5.0
+
+
 def test_assess_flags_a_blow_up_and_non_finite_output():
     V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0.3, 0.3, 0.0]])
     F = np.array([[0, 1, 3], [1, 2, 3], [2, 0, 3]])
@@ -142,6 +192,10 @@ def test_demo_case_has_no_folds_and_the_relief_asked_for(spot_demo):
     assert abs(q["relief_gain"] - 1.0) < 0.1
     # Base seam faces are the base's own (the base is not split).
     assert q["seam_min_angle"] == pytest.approx(q["base_seam_min_angle"])
+    # The texture's side of the seam: cut to the patch boundary's corners, its first ring is
+    # not squeezed at them (measured 23.2° here; 7.7° cut to the plain circle, outline="round").
+    assert result.report["outline"] == "patch"
+    assert q["texture_seam_min_angle"] > 15
     result.raise_if_bad()
 
 
@@ -150,12 +204,16 @@ def test_sizing_the_texture_by_area_gives_the_relief_asked_for_on_a_plane(spot_d
     # short if the texture is sized wrongly. A patch boundary of grid edges zigzags: it is
     # longer than the circle around the same area, and sized by the boundary's length (the
     # paper's rule) the texture shrinks to the patch in the solve, its relief with it.
+    # Cut to the patch boundary's corners (the default outline), the texture's outline zigzags
+    # as the boundary does, and both rules size it about alike.
     V, F, patch = planar_grid_disk(31)
     heights = spot_demo[3]
-    gain = {rule: transfer((V, F), patch, heights, resolution=40, scale_by=rule).quality["relief_gain"]
-            for rule in ("area", "boundary")}
-    assert abs(gain["area"] - 1.0) < 0.05
-    assert gain["boundary"] < 0.93  # measured 0.89
+    gain = {(rule, outline): transfer((V, F), patch, heights, resolution=40, scale_by=rule,
+                                      outline=outline).quality["relief_gain"]
+            for rule in ("area", "boundary") for outline in ("round", "patch")}
+    assert abs(gain["area", "round"] - 1.0) < 0.05 and abs(gain["area", "patch"] - 1.0) < 0.05
+    assert gain["boundary", "round"] < 0.93  # measured 0.89
+    assert abs(gain["boundary", "patch"] - 1.0) < 0.05  # measured 0.99
 
 
 @pytest.mark.parametrize("solver", ["gn", "optimistix-lm"])

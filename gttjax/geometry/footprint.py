@@ -29,6 +29,8 @@ FOOTPRINTS = ("disk", "square")
 # the coarse-to-fine ratio at most 2, triangles of this height keep angles above ~25°.
 _GAP = 0.55
 
+NOTCH_DEPTH = 0.12  # of the outline's radius (cornered_circle)
+
 
 def footprint_radius(shape, footprint: str) -> float:
     """Half the shorter side of a ``(rows, cols)`` map whose longer side is 1."""
@@ -93,7 +95,7 @@ def grid_xy(shape) -> np.ndarray:
     return XY - 0.5 * h * np.array([cols - 1, rows - 1])
 
 
-def _inner_region(shape, R, inset, footprint):
+def _inner_region(shape, R, inset, footprint, outline=None):
     """Faces of the grid cells whose centre lies at least ``inset`` inside the outline.
 
     Cells keep both triangles of :func:`~gttjax.geometry.grid.heightmap_mesh` (alternating
@@ -105,7 +107,15 @@ def _inner_region(shape, R, inset, footprint):
     idx = np.arange(rows * cols).reshape(rows, cols)
     XY = grid_xy(shape)
     centre = 0.25 * (XY[idx[:-1, :-1]] + XY[idx[:-1, 1:]] + XY[idx[1:, :-1]] + XY[idx[1:, 1:]]).reshape(-1, 2)
-    keep = inward_distance(centre, R, footprint) >= inset
+    if outline is None:
+        depth = inward_distance(centre, R, footprint)
+    else:
+        # From the largest circle inside the outline: a pixel staircase is star-shaped around
+        # the centre along a circle, not along every star-shaped curve; the rings between
+        # the outline and it take up the difference.
+        inner = float(_polygon_radius(np.linspace(0, 2 * np.pi, 720, endpoint=False), outline).min())
+        depth = inner - np.hypot(centre[:, 0], centre[:, 1])
+    keep = depth >= inset
     return F[np.tile(keep, 2)]
 
 
@@ -224,7 +234,119 @@ def _interp_periodic(s_query, s_knots, values, period):
     return np.interp(s_query, s_ext, v_ext)
 
 
-def footprint_mesh(heights01, footprint: str, boundary_fractions):
+def developed_outline(V, F, boundary) -> np.ndarray | None:
+    """The patch boundary laid flat: its vertices ``(n, 2)`` in the patch's least-squares
+    conformal map (LSCM, ``igl.lscm``, free boundary, two boundary vertices pinned).
+
+    A conformal map keeps angles, so a staircase corner of 90° on the surface stays a corner
+    of about 90° in the plane, where the round outline would straighten it out and squeeze
+    the texture's first ring, glued along it, into slivers there; the patch's curvature goes
+    into a smooth change of scale instead.
+
+    Centred at its area centroid, vertex 0 on the ``+x`` axis, counter-clockwise (it need
+    not be star-shaped around the centroid, which the footprint rings need:
+    :func:`star_shaped`). ``None`` where the map is degenerate.
+    """
+    import igl
+
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    b = np.asarray(boundary, dtype=np.int64)
+    n = b.size
+    if n < 3:
+        return None
+    far = int(np.argmax(np.linalg.norm(V[b] - V[b[0]], axis=1)))
+    pins = np.array([b[0], b[far]], dtype=np.int64)
+    bc = np.array([[0.0, 0.0], [float(np.linalg.norm(V[b[far]] - V[b[0]])), 0.0]])
+    uv = igl.lscm(V, F, pins, bc)
+    uv = np.asarray(uv[0] if isinstance(uv, tuple) else uv)
+    if not np.isfinite(uv).all():
+        return None
+    P = uv[b]
+    Q = np.roll(P, -1, axis=0)
+    cr = P[:, 0] * Q[:, 1] - Q[:, 0] * P[:, 1]
+    area = 0.5 * cr.sum()
+    if area < 0:  # the map can come out mirrored
+        P[:, 1] *= -1
+        Q[:, 1] *= -1
+        cr, area = -cr, -area
+    if not area > 0:
+        return None
+    P = P - ((P + Q) * cr[:, None]).sum(axis=0) / (6 * area)
+    a0 = np.arctan2(P[0, 1], P[0, 0])
+    c, s = np.cos(-a0), np.sin(-a0)
+    P = P @ np.array([[c, -s], [s, c]]).T
+    return P
+
+
+def cornered_circle(P, fractions) -> np.ndarray:
+    """The unit circle with the corners of a flattened loop ``P`` (``(n, 2)``, e.g.
+    :func:`developed_outline`): its vertices at their arc-length angles ``2π s`` and radius 1,
+    moved by ``P``'s own local wiggle in log-polar coordinates.
+
+    ``log |p|`` and the polar angle of ``P``'s vertices, less their running means over a
+    twelfth of the loop, move the circle's points: a slowly varying shift in log-polar
+    coordinates is locally a similarity, so the loop's corners (a staircase's 90° and 270°)
+    keep their angles while its overall shape (an ellipse, a bulge) is left out and the outline
+    stays about round. Vertex 0 on the ``+x`` axis, largest radius 1.
+    """
+    P = np.asarray(P, dtype=np.float64)
+    s = np.asarray(fractions, dtype=np.float64)
+    n = P.shape[0]
+    log_r = np.log(np.maximum(np.hypot(P[:, 0], P[:, 1]), 1e-300))
+    theta = 2 * np.pi * s
+    dphi = np.unwrap(np.arctan2(P[:, 1], P[:, 0])) - theta
+    dphi -= 2 * np.pi * np.round(dphi.mean() / (2 * np.pi))
+    # A Gaussian running mean over the loop (σ: a 24th of it, at least two vertices): smooth
+    # enough to leave a one-edge zigzag (a box window passes a share of it), local enough to
+    # follow the overall shape.
+    sigma = max(2.0, n / 24)
+    m = min(int(np.ceil(3 * sigma)), n - 1)
+    kernel = np.exp(-0.5 * (np.arange(-m, m + 1) / sigma) ** 2)
+    kernel /= kernel.sum()
+
+    def running_mean(x):
+        padded = np.concatenate([np.tile(x, 3)[n - m:2 * n + m]])
+        return np.convolve(padded, kernel, mode="valid")
+
+    wiggle_r = log_r - running_mean(log_r)
+    angle = theta + dphi - running_mean(dphi)
+    angle -= angle[0]
+    # Notches no deeper than NOTCH_DEPTH of the radius: the footprint's pixel grid is a disk
+    # inside the outline's deepest point, and a deep notch would cost the texture its detail
+    # in a wide band of coarse rings (a notch's own reflex corner widens the texture's faces
+    # there, which makes no sliver; the salient corners, which squeeze them, keep their angles).
+    r = np.maximum(np.exp(wiggle_r - wiggle_r.max()), 1.0 - NOTCH_DEPTH)
+    return r[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+
+
+def star_shaped(P) -> bool:
+    """Whether the polygon ``P`` (``(n, 2)``, vertex 0 on the ``+x`` axis) winds once
+    counter-clockwise around the origin with its vertices' angles increasing."""
+    phi = np.arctan2(P[:, 1], P[:, 0]) % (2 * np.pi)
+    if abs(phi[0]) > 1e-9 and abs(phi[0] - 2 * np.pi) > 1e-9:
+        return False
+    phi[0] = 0.0
+    return bool(np.all(np.diff(phi) > 1e-9))
+
+
+def _polygon_radius(phi, P):
+    """Distance from the origin to a star-shaped polygon ``P`` along the rays at ``phi``."""
+    phi_v = np.mod(np.arctan2(P[:, 1], P[:, 0]), 2 * np.pi)
+    start = int(np.argmin(phi_v))
+    P = np.roll(P, -start, axis=0)
+    phi_v = np.roll(phi_v, -start)
+    q = np.mod(np.asarray(phi, dtype=np.float64), 2 * np.pi)
+    j = np.searchsorted(phi_v, q, side="right") - 1  # the edge from vertex j to j + 1 (-1: the last)
+    a = P[j % len(P)]
+    e = P[(j + 1) % len(P)] - a
+    d = np.stack([np.cos(q), np.sin(q)], axis=-1)
+    cross = lambda u, v: u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]  # noqa: E731
+    t = -cross(d, a) / cross(d, e)
+    return np.hypot(*(a + t[..., None] * e).T)
+
+
+def footprint_mesh(heights01, footprint: str, boundary_fractions, outline=None):
     """The texture mesh of a height map on a footprint, with a prescribed boundary.
 
     See :func:`_footprint_mesh_once`; when an irregular boundary spacing (a patch boundary
@@ -233,7 +355,7 @@ def footprint_mesh(heights01, footprint: str, boundary_fractions):
     """
     for widen in (1.0, 1.6, 2.5):
         try:
-            return _footprint_mesh_once(heights01, footprint, boundary_fractions, widen)
+            return _footprint_mesh_once(heights01, footprint, boundary_fractions, widen, outline)
         except _Inverted as exc:
             failure = exc
     raise TextureError(
@@ -247,7 +369,7 @@ class _Inverted(Exception):
     """The transition rings left inverted triangles."""
 
 
-def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: float):
+def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: float, outline=None):
     """The texture mesh of a height map on a footprint, with a prescribed boundary.
 
     Parameters
@@ -261,6 +383,11 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
         Arc-length fractions in ``[0, 1)``, increasing, starting at 0: boundary vertex ``k``
         sits on the outline at this fraction of its length, counter-clockwise from angle 0
         (the map's ``+x`` direction, to the right). Pass the patch boundary's own fractions.
+    outline : (n, 2) float, optional
+        The boundary vertices' own places instead (map units, centred at the origin, inside
+        the footprint, vertex 0 on the ``+x`` axis): a star-shaped polygon such as the patch's
+        :func:`developed_outline`, scaled. The rings grade from it to the pixel grid as from
+        the round outline.
 
     Returns
     -------
@@ -288,14 +415,20 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
     h = 1.0 / (max(rows, cols) - 1)
     R = footprint_radius(H.shape, footprint)
     n_o = s_out.size
-    perimeter = footprint_perimeter(H.shape, footprint)
+    if outline is None:
+        perimeter = footprint_perimeter(H.shape, footprint)
+    else:
+        outline = np.asarray(outline, dtype=np.float64)
+        if outline.shape != (n_o, 2):
+            raise TextureError(f"the outline must have one point per boundary fraction, shape ({n_o}, 2)")
+        perimeter = float(np.linalg.norm(np.roll(outline, -1, axis=0) - outline, axis=1).sum())
 
     # Rings from the outer spacing to the grid's, at most doubling (or halving) each time;
     # their widths add up to the inset of the inner grid, which fixes the inner ring's size,
     # which fixes the rings: a fixed point reached in a few rounds.
     inset = 2 * h
     for _ in range(4):
-        F_in = _inner_region(H.shape, R, inset, footprint)
+        F_in = _inner_region(H.shape, R, inset, footprint, outline)
         if F_in.shape[0] < 2:
             raise TextureError(
                 f"the height map ({rows}x{cols}) is too coarse for a patch boundary of {n_o} vertices; "
@@ -343,7 +476,11 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
     # Each ring is a blend, in polar coordinates, of the outline and the inner loop: its
     # radius and the angular distribution of its vertices move from the outline's (the
     # patch's own spacing) to the grid's.
-    out_xy = outline_points(s_out, R, footprint)
+    out_xy = outline_points(s_out, R, footprint) if outline is None else outline
+
+    def outline_radius(phi):
+        return _outline_radius(phi, R, footprint) if outline is None else _polygon_radius(phi, outline)
+
     phi_o = _unwrapped_angles(out_xy, 0.0)
     phi_o[0] = 0.0
     s_i = np.arange(n_i) / n_i
@@ -355,7 +492,7 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
     for k in range(1, gaps):
         s = np.arange(counts[k]) / counts[k]
         phi = (1 - c[k]) * _interp_periodic(s, s_out, phi_o, 2 * np.pi) + c[k] * _interp_periodic(s, s_i, phi_i, 2 * np.pi)
-        rad = (1 - c[k]) * _outline_radius(phi, R, footprint) + c[k] * inner_radius(phi)
+        rad = (1 - c[k]) * outline_radius(phi) + c[k] * inner_radius(phi)
         ring_xy.append(np.stack([rad * np.cos(phi), rad * np.sin(phi)], axis=1))
         ring_ids.append(np.arange(next_id, next_id + counts[k]))
         next_id += counts[k]

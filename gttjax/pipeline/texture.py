@@ -78,12 +78,17 @@ class Texture:
         """The relief in mesh units on a patch of this diameter (boundary length / π)."""
         return float(self.relief) if self.relief is not None else float(self.height) * float(patch_diameter)
 
-    def scale_on(self, patch_area: float, boundary_length: float, scale_by: str = "area") -> float:
+    def scale_on(self, patch_area: float, boundary_length: float, scale_by: str = "area", outline=None) -> float:
         """The factor from the map's units (longer side 1) to mesh units on a patch of this
-        surface area and boundary length (:func:`texture_scale`)."""
+        surface area and boundary length (:func:`texture_scale`); ``outline``: the polygon
+        the texture is cut to instead of the footprint's own outline (:meth:`fitted`)."""
         shape = self.heights.shape
-        return texture_scale(scale_by, patch_area, boundary_length, footprint_area(shape, self.footprint),
-                             footprint_perimeter(shape, self.footprint))
+        if outline is None:
+            return texture_scale(scale_by, patch_area, boundary_length, footprint_area(shape, self.footprint),
+                                 footprint_perimeter(shape, self.footprint))
+        Q = np.roll(outline, -1, axis=0)
+        area = 0.5 * float(np.sum(outline[:, 0] * Q[:, 1] - Q[:, 0] * outline[:, 1]))
+        return texture_scale(scale_by, patch_area, boundary_length, area, float(np.linalg.norm(Q - outline, axis=1).sum()))
 
     def outline(self, boundary_fractions, scale: float) -> np.ndarray:
         """Points ``(n, 3)`` on the footprint's outline (``z = 0``) at arc-length fractions, in
@@ -93,7 +98,7 @@ class Texture:
         xy = outline_points(boundary_fractions, footprint_radius(self.heights.shape, self.footprint), self.footprint)
         return np.column_stack([xy * scale, np.zeros(len(xy))])
 
-    def fitted(self, boundary_fractions, scale: float, patch_diameter: float):
+    def fitted(self, boundary_fractions, scale: float, patch_diameter: float, outline=None):
         """The height-map texture in mesh units, fitted to a patch boundary.
 
         Parameters
@@ -104,6 +109,10 @@ class Texture:
             The planar factor from the map's units to mesh units (:meth:`scale_on`).
         patch_diameter : float
             The patch's diameter (boundary length / π), which ``height`` is a fraction of.
+        outline : (n, 2) float, optional
+            Places for the boundary vertices (map units, inside the footprint): the texture is
+            cut to this polygon instead of the footprint's outline
+            (:func:`~gttjax.geometry.footprint.footprint_mesh`).
 
         Returns
         -------
@@ -113,7 +122,7 @@ class Texture:
         """
         if self.kind != "heightmap":
             raise TextureError("only height-map textures are fitted to a patch boundary")
-        V, F, boundary = footprint_mesh(self.heights, self.footprint, boundary_fractions)
+        V, F, boundary = footprint_mesh(self.heights, self.footprint, boundary_fractions, outline)
         V[:, :2] *= scale
         V[:, 2] *= self.relief_for(patch_diameter)
         return V, F, boundary

@@ -126,7 +126,7 @@ def _as_patch(F, patch) -> Patch:
 @needs_x64
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
-             resolution: int | None = None, footprint: str = "disk", falloff: float = 0.0,
+             resolution: int | None = None, footprint: str = "disk", outline: str = "patch", falloff: float = 0.0,
              scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True, relax_seam: bool = True,
              bend: bool = True, solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
@@ -162,6 +162,17 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         the relief as a fraction of the patch diameter (boundary length / π) or in mesh
         units, resampling, the part of the map glued to the patch (``"disk"`` by default),
         and a ramp of the relief to zero at the boundary.
+    outline : ``"patch"`` | ``"round"``
+        Height maps on a disk footprint, not in the paper: the outline the texture is cut to.
+        ``"patch"`` (default): the footprint's circle with the patch boundary's corners — the
+        corners of the boundary laid flat by a conformal map (LSCM), set on the circle
+        (:func:`~gttjax.geometry.footprint.cornered_circle`; notches at most 12% of the
+        radius deep). A boundary of whole faces is a staircase, with corners down to 70-90°;
+        glued along the plain circle, the texture's first ring is squeezed into slivers at
+        them (``benchmarks/quality.py``: smallest seam angles 4-9° on several cases); cut to
+        the same corners it is not. Where that outline cannot be graded to the pixel grid it
+        is blended towards the circle; ``report["outline"]`` says which was used. ``"round"``:
+        the plain circle (also used with ``falloff > 0``, whose ramp is measured from it).
     scale_by : ``"area"`` | ``"boundary"``
         How large the texture is made on the patch. ``"area"`` (default, not the paper's
         rule): its footprint (a detail mesh's: the area inside its boundary, projected on the
@@ -243,6 +254,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     A.integer("resolution", resolution, low=3, none=True)
     A.real("falloff", falloff, low=0.0, high=1.0)
     A.choice("footprint", footprint, ("disk", "square"))
+    A.choice("outline", outline, ("patch", "round"))
     if not isinstance(seam_handles, (bool, np.bool_)):
         raise A.ArgumentError(f"seam_handles must be True or False, got {seam_handles!r}")
     if not isinstance(fold_guard, (bool, np.bool_)):
@@ -284,12 +296,21 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             # (and change with a translation of the input). The first boundary vertex it is.
             offset = 0
         else:
-            outline = tex.outline(np.arange(b_P.size) / b_P.size, scale)
-            offset = _start_offset(start, seed, b_P, outline, V_I[b_P])
+            round_outline = tex.outline(np.arange(b_P.size) / b_P.size, scale)
+            offset = _start_offset(start, seed, b_P, round_outline, V_I[b_P])
         glued = np.roll(b_P, -offset)
         lengths = np.roll(lengths, -offset)
         fractions = np.concatenate([[0.0], np.cumsum(lengths)[:-1]]) / lengths.sum()
-        V_S, F_S, b_S = tex.fitted(fractions, scale, lengths.sum() / np.pi)
+        fitted = None
+        if outline == "patch" and tex.footprint == "disk" and falloff == 0:
+            fitted = _patch_shaped(tex, V_I[P.vertex_ids], P.faces, np.roll(P.boundary, -offset), fractions,
+                                   patch_area, lengths.sum(), scale_by)
+        if fitted is None:
+            V_S, F_S, b_S = tex.fitted(fractions, scale, lengths.sum() / np.pi)
+            outline_used = "round"
+        else:
+            (V_S, F_S, b_S), scale = fitted
+            outline_used = "patch"
         heights = V_S[:, 2].copy()  # ε of eq. (27), mesh units
         planar = np.column_stack([V_S[:, :2], np.zeros(len(V_S))])
         theta = 2 * np.pi * fractions
@@ -316,6 +337,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         glued = np.roll(b_P_ref, -offset)  # texture boundary b_S[i] <-> base vertex glued[i]
         heights = None
         theta = None
+        outline_used = None
     R, tr = rigid_fit(V_S[b_S], V_I[glued])
     V_S = V_S @ R.T + tr  # place the texture on the patch (a rigid motion: MVE is unaffected)
     times["boundary"] = time.perf_counter() - t
@@ -441,6 +463,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "handles": int(matched.size),
         "scale": float(scale),
         "scale_by": scale_by,
+        "outline": outline_used,
         "bent_encoding": surface is not None,
         "output_vertices": int(V_T.shape[0]),
         "output_faces": int(F_T.shape[0]),
@@ -557,6 +580,42 @@ def _folds_and_crossings(guarded, x, F_S) -> tuple[int, int]:
     folds = int(folded_faces(guarded, x, soft=True).size)
     crossings = int(self_intersecting_pairs(guarded.full_vertices(x), F_S).shape[0])
     return folds, crossings
+
+
+def _patch_shaped(tex, V_patch, F_patch, loop, fractions, patch_area, boundary_length, scale_by):
+    """The height map cut to a round outline with the patch boundary's corners (the corners
+    of its :func:`developed_outline`, on the footprint's circle: :func:`cornered_circle`), and
+    the texture's scale.
+
+    Where that outline is not star-shaped or the footprint rings cannot grade from it (a deep,
+    narrow notch of the patch boundary), it is blended half-way (then three quarters) towards
+    the plain circle; ``None`` if that fails too, or if the boundary's edges are shorter than
+    two pixels on average (corners the map cannot resolve, and the rings then coarsen towards
+    the pixel grid: a flat texture on a finely meshed cylinder lay 14x farther off the patch),
+    and the round outline is used.
+    """
+    from ..geometry.footprint import (cornered_circle, developed_outline, footprint_perimeter, footprint_radius,
+                                      outline_points, star_shaped)
+
+    shape = tex.heights.shape
+    if len(loop) > 0.5 * footprint_perimeter(shape, "disk") * (max(shape) - 1):
+        return None
+    flat = developed_outline(V_patch, F_patch, loop)
+    if flat is None:
+        return None
+    R = footprint_radius(shape, "disk")
+    cornered = R * cornered_circle(flat, fractions)
+    circle = outline_points(fractions, R, "disk")
+    for t in (0.0, 0.5, 0.75):
+        outline = (1 - t) * cornered + t * circle
+        if not star_shaped(outline):
+            continue
+        scale = tex.scale_on(patch_area, boundary_length, scale_by, outline=outline)
+        try:
+            return tex.fitted(fractions, scale, boundary_length / np.pi, outline=outline), scale
+        except TextureError:
+            continue
+    return None
 
 
 def _start_offset(start, seed, loop, source_points, target_points) -> int:
