@@ -265,8 +265,9 @@ def main():
 
 def texture_part(result):
     """The texture's faces of a result, as their own ``(V, F)``."""
-    tex = result.base_index < 0
-    faces = result.faces[np.any(tex[result.faces], axis=1)]
+    # The output's last len(problem.faces) faces are the texture's, including any with all three
+    # corners on the seam (a sharp corner of the outline), which have no texture vertex.
+    faces = result.faces[len(result.faces) - len(result.problem.faces):]
     used, inv = np.unique(faces, return_inverse=True)
     return result.vertices[used], inv.reshape(-1, 3)
 

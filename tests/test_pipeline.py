@@ -149,8 +149,9 @@ def test_bent_encoding_follows_a_curved_patch_closer_than_the_flat_one():
 
 
 def _texture_part(result):
-    tex = result.base_index < 0
-    faces = result.faces[np.any(tex[result.faces], axis=1)]
+    # The output's last len(problem.faces) faces are the texture's, including any with all three
+    # corners on the seam (a sharp corner of the outline), which have no texture vertex.
+    faces = result.faces[len(result.faces) - len(result.problem.faces):]
     used, inv = np.unique(faces, return_inverse=True)
     return result.vertices[used], inv.reshape(-1, 3)
 

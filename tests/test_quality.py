@@ -131,18 +131,23 @@ def test_cornered_circle_keeps_the_corners_of_a_staircase():
     V, F, patch = planar_grid_disk(31)
     P = developed_outline(V[patch.vertex_ids], patch.faces, patch.boundary)
     frac = _fractions(P)
-    C = cornered_circle(P, frac)
     corners = _interior_angles(P)
     assert corners.min() < 100 and corners.max() > 260  # the grid's staircase: 90° and 270° steps
-    r = np.hypot(C[:, 0], C[:, 1])
-    assert r.max() == pytest.approx(1.0) and r.min() >= 1.0 - NOTCH_DEPTH - 1e-12
+    # With notches as deep as this coarse staircase's own (30% of the radius), the salient
+    # corners about keep their angles (measured: 11° off on average, 14° at most); on the
+    # plain circle they are straightened out to 180° (96° off).
+    C = cornered_circle(P, frac, notch_depth=0.3)
     salient = corners < 175
-    # The salient corners about keep their angles (measured: 11° off on average, 14° at most,
-    # the notches' floor costs some); on the plain circle they are straightened out to 180°.
     off = np.abs(_interior_angles(C)[salient] - corners[salient])
     assert off.mean() < 13 and off.max() < 18
+    # The default lifts the notches to 94% of the radius (the pixel grid inside keeps its
+    # detail), which widens the corners beside them: still nearer their angles than the circle.
+    C = cornered_circle(P, frac)
+    r = np.hypot(C[:, 0], C[:, 1])
+    assert r.max() == pytest.approx(1.0) and r.min() >= 1.0 - NOTCH_DEPTH - 1e-12
     circle = np.column_stack([np.cos(2 * np.pi * frac), np.sin(2 * np.pi * frac)])
-    assert np.abs(_interior_angles(circle)[salient] - corners[salient]).max() > 60
+    plain = np.abs(_interior_angles(circle)[salient] - corners[salient])
+    assert plain.max() > 60 and np.abs(_interior_angles(C)[salient] - corners[salient]).mean() < plain.mean() - 20
     # The footprint rings grade from it to the pixel grid, its points the boundary's own.
     R = 0.5
     Vt, Ft, b = footprint_mesh(np.zeros((64, 64)), "disk", frac, outline=R * C)
@@ -205,7 +210,7 @@ def test_sizing_the_texture_by_area_gives_the_relief_asked_for_on_a_plane(spot_d
     # longer than the circle around the same area, and sized by the boundary's length (the
     # paper's rule) the texture shrinks to the patch in the solve, its relief with it.
     # Cut to the patch boundary's corners (the default outline), the texture's outline zigzags
-    # as the boundary does, and both rules size it about alike.
+    # partly as the boundary does, and the two rules come closer.
     V, F, patch = planar_grid_disk(31)
     heights = spot_demo[3]
     gain = {(rule, outline): transfer((V, F), patch, heights, resolution=40, scale_by=rule,
@@ -213,7 +218,7 @@ def test_sizing_the_texture_by_area_gives_the_relief_asked_for_on_a_plane(spot_d
             for rule in ("area", "boundary") for outline in ("round", "patch")}
     assert abs(gain["area", "round"] - 1.0) < 0.05 and abs(gain["area", "patch"] - 1.0) < 0.05
     assert gain["boundary", "round"] < 0.93  # measured 0.89
-    assert abs(gain["boundary", "patch"] - 1.0) < 0.05  # measured 0.99
+    assert gain["boundary", "round"] < gain["boundary", "patch"] < 1.0  # measured 0.935
 
 
 @pytest.mark.parametrize("solver", ["gn", "optimistix-lm"])

@@ -29,7 +29,7 @@ FOOTPRINTS = ("disk", "square")
 # the coarse-to-fine ratio at most 2, triangles of this height keep angles above ~25°.
 _GAP = 0.55
 
-NOTCH_DEPTH = 0.12  # of the outline's radius (cornered_circle)
+NOTCH_DEPTH = 0.06  # of the outline's radius (cornered_circle)
 
 
 def footprint_radius(shape, footprint: str) -> float:
@@ -279,7 +279,7 @@ def developed_outline(V, F, boundary) -> np.ndarray | None:
     return P
 
 
-def cornered_circle(P, fractions) -> np.ndarray:
+def cornered_circle(P, fractions, notch_depth: float = NOTCH_DEPTH) -> np.ndarray:
     """The unit circle with the corners of a flattened loop ``P`` (``(n, 2)``, e.g.
     :func:`developed_outline`): its vertices at their arc-length angles ``2π s`` and radius 1,
     moved by ``P``'s own local wiggle in log-polar coordinates.
@@ -288,7 +288,9 @@ def cornered_circle(P, fractions) -> np.ndarray:
     twelfth of the loop, move the circle's points: a slowly varying shift in log-polar
     coordinates is locally a similarity, so the loop's corners (a staircase's 90° and 270°)
     keep their angles while its overall shape (an ellipse, a bulge) is left out and the outline
-    stays about round. Vertex 0 on the ``+x`` axis, largest radius 1.
+    stays about round. Vertex 0 on the ``+x`` axis, largest radius 1; no point nearer the
+    centre than ``1 - notch_depth`` (deeper notches are lifted to that radius, which also
+    widens the corners beside them).
     """
     P = np.asarray(P, dtype=np.float64)
     s = np.asarray(fractions, dtype=np.float64)
@@ -312,11 +314,13 @@ def cornered_circle(P, fractions) -> np.ndarray:
     wiggle_r = log_r - running_mean(log_r)
     angle = theta + dphi - running_mean(dphi)
     angle -= angle[0]
-    # Notches no deeper than NOTCH_DEPTH of the radius: the footprint's pixel grid is a disk
-    # inside the outline's deepest point, and a deep notch would cost the texture its detail
-    # in a wide band of coarse rings (a notch's own reflex corner widens the texture's faces
-    # there, which makes no sliver; the salient corners, which squeeze them, keep their angles).
-    r = np.maximum(np.exp(wiggle_r - wiggle_r.max()), 1.0 - NOTCH_DEPTH)
+    # Notches no deeper than notch_depth of the radius: the footprint's pixel grid is a disk
+    # inside the outline's deepest point, and a deep notch costs the texture its detail in a
+    # wide band of coarse rings (benchmarks/quality.py, Fertility: 6% deep, 3961 texture
+    # vertices and a flat texture 1.0-1.8% of the patch's diameter off it over seeds 0-2; 12%,
+    # 3323 and 1.9-2.8%; the plain circle 4697 and 1.1%), while the seam angles came out about
+    # as well at 6% as at 12% (8.2-21 degrees at 12%, 10-19.7 at 6%, on eight cases).
+    r = np.maximum(np.exp(wiggle_r - wiggle_r.max()), 1.0 - notch_depth)
     return r[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
 
 

@@ -166,7 +166,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         Height maps on a disk footprint, not in the paper: the outline the texture is cut to.
         ``"patch"`` (default): the footprint's circle with the patch boundary's corners — the
         corners of the boundary laid flat by a conformal map (LSCM), set on the circle
-        (:func:`~gttjax.geometry.footprint.cornered_circle`; notches at most 12% of the
+        (:func:`~gttjax.geometry.footprint.cornered_circle`; notches at most 6% of the
         radius deep). A boundary of whole faces is a staircase, with corners down to 70-90°;
         glued along the plain circle, the texture's first ring is squeezed into slivers at
         them (``benchmarks/quality.py``: smallest seam angles 4-9° on several cases); cut to
