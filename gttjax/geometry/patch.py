@@ -291,25 +291,18 @@ def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, can
 
 def _faces_reaching(V, F, centre, radius) -> np.ndarray:
     """Ids of the faces that may reach into the ball of ``radius`` around ``centre``: their
-    bounding box meets the ball's, and their nearest corner is within ``radius`` plus their
-    longest edge (no point of a face is farther than that from its corners).
+    nearest corner is within ``radius`` plus their longest edge (no point of a face is farther
+    than that from its corners).
 
-    The box test costs a byte per vertex and per corner, so the edges are measured on the
-    few faces it keeps, not on the whole base (0.3-0.8 s of a 2.3M-face base's patch
-    selection otherwise).
+    (A box test first, measuring the edges of only the faces whose bounding box meets the
+    ball's, was 0.3 s faster on 2.3M faces, but it drops faces just outside the ball, and the
+    heat method's distances depend on the submesh they are solved on: it moved 12 of 46k faces
+    of a patch, and that patch's guarded solve took 31 Gauss-Newton iterations instead of 17.)
     """
-    # Bit 2k: coordinate k below the ball's box, bit 2k + 1: above it. A face's box misses the
-    # ball's when its three corners share a bit.
-    bits = np.zeros(V.shape[0], dtype=np.uint8)
-    for k in range(3):
-        bits |= (V[:, k] < centre[k] - radius).astype(np.uint8) << (2 * k)
-        bits |= (V[:, k] > centre[k] + radius).astype(np.uint8) << (2 * k + 1)
-    boxed = np.flatnonzero((bits[F[:, 0]] & bits[F[:, 1]] & bits[F[:, 2]]) == 0)
-    Fb = F[boxed]
     gap = V - centre
     d2 = np.einsum("ij,ij->i", gap, gap)
-    corner = np.sqrt(np.minimum(np.minimum(d2[Fb[:, 0]], d2[Fb[:, 1]]), d2[Fb[:, 2]]))
-    return boxed[corner <= radius + _longest_edges(V, Fb)]
+    corner = np.sqrt(np.minimum(np.minimum(d2[F[:, 0]], d2[F[:, 1]]), d2[F[:, 2]]))
+    return np.flatnonzero(corner <= radius + _longest_edges(V, F))
 
 
 def _longest_edges(V, F) -> np.ndarray:

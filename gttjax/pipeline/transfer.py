@@ -171,8 +171,10 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         glued along the plain circle, the texture's first ring is squeezed into slivers at
         them (``benchmarks/quality.py``: smallest seam angles 4-9° on several cases); cut to
         the same corners it is not. Where that outline cannot be graded to the pixel grid it
-        is blended towards the circle; ``report["outline"]`` says which was used. ``"round"``:
-        the plain circle (also used with ``falloff > 0``, whose ramp is measured from it).
+        is blended towards the circle; ``report["outline"]`` says which was used (``"patch"``,
+        ``"round"``, ``"square"`` for a square footprint, ``None`` for a detail mesh).
+        ``"round"``: the plain circle (also used with ``falloff > 0``, whose ramp is measured
+        from it).
     scale_by : ``"area"`` | ``"boundary"``
         How large the texture is made on the patch. ``"area"`` (default, not the paper's
         rule): its footprint (a detail mesh's: the area inside its boundary, projected on the
@@ -307,7 +309,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
                                    patch_area, lengths.sum(), scale_by)
         if fitted is None:
             V_S, F_S, b_S = tex.fitted(fractions, scale, lengths.sum() / np.pi)
-            outline_used = "round"
+            outline_used = "round" if tex.footprint == "disk" else "square"
         else:
             (V_S, F_S, b_S), scale = fitted
             outline_used = "patch"
