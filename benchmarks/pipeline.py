@@ -1,6 +1,8 @@
 """Pipeline benchmark: `gttjax demo` and a 200x200 texture transfer on Spot, split by stage.
 
     python benchmarks/pipeline.py [--repeats 3]
+    GTTJAX_FACTORIZATION=cholmod python benchmarks/pipeline.py   # its own section
+
 
 Runs each transfer once to warm (compile), then times ``repeats`` runs and reports the
 median of every stage of Algorithm 1 (patch, boundary, constraints, solve — itself split
@@ -72,7 +74,13 @@ def main():
             "that first run (the Gauss-Newton step, which calls back into Python for its preconditioner, is "
             "compiled in every process).")
     print(text), print(note)
-    write_section("pipeline", f"## Pipeline (`python benchmarks/pipeline.py`)\n\n{machine()}; warm (compiled), "
+    # One section per factorisation backend: the default (SuperLU) and any optional one run with
+    # GTTJAX_FACTORIZATION=..., side by side.
+    from gttjax.solvers.cholesky import resolve_backend
+
+    backend = resolve_backend()
+    name, title = ("pipeline", "") if backend == "superlu" else (f"pipeline-{backend}", f", {backend} backend")
+    write_section(name, f"## Pipeline{title} (`python benchmarks/pipeline.py`)\n\n{machine()}; warm (compiled), "
                   f"median of {args.repeats}. GTT-MVE on the demo patch of Spot (geodesic disk, radius "
                   f"{DEMO_RADIUS}), gravel height map resampled to the size shown. The solve stage's setup is "
                   f"the encoding and the sparse factorisation.\n\n{text}\n\n{note}\n")
