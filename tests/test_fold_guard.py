@@ -128,8 +128,11 @@ def bunny_back():
 
 @pytest.fixture(scope="module")
 def bunny_back_guarded(bunny_back):
+    # Cut to the plain circle (outline="round"): at the patch's sharpest corner that squeezes one
+    # face so that it folds even laid flat by the disk map, the case of the guard's finite
+    # penalty. Cut to the corners (the default) no face folds there laid flat.
     V, F, patch, gravel = bunny_back
-    return transfer((V, F), patch, gravel, resolution=48)
+    return transfer((V, F), patch, gravel, resolution=48, outline="round")
 
 
 def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back, bunny_back_guarded):
@@ -141,7 +144,7 @@ def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back, bunny_
     # face folds even laid flat by the disk map and gets the finite penalty.
     V, F, patch, gravel = bunny_back
     with pytest.warns(QualityWarning):
-        plain = transfer((V, F), patch, gravel, resolution=48, fold_guard=False, relax_seam=False)
+        plain = transfer((V, F), patch, gravel, resolution=48, fold_guard=False, relax_seam=False, outline="round")
     assert plain.quality["flipped_faces"] > 0
     guarded = bunny_back_guarded
     q, g = guarded.quality, guarded.report["fold_guard"]
