@@ -284,8 +284,8 @@ def cornered_circle(P, fractions, notch_depth: float = NOTCH_DEPTH) -> np.ndarra
     :func:`developed_outline`): its vertices at their arc-length angles ``2π s`` and radius 1,
     moved by ``P``'s own local wiggle in log-polar coordinates.
 
-    ``log |p|`` and the polar angle of ``P``'s vertices, less their running means over a
-    twelfth of the loop, move the circle's points: a slowly varying shift in log-polar
+    ``log |p|`` and the polar angle of ``P``'s vertices, less their Gaussian running means
+    (σ a 24th of the loop, at least two vertices), move the circle's points: a slowly varying shift in log-polar
     coordinates is locally a similarity, so the loop's corners (a staircase's 90° and 270°)
     keep their angles while its overall shape (an ellipse, a bulge) is left out and the outline
     stays about round. Vertex 0 on the ``+x`` axis, largest radius 1; no point nearer the
@@ -308,8 +308,7 @@ def cornered_circle(P, fractions, notch_depth: float = NOTCH_DEPTH) -> np.ndarra
     kernel /= kernel.sum()
 
     def running_mean(x):
-        padded = np.concatenate([np.tile(x, 3)[n - m:2 * n + m]])
-        return np.convolve(padded, kernel, mode="valid")
+        return np.convolve(np.tile(x, 3)[n - m:2 * n + m], kernel, mode="valid")  # periodic
 
     wiggle_r = log_r - running_mean(log_r)
     angle = theta + dphi - running_mean(dphi)
@@ -389,8 +388,8 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
         (the map's ``+x`` direction, to the right). Pass the patch boundary's own fractions.
     outline : (n, 2) float, optional
         The boundary vertices' own places instead (map units, centred at the origin, inside
-        the footprint, vertex 0 on the ``+x`` axis): a star-shaped polygon such as the patch's
-        :func:`developed_outline`, scaled. The rings grade from it to the pixel grid as from
+        the footprint, vertex 0 on the ``+x`` axis): a star-shaped polygon such as
+        :func:`cornered_circle` of the patch's :func:`developed_outline`, scaled. The rings grade from it to the pixel grid as from
         the round outline.
 
     Returns
