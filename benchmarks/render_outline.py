@@ -29,9 +29,8 @@ import gttjax  # noqa: E402
 from gttjax.cli import DEMO_CENTER, DEMO_RADIUS, data_path  # noqa: E402
 from gttjax.geometry import geodesic_disk_patch  # noqa: E402
 from gttjax.pipeline import transfer  # noqa: E402
-from gttjax.render import polydata  # noqa: E402
 
-from render_patch_corners import seam_faces  # noqa: E402
+from render_patch_corners import draw_seam_panels, seam_faces  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
@@ -58,35 +57,10 @@ def main():
               f"{q['relief_gain']:.3f}, ok {q['ok']}")
         runs[label] = (result, seam, angles)
 
-    first = next(iter(runs.values()))
-    worst = first[1][np.argmin(first[2])]
-    focus = first[0].vertices[first[0].faces[worst]].mean(axis=0)
-    normal = focus - V.mean(axis=0)
-    normal /= np.linalg.norm(normal)
-    up = (0, 0, 1) if abs(normal[2]) < 0.9 else (0, 1, 0)
-    plotter = pv.Plotter(off_screen=True, window_size=[1400, 650], shape=(1, 2))
-    for k, (label, (result, seam, angles)) in enumerate(runs.items()):
-        VT, FT = result.vertices, result.faces
-        n_tex = len(result.problem.faces)
-        base = polydata(VT, FT[: len(FT) - n_tex])
-        tex = polydata(VT, FT[len(FT) - n_tex:])
-        sliver = np.zeros(n_tex)
-        sliver[seam[angles < 10] - (len(FT) - n_tex)] = 1.0
-        tex.cell_data["sliver"] = sliver
-        plotter.subplot(0, k)
-        plotter.set_background("white")
-        plotter.add_mesh(base, color="#d0d0d0", show_edges=True, edge_color="#555555", line_width=0.5)
-        plotter.add_mesh(tex, scalars="sliver", cmap=["#e3a857", "#e02020"], clim=[0, 1], show_scalar_bar=False,
-                         show_edges=True, edge_color="#555555", line_width=0.5)
-        if (angles < 10).any():  # thin: outline them too, or they vanish under the edges
-            plotter.add_mesh(polydata(VT, FT[seam[angles < 10]]), color="#e02020", style="wireframe", line_width=5)
-        plotter.add_text(f"{label}\ntexture seam angle {result.quality['texture_seam_min_angle']:.1f}° "
-                         "(red: under 10°)", font_size=9, color="black")
-        plotter.camera_position = [tuple(focus + 0.9 * DEMO_RADIUS * normal), tuple(focus), up]
-    out = ROOT / "docs" / "seam_outline_spot.png"
-    plotter.screenshot(str(out))
-    plotter.close()
-    print(f"wrote {out}")
+    # Look at the worst seam face of the one before.
+    panels = [(f"{label}\ntexture seam angle {result.quality['texture_seam_min_angle']:.1f}° (red: under 10°)",
+               result, seam, angles) for label, (result, seam, angles) in runs.items()]
+    draw_seam_panels(panels, V.mean(axis=0), 0.9 * DEMO_RADIUS, None, ROOT / "docs" / "seam_outline_spot.png")
 
 
 if __name__ == "__main__":

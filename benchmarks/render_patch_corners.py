@@ -53,6 +53,43 @@ def seam_faces(result):
     return seam, triangle_angles(result.vertices, FT[seam]).min(axis=1)
 
 
+def draw_seam_panels(panels, centre, distance, up, out):
+    """Side-by-side seam close-ups, one per ``(title, result, seam, angles)`` of
+    :func:`seam_faces`: the base grey, the texture amber, its seam faces under 10° red (outlined,
+    or they vanish under the edges), edges drawn. All look at the first panel's worst seam face
+    from ``distance`` away, along the direction from ``centre`` (the base's middle) to it, with
+    ``up`` upwards. Writes ``out``."""
+    import pyvista as pv
+
+    _, result, seam, angles = panels[0]
+    focus = result.vertices[result.faces[seam[np.argmin(angles)]]].mean(axis=0)
+    normal = focus - centre
+    normal /= np.linalg.norm(normal)
+    if up is None:
+        up = (0, 0, 1) if abs(normal[2]) < 0.9 else (0, 1, 0)
+    plotter = pv.Plotter(off_screen=True, window_size=[1400, 650], shape=(1, len(panels)))
+    for k, (title, result, seam, angles) in enumerate(panels):
+        VT, FT = result.vertices, result.faces
+        n_tex = len(result.problem.faces)
+        base = polydata(VT, FT[: len(FT) - n_tex])
+        tex = polydata(VT, FT[len(FT) - n_tex:])
+        sliver = np.zeros(n_tex)
+        sliver[seam[angles < 10] - (len(FT) - n_tex)] = 1.0
+        tex.cell_data["sliver"] = sliver
+        plotter.subplot(0, k)
+        plotter.set_background("white")
+        plotter.add_mesh(base, color="#d0d0d0", show_edges=True, edge_color="#555555", line_width=0.5)
+        plotter.add_mesh(tex, scalars="sliver", cmap=["#e3a857", "#e02020"], clim=[0, 1], show_scalar_bar=False,
+                         show_edges=True, edge_color="#555555", line_width=0.5)
+        if (angles < 10).any():
+            plotter.add_mesh(polydata(VT, FT[seam[angles < 10]]), color="#e02020", style="wireframe", line_width=5)
+        plotter.add_text(title, font_size=9, color="black")
+        plotter.camera_position = [tuple(focus + distance * normal), tuple(focus), up]
+    plotter.screenshot(str(out))
+    plotter.close()
+    print(f"wrote {out}")
+
+
 def main():
     import pyvista as pv
     from skimage import data as skd
@@ -78,34 +115,10 @@ def main():
         runs[label] = (result, seam, angles, lo, hi)
 
     # Look at the worst seam face of the one before.
-    first = next(iter(runs.values()))
-    worst = first[1][np.argmin(first[2])]
-    focus = first[0].vertices[first[0].faces[worst]].mean(axis=0)
-    normal = focus - V[np.unique(F)].mean(axis=0)
-    normal /= np.linalg.norm(normal)
-    plotter = pv.Plotter(off_screen=True, window_size=[1400, 650], shape=(1, 2))
-    for k, (label, (result, seam, angles, lo, hi)) in enumerate(runs.items()):
-        VT, FT = result.vertices, result.faces
-        n_tex = len(result.problem.faces)
-        base = polydata(VT, FT[: len(FT) - n_tex])
-        tex = polydata(VT, FT[len(FT) - n_tex:])
-        sliver = np.zeros(n_tex)
-        sliver[seam[angles < 10] - (len(FT) - n_tex)] = 1.0
-        tex.cell_data["sliver"] = sliver
-        plotter.subplot(0, k)
-        plotter.set_background("white")
-        plotter.add_mesh(base, color="#d0d0d0", show_edges=True, edge_color="#555555", line_width=0.5)
-        plotter.add_mesh(tex, scalars="sliver", cmap=["#e3a857", "#e02020"], clim=[0, 1], show_scalar_bar=False,
-                         show_edges=True, edge_color="#555555", line_width=0.5)
-        if (angles < 10).any():  # thin: outline them too, or they vanish under the edges
-            plotter.add_mesh(polydata(VT, FT[seam[angles < 10]]), color="#e02020", style="wireframe", line_width=5)
-        plotter.add_text(f"{label}\npatch corners {lo:.0f}-{hi:.0f}°; texture seam angle "
-                         f"{result.quality['texture_seam_min_angle']:.1f}° (red: under 10°)", font_size=9, color="black")
-        plotter.camera_position = [tuple(focus + 2.2 * radius * normal), tuple(focus), (0, 0, 1)]
-    out = ROOT / "docs" / "seam_corners_fertility.png"
-    plotter.screenshot(str(out))
-    plotter.close()
-    print(f"wrote {out}")
+    panels = [(f"{label}\npatch corners {lo:.0f}-{hi:.0f}°; texture seam angle "
+               f"{result.quality['texture_seam_min_angle']:.1f}° (red: under 10°)", result, seam, angles)
+              for label, (result, seam, angles, lo, hi) in runs.items()]
+    draw_seam_panels(panels, V.mean(axis=0), 2.2 * radius, (0, 0, 1), ROOT / "docs" / "seam_corners_fertility.png")
 
 
 if __name__ == "__main__":
