@@ -80,6 +80,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--outline", choices=("patch", "round"), default="patch",
                    help="cut a disk footprint to the footprint's circle with the patch boundary's corners "
                         "(default: no slivers at the corners of a staircase boundary) or to the plain circle")
+    t.add_argument("--correspondence", choices=("balanced", "harmonic"), default="balanced",
+                   help="map the patch to the disk harmonically and even the map out by area (default: no "
+                        "ballooning on a patch far from developable) or harmonically only (the paper's)")
     t.add_argument("--falloff", type=float, default=0.0,
                    help="ramp the relief to zero over this fraction of the footprint's radius at its boundary")
     t.add_argument("--scale-by", choices=("area", "boundary"), default="area",
@@ -211,6 +214,7 @@ def _run_transfer(base, patch, texture, method, args, say):
                           max_iterations=getattr(args, "max_iterations", 200),
                           fold_guard=not getattr(args, "no_fold_guard", False),
                           bend=not getattr(args, "flat_encoding", False),
+                          correspondence=getattr(args, "correspondence", "balanced"),
                           relax_seam=not getattr(args, "no_seam_relaxation", False), progress=say)
     r = result.report
     q = r["quality"]

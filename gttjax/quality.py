@@ -212,12 +212,40 @@ def self_intersecting_pairs(V, F, faces=None) -> np.ndarray:
 # Thresholds of the verdict. A seam face is a face with a vertex on the glued boundary.
 SEAM_MIN_ANGLE = 10.0  # degrees; the issue-8 target for faces the pipeline makes
 BLOW_UP_FACTOR = 3.0  # largest distance from the base, in units of (relief + 10% of the patch size)
+# The texture keeps the base's shape: no vertex farther from the base than SHAPE_RELIEF x the
+# relief asked plus SHAPE_PATCH x the patch size. Measured on benchmarks/quality.py's 21 height-map
+# cases: 1.06-1.52 x the relief asked everywhere but on the bunny's ear tip (5.2-6.6 x: a
+# thin lobe whose disk map squeezes the texture, which then balloons off the base); a flat
+# texture lies within 3% of the patch size off the base there, 16% on the ear tip.
+SHAPE_RELIEF = 2.0
+SHAPE_PATCH = 0.05
+# The relief achieved, as the least-squares slope of achieved against asked offsets, lies within
+# this factor of 1 (the target is 10%, benchmarks/quality.py tracks it; past this factor the
+# relief is lost or doubled, measured 0.89-1.19 on all cases but the ear tip's 1.3-2.7).
+RELIEF_FACTOR = 1.25
+
+
+def correspondence_stretch(V_planar, F, base_points) -> np.ndarray:
+    """Each face's area on the base (its corners at ``base_points``) over its area in
+    ``V_planar`` (the texture laid flat in its own plane, at the scale it was glued at).
+
+    1 everywhere on a developable patch whose disk map is an isometry; a curved patch
+    squeezes the texture's faces somewhere (below 1) and stretches them elsewhere.
+    """
+    V_planar, base_points = np.asarray(V_planar, dtype=np.float64), np.asarray(base_points, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+
+    def areas(P):
+        return 0.5 * np.linalg.norm(np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]]), axis=1)
+
+    own = areas(V_planar)
+    return areas(base_points) / np.maximum(own, np.finfo(np.float64).tiny)
 
 
 def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normals, texture_vertices,
                     requested_offsets, patch_diameter: float, handle_positions=None,
                     handle_targets=None, base_seam_min_angle: float = 180.0, energy: float = 0.0,
-                    base_size: float | None = None) -> dict:
+                    base_size: float | None = None, area_stretch=None) -> dict:
     """Quality figures of a textured mesh and a verdict (``ok``, ``problems``).
 
     Parameters
@@ -250,6 +278,11 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         The base's size (its bounding box's diagonal). A relief that reaches beyond it is a
         problem even when it is the one asked for: the output is then mostly texture (a
         ``height`` meant in mesh units, say, where it is a fraction of the patch diameter).
+    area_stretch : (t,) float, optional
+        For each texture face, its area on the base under the correspondence over its area
+        in the texture's own plane (:func:`correspondence_stretch`). Its 5th and 95th
+        percentiles are reported; where the texture does not keep the base's shape they say
+        whether the correspondence squeezes it (a patch far from developable).
 
     Returns
     -------
@@ -259,7 +292,8 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         ``relief_measured`` (peak-to-valley of the offsets from the base), ``relief_gain`` (the
         least-squares slope of the achieved offsets against the requested ones: 1 when the
         relief is reproduced at its asked-for amplitude; the low-frequency shape error
-        between handles does not bias it), ``max_distance_from_base``, ``handle_residual_max``,
+        between handles does not bias it), ``max_distance_from_base``, ``area_stretch`` (the
+        5th and 95th percentiles above, when given), ``handle_residual_max``,
         ``handle_residual_rms``, ``ok``, ``problems`` (a list of sentences).
     """
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
@@ -317,6 +351,14 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         "relief_gain": gain,
         "max_distance_from_base": distance,
     }
+    spread_note = ""
+    if area_stretch is not None:
+        lo, hi = (float(q) for q in np.percentile(np.asarray(area_stretch, dtype=np.float64), [5, 95]))
+        out["area_stretch"] = [lo, hi]
+        if hi / lo > 4.0:
+            spread_note = (f"; the disk map spreads the texture's faces over {lo:.2g}-{hi:.2g} x their own area on "
+                           "the base (5th-95th percentile): the patch is far from developable, a smaller or "
+                           "flatter patch keeps the texture's shape")
     if handle_positions is not None and len(handle_positions):
         res = np.linalg.norm(np.asarray(handle_positions) - np.asarray(handle_targets), axis=1)
         out["handle_residual_max"] = float(res.max())
@@ -332,6 +374,13 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
     if distance > bound:
         problems.append(f"the texture strays {distance:.4g} from the base, more than {BLOW_UP_FACTOR:g} x (relief "
                         f"{relief_requested:.4g} + 10% of the patch size): a blow-up")
+    elif distance > SHAPE_RELIEF * relief_requested + SHAPE_PATCH * patch_diameter:
+        problems.append(f"the texture does not keep the base's shape: it lies up to {distance:.4g} off the base, "
+                        f"more than {SHAPE_RELIEF:g} x the relief asked ({relief_requested:.4g}) + "
+                        f"{SHAPE_PATCH:.0%} of the patch size ({patch_diameter:.4g}){spread_note}")
+    if np.isfinite(gain) and not 1.0 / RELIEF_FACTOR <= gain <= RELIEF_FACTOR:
+        problems.append(f"the relief achieved is {gain:.2f} x the relief asked (the slope of the offsets from the "
+                        f"base against the asked ones), outside {1 / RELIEF_FACTOR:.2f}-{RELIEF_FACTOR:.2f}")
     if base_size is not None and relief_measured > base_size:
         problems.append(f"the relief reaches {relief_measured:.4g} (peak to valley), more than the base's own size "
                         f"{base_size:.4g} (its bounding box's diagonal): check height= (a fraction of the patch "

@@ -178,6 +178,90 @@ def test_assess_flags_a_blow_up_and_non_finite_output():
     assert not assess_transfer(far, F, [0, 1, 2], [0, 1, 2], V, n, np.arange(4), np.zeros(4), 1.0)["ok"]
 
 
+def test_assess_flags_a_texture_off_the_base_and_a_relief_lost():
+    # A fan of four faces over a unit patch (diameter 1), asked for no relief: the centre
+    # vertex 0.04 off the base is within 5% of the patch size, 0.2 off it is not (and far
+    # from the 3x blow-up bound).
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]])
+    F = np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]])
+    n = np.tile([0.0, 0, 1], (5, 1))
+    args = ([0, 1, 2, 3], [1, 2, 3, 4], V, n, np.arange(5))
+    near, off = V.copy(), V.copy()
+    near[0, 2], off[0, 2] = 0.04, 0.2
+    assert assess_transfer(near, F, *args, np.zeros(5), 1.0)["ok"]
+    q = assess_transfer(off, F, *args, np.zeros(5), 1.0, area_stretch=[0.2, 0.3, 1.0, 4.0])
+    assert not q["ok"] and any("does not keep the base's shape" in p for p in q["problems"])
+    assert any("far from developable" in p for p in q["problems"])
+    assert q["area_stretch"] == pytest.approx(np.percentile([0.2, 0.3, 1.0, 4.0], [5, 95]).tolist())
+    # Asked 0.1 at the centre, it reaches 0.05 there, or 0.1: half the relief is named.
+    asked = np.array([0.1, 0, 0, 0, 0])
+    half = V.copy()
+    half[0, 2] = 0.05
+    q = assess_transfer(half, F, *args, asked, 1.0)
+    assert q["relief_gain"] == pytest.approx(0.5)
+    assert not q["ok"] and any("relief achieved is 0.50" in p for p in q["problems"])
+    full = V.copy()
+    full[0, 2] = 0.1
+    assert assess_transfer(full, F, *args, asked, 1.0)["ok"]
+
+
+def test_balanced_disk_map_is_injective_closer_to_an_isometry_and_keeps_its_boundary():
+    from gttjax.pipeline.parameterization import (
+        balanced_disk_map,
+        boundary_angles,
+        harmonic_disk_map,
+        signed_areas,
+        symmetric_dirichlet,
+    )
+
+    # An isometry scores 4: a planar grid disk against itself.
+    Vg, Fg, _ = planar_grid_disk(12)
+    assert symmetric_dirichlet(Vg, Fg, Vg[:, :2]) == pytest.approx(4.0)
+    # Twice the size: ||J||² = 8, ||J⁻¹||² = 0.5.
+    assert symmetric_dirichlet(Vg, Fg, 2 * Vg[:, :2]) == pytest.approx(8.5)
+    V, F = gttjax.load_mesh(DATA / "bunny.off")
+    patch = geodesic_disk_patch(V, F, int(np.argmax(V[:, 1])), 0.25 * np.ptp(V, axis=0).max())
+    Vp, Fp, b = V[patch.vertex_ids], patch.faces, patch.boundary
+    uv = harmonic_disk_map(Vp, Fp, b, boundary_angles(Vp, b))
+    out = balanced_disk_map(Vp, Fp, b, uv)
+    assert out is not None and np.array_equal(out[b], uv[b])
+    orientation = np.sign(signed_areas(uv, Fp).sum())
+    assert np.all(orientation * signed_areas(out, Fp) > 0)
+    scaled = Vp * np.sqrt(np.pi / (0.5 * np.linalg.norm(np.cross(Vp[Fp[:, 1]] - Vp[Fp[:, 0]],
+                                                                  Vp[Fp[:, 2]] - Vp[Fp[:, 0]]), axis=1).sum()))
+    # The ear tip, a thin lobe: the harmonic map's distortion energy 31 falls to about 6.
+    before, after = symmetric_dirichlet(scaled, Fp, uv), symmetric_dirichlet(scaled, Fp, out)
+    assert before > 20 and after < 8
+    # A start that folds a face is refused (SLIM needs an injective start).
+    folded = uv.copy()
+    inner = np.setdiff1d(np.arange(len(uv)), b)[0]
+    folded[inner] = uv[b[0]] * 1.5
+    assert not np.all(orientation * signed_areas(folded, Fp) > 0)
+    assert balanced_disk_map(Vp, Fp, b, folded) is None
+
+
+def test_a_flat_texture_stays_on_the_ear_tip_through_the_balanced_map_and_is_flagged_without_it():
+    V, F = gttjax.load_mesh(DATA / "bunny.off")
+    patch = geodesic_disk_patch(V, F, int(np.argmax(V[:, 1])), 0.25 * np.ptp(V, axis=0).max())
+    flat = np.zeros((64, 64))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", QualityWarning)
+        harmonic = transfer((V, F), patch, flat, correspondence="harmonic")
+    balanced = transfer((V, F), patch, flat)
+    assert harmonic.report["correspondence"] == "harmonic" and balanced.report["correspondence"] == "balanced"
+    diameter = np.linalg.norm(np.diff(V[patch.vertex_ids[np.r_[patch.boundary, patch.boundary[:1]]]], axis=0),
+                              axis=1).sum() / np.pi
+    # Measured (64²): the harmonic map spreads the texture's faces over 0.28-4.4 x their own
+    # area and the texture balloons 20% of the patch size off the base; balanced, 0.65-2.4 x
+    # and 3.4% (the bound is 5%).
+    qh, qb = harmonic.quality, balanced.quality
+    assert not qh["ok"] and any("far from developable" in p for p in qh["problems"])
+    assert qh["max_distance_from_base"] > 0.1 * diameter
+    assert qb["ok"], qb["problems"]
+    assert qb["max_distance_from_base"] < 0.05 * diameter
+    assert qb["area_stretch"][1] / qb["area_stretch"][0] < qh["area_stretch"][1] / qh["area_stretch"][0] / 2
+
+
 @pytest.fixture(scope="module")
 def spot_demo():
     V, F = gttjax.load_mesh(DATA / "spot.obj")
@@ -198,9 +282,10 @@ def test_demo_case_has_no_folds_and_the_relief_asked_for(spot_demo):
     # Base seam faces are the base's own (the base is not split).
     assert q["seam_min_angle"] == pytest.approx(q["base_seam_min_angle"])
     # The texture's side of the seam: cut to the patch boundary's corners, its first ring is
-    # not squeezed at them (measured 23.2° here; 7.7° cut to the plain circle, outline="round").
-    assert result.report["outline"] == "patch"
-    assert q["texture_seam_min_angle"] > 15
+    # not squeezed at them (measured 13.1° here, 9.1° cut to the plain circle, outline="round";
+    # through the paper's harmonic correspondence 21.4° and 7.7°).
+    assert result.report["outline"] == "patch" and result.report["correspondence"] == "balanced"
+    assert q["texture_seam_min_angle"] > 10
     result.raise_if_bad()
 
 
@@ -259,10 +344,12 @@ def test_transfer_warns_on_a_bad_result(spot_demo):
     V, F = gttjax.load_mesh(DATA / "bunny.off")
     tip = V[np.argmax(V[:, 1])]
     patch = geodesic_disk_patch(V, F, tip, 0.25 * np.ptp(V, axis=0).max())
-    # Provoked: the paper's energy alone (no fold guard) folds 19 faces here.
+    # Provoked: the paper's energy alone (no fold guard) through the paper's harmonic map folds
+    # 19 faces here (through the default balanced map none: its relief comes out 1.3 x the
+    # asked, which is flagged too).
     with pytest.warns(QualityWarning, match="folded"):
         result = transfer((V, F), patch, read_heightmap(data_path("gravel_160.png")), resolution=64, height=0.05,
-                          fold_guard=False)
+                          fold_guard=False, correspondence="harmonic")
     with pytest.raises(gttjax.errors.QualityError):
         result.raise_if_bad()
 

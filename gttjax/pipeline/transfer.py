@@ -16,6 +16,7 @@ from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces
 from ..geometry.validation import validated_mesh
 from ..models import BaseSurface, build_problem, solve_lap, solve_mve, solve_ncc
+from ..quality import correspondence_stretch
 from ..solvers.result import SolveResult
 from .boundary import (
     best_start_offset,
@@ -28,7 +29,7 @@ from .boundary import (
 )
 from .constraints import choose_patch_vertices, match_in_disk, tangent_frames
 from .correspondence import disk_correspondence
-from .parameterization import boundary_angles, harmonic_disk_map
+from .parameterization import balanced_disk_map, boundary_angles, harmonic_disk_map
 from .relax import relax_seam as relax_texture_seam
 from .seam_band import refine_seam_band
 from .stitch import stitch
@@ -128,7 +129,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", outline: str = "patch", falloff: float = 0.0,
              scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True, relax_seam: bool = True,
-             bend: bool = True, solver: str = "gn",
+             bend: bool = True, correspondence: str = "balanced", solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
              progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
@@ -201,6 +202,19 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         and stays off a strongly curved base (``benchmarks/quality.py``: a flat texture's
         median distance from the patch 0.04-1.93% of its diameter flat, 0.03-1.05% bent, the
         largest on the bunny's ear tip). On by default.
+    correspondence : ``"balanced"`` | ``"harmonic"``
+        How texture points find their place on the patch (the handles' targets, the
+        displacement start, the bent encoding and the quality figures all go through it). Both
+        map the patch and the texture to the unit disk with the same boundary angles (§5.2).
+        ``"harmonic"``: the paper's cotangent-harmonic map of the patch. ``"balanced"``
+        (default, not in the paper): that map evened out towards an isometry by SLIM
+        (:func:`~gttjax.pipeline.parameterization.balanced_disk_map`), so the texture covers
+        the patch by area. On a patch far from developable the harmonic map squeezes the
+        texture (the bunny's ear tip: faces spread over 0.3-4.7 x their own area, against
+        0.7-2.5 x balanced) and a flat texture balloons off the base there (up to 16% of the
+        patch size off it, 4% balanced; ``benchmarks/quality.py``). Where the harmonic map is
+        not injective, or SLIM's result is not, the harmonic map is kept;
+        ``report["correspondence"]`` says which was used.
     relax_seam : bool
         Not in the paper: after the solve, flip the edges of nearly coplanar face pairs and move
         the texture vertices of the two rings inside the glued boundary along the texture's
@@ -265,6 +279,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         raise A.ArgumentError(f"relax_seam must be True or False, got {relax_seam!r}")
     if not isinstance(bend, (bool, np.bool_)):
         raise A.ArgumentError(f"bend must be True or False, got {bend!r}")
+    A.choice("correspondence", correspondence, ("balanced", "harmonic"))
     A.choice("solver", solver, MVE_SOLVERS)
     A.choice("jacobian", jacobian, JACOBIANS)
     tol = A.real("tol", tol, low=0.0, low_open=True)
@@ -356,8 +371,9 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         up = loop_normal(V_S[b_S])
         offsets = (V_S - V_S[b_S].mean(axis=0)) @ up
         cross = np.cross(V_S[F_S[:, 1]] - V_S[F_S[:, 0]], V_S[F_S[:, 2]] - V_S[F_S[:, 0]])
+        planar = V_S - np.outer(offsets, up)
         if np.all(cross @ up > 1e-2 * np.linalg.norm(cross, axis=1)):
-            tex_uv = harmonic_disk_map(V_S - np.outer(offsets, up), F_S, b_S, theta)
+            tex_uv = harmonic_disk_map(planar, F_S, b_S, theta)
         else:
             tex_uv = harmonic_disk_map(V_S, F_S, b_S, theta)
     else:
@@ -367,6 +383,11 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     angle_of = dict(zip(glued.tolist(), theta.tolist()))
     patch_bnd_angles = np.array([angle_of[v] for v in b_P])
     patch_uv = harmonic_disk_map(V_I[P.vertex_ids], P.faces, P.boundary, patch_bnd_angles)
+    correspondence_used = "harmonic"
+    if correspondence == "balanced":
+        balanced = balanced_disk_map(V_I[P.vertex_ids], P.faces, P.boundary, patch_uv)
+        if balanced is not None:
+            patch_uv, correspondence_used = balanced, "balanced"
     chosen = choose_patch_vertices(P.interior, P.n_vertices, rate, seed)
     tex_interior = np.setdiff1d(np.arange(V_S.shape[0]), b_S)
     matched = match_in_disk(patch_uv[chosen], tex_uv, tex_interior)
@@ -441,13 +462,14 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     mesh = trimesh.Trimesh(V_T, F_T, process=False)
     _check_output(F_T, V_T.shape[0], texture_index, was_watertight)
-    correspondence = dataclasses.replace(corr, output_ids=np.asarray(texture_index, dtype=np.int64), offsets=heights)
+    located = dataclasses.replace(corr, output_ids=np.asarray(texture_index, dtype=np.int64), offsets=heights)
     times["stitch"] = time.perf_counter() - t
 
     say("quality")
     t = time.perf_counter()
-    quality = _assess(V_T, F_T, F_S, texture_index, correspondence, offsets, b_S,
-                      loop_edge_lengths(V_I, b_P_ref).sum() / np.pi, problem, result, V_base, F_base, P)
+    quality = _assess(V_T, F_T, F_S, texture_index, located, offsets, b_S,
+                      loop_edge_lengths(V_I, b_P_ref).sum() / np.pi, problem, result, V_base, F_base, P,
+                      correspondence_stretch(planar, F_S, corr.base_points))
     times["quality"] = time.perf_counter() - t
     times["total"] = time.perf_counter() - t0
     report = {
@@ -466,6 +488,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "scale": float(scale),
         "scale_by": scale_by,
         "outline": outline_used,
+        "correspondence": correspondence_used,
         "bent_encoding": surface is not None,
         "output_vertices": int(V_T.shape[0]),
         "output_faces": int(F_T.shape[0]),
@@ -486,7 +509,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "seam_relaxation": seam_report,
     }
     out = TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index, problem=problem,
-                         correspondence=correspondence)
+                         correspondence=located)
     if not quality["ok"]:
         warnings.warn("gttjax.transfer: the output failed its quality checks: " + "; ".join(quality["problems"]),
                       QualityWarning, stacklevel=2)
@@ -498,7 +521,7 @@ class QualityWarning(UserWarning):
 
 
 def _assess(V_T, F_T, F_S, texture_index, corr, asked, b_S, patch_diameter, problem, result,
-            V_base, F_base, patch) -> dict:
+            V_base, F_base, patch, area_stretch) -> dict:
     """The quality figures of a stitched output (see :func:`gttjax.quality.assess_transfer`)."""
     from ..quality import assess_transfer, triangle_angles
 
@@ -517,7 +540,7 @@ def _assess(V_T, F_T, F_S, texture_index, corr, asked, b_S, patch_diameter, prob
         asked, patch_diameter,
         handle_positions=None if handles is None else V_T[texture_index[handles]],
         handle_targets=problem.handle_targets, base_seam_min_angle=base_min, energy=result.energy,
-        base_size=float(np.linalg.norm(np.ptp(V_base, axis=0))),
+        base_size=float(np.linalg.norm(np.ptp(V_base, axis=0))), area_stretch=area_stretch,
     )
 
 
