@@ -8,6 +8,8 @@ iterations and time. Then
 
 * the encoding bent onto the base (default) against the paper's flat one, and a flat texture's
   distance from the patch both ways;
+* the correspondence evened out by area (default) against the paper's harmonic one, and a
+  flat texture through each;
 * the fold guard (default) against the paper's energy alone, and the seam-handle option
   against the default, on the same cases;
 * the default MVE solver against ``gn-direct`` (exact steps) at tol 1e-8 on rough textures,
@@ -100,30 +102,38 @@ def run(V, F, patch, texture, **kw):
         return result, time.perf_counter() - t
 
 
+def spread(q):
+    """The correspondence's area stretch, 5th-95th percentile."""
+    lo, hi = q["area_stretch"]
+    return f"{lo:.2f}-{hi:.2f}"
+
+
 def row(label, tname, method, result, seconds):
     r, q = result.report, result.report["quality"]
     return [label, tname, method, r["patch_vertices"], r["texture_vertices"], q["flipped_faces"],
             q["self_intersections"], fmt(q["seam_min_angle"]), fmt(q["texture_seam_min_angle"]),
-            fmt(q["relief_requested"]), fmt(q["relief_gain"]), r["iterations"], r["reason"].split(":")[0],
+            fmt(q["relief_requested"]), fmt(q["relief_gain"]),
+            fmt(q["max_distance_from_base"] / q["relief_requested"]), spread(q), r["iterations"],
+            r["reason"].split(":")[0],
             "yes" if q["ok"] else "no", fmt(seconds)]
 
 
 HEADER = ["case", "texture", "method", "patch verts", "texture verts", "folds", "self-int.",
           "seam angle base side (°)", "seam angle texture side (°)", "relief asked", "relief gain",
-          "its", "stop", "ok", "time (s)"]
+          "distance / asked", "area stretch", "its", "stop", "ok", "time (s)"]
 
 
 def main():
     tex = textures()
     rows, seam_rows, guard_rows, scale_rows, kept, kept_time = [], [], [], [], {}, {}
-    bend_rows, flat_rows, outline_rows = [], [], []
+    bend_rows, flat_rows, outline_rows, corr_rows = [], [], [], []
     for label, mesh, centre, radius in CASES:
         V, F, patch = load_case(mesh, centre, radius)
         # A flat texture: how far the result lies from the patch (the reproduction of the
         # base), bent onto the base (default) and encoded flat (the paper).
         flat_row = [label]
-        for bend in (True, False):
-            flat, _ = run(V, F, patch, np.zeros((RESOLUTION, RESOLUTION)), resolution=RESOLUTION, bend=bend)
+        for kw in (dict(), dict(bend=False), dict(correspondence="harmonic")):
+            flat, _ = run(V, F, patch, np.zeros((RESOLUTION, RESOLUTION)), resolution=RESOLUTION, **kw)
             diameter = np.ptp(V[patch.vertex_ids], axis=0).max()
             tV, tF = texture_part(flat)
             off = np.abs(point_to_surface(tV, V[patch.vertex_ids], patch.faces))
@@ -157,6 +167,17 @@ def main():
                                  b["quality"]["flipped_faces"], a["quality"]["self_intersections"],
                                  b["quality"]["self_intersections"], a["texture_vertices"], b["texture_vertices"],
                                  a["iterations"], b["iterations"], fmt(kept_time[(label, tname)]), fmt(sec_round)])
+            harmonic, sec_h = run(V, F, patch, h, resolution=RESOLUTION, correspondence="harmonic")
+            a, b = kept[(label, tname)][3].report, harmonic.report
+            qa, qb = a["quality"], b["quality"]
+            corr_rows.append([label, tname, a["correspondence"], spread(qa), spread(qb),
+                              fmt(qa["max_distance_from_base"] / qa["relief_requested"]),
+                              fmt(qb["max_distance_from_base"] / qb["relief_requested"]),
+                              fmt(qa["relief_gain"]), fmt(qb["relief_gain"]), fmt(qa["texture_seam_min_angle"]),
+                              fmt(qb["texture_seam_min_angle"]), qa["flipped_faces"], qb["flipped_faces"],
+                              qa["self_intersections"], qb["self_intersections"], "yes" if qa["ok"] else "no",
+                              "yes" if qb["ok"] else "no", a["iterations"], b["iterations"],
+                              fmt(kept_time[(label, tname)]), fmt(sec_h)])
             by_boundary, _ = run(V, F, patch, h, resolution=RESOLUTION, scale_by="boundary")
             a, b = kept[(label, tname)][3].report["quality"], by_boundary.report["quality"]
             scale_rows.append([label, tname, fmt(a["relief_gain"]), fmt(b["relief_gain"]), a["flipped_faces"],
@@ -216,7 +237,11 @@ def main():
         "otherwise; detail mesh at its own resolution. *Seam angle base side*: smallest angle of the base "
         "faces along the seam (the base is not split for height maps, so this is the base's own). *Relief "
         "gain*: least-squares slope of achieved against requested offsets from the base (1 = the asked "
-        "relief). One run per row.\n\n"
+        "relief). *Distance / asked*: the largest distance of a texture vertex from the base along the base "
+        "normal, over the relief asked (about 1 when the relief sits on the base). *Area stretch*: each texture "
+        "face's area on the base through the correspondence over its own, 5th-95th percentile (1-1 on a "
+        "developable patch). *ok*: the quality gate's verdict (`report[\"quality\"][\"ok\"]`). One run per "
+        "row.\n\n"
         + table(HEADER, rows)
         + "\n\n### The fold guard (default) against the paper's energy alone (`fold_guard=False`), MVE\n\n"
         + "*start relief*: the fraction of the displacement mapping the guarded solve starts from. The default solves the paper's energy first and uses the guard only when that folds or crosses: *its guarded* counts the guarded solve's iterations, *time guarded* is the whole default transfer (both solves).\n\n"
@@ -234,8 +259,19 @@ def main():
           "diameter: the median distance of its vertices from the patch, and the symmetric Hausdorff distance "
           "between the result and the patch (4000 sample points a side; on a coarse base it is set by the "
           "base's facets and corners, which a fine smooth texture does not copy).\n\n"
-        + table(["case", "median bent (default)", "median flat encoding", "Hausdorff bent", "Hausdorff flat"],
-                [[r[0], r[1], r[3], r[2], r[4]] for r in flat_rows])
+        + table(["case", "median bent (default)", "median flat encoding", "median harmonic map",
+                 "Hausdorff bent", "Hausdorff flat", "Hausdorff harmonic map"],
+                [[r[0], r[1], r[3], r[5], r[2], r[4], r[6]] for r in flat_rows])
+        + "\n\n### The correspondence evened out by area (`correspondence=\"balanced\"`, default) against the "
+          "paper's harmonic disk map (`correspondence=\"harmonic\"`), MVE\n\n"
+          "*used*: `balanced`, or `harmonic` where the evened-out map was refused (a harmonic map that is not "
+          "injective). A flat texture through each: the table above (*harmonic map* columns).\n\n"
+        + table(["case", "texture", "used", "area stretch balanced", "area stretch harmonic",
+                 "distance / asked balanced", "distance / asked harmonic", "relief gain balanced",
+                 "relief gain harmonic", "texture seam angle balanced", "texture seam angle harmonic",
+                 "folds balanced", "folds harmonic", "self-int. balanced",
+                 "self-int. harmonic", "ok balanced", "ok harmonic", "its balanced", "its harmonic",
+                 "time balanced (s)", "time harmonic (s)"], corr_rows)
         + "\n\n### The texture cut to the patch boundary's corners (`outline=\"patch\"`, default) against the "
           "plain circle (`outline=\"round\"`), MVE\n\n"
           "*outline used*: `patch`, or `round` where the default fell back to the circle (a boundary finer than "

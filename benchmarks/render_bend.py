@@ -1,11 +1,13 @@
-"""Before / after picture of the bent encoding: a flat texture (96² of zeros) on the bunny's ear
-tip, GTT-MVE with the paper's flat encoding (``bend=False``) and with the encoding bent onto
-the base (the default), coloured by the signed distance of the texture from the base surface
-in % of the patch's diameter (a flat texture should lie on the base: 0 everywhere).
+"""Before / after picture of the bent encoding and of the balanced correspondence: a flat texture
+(96² of zeros) on the bunny's ear tip, GTT-MVE as the paper has it (flat encoding, harmonic disk
+map: ``bend=False, correspondence="harmonic"``), with the encoding bent onto the base
+(``correspondence="harmonic"``), and at the defaults (bent, through the disk map evened out by
+area), coloured by the signed distance of the texture from the base surface in % of the patch's
+diameter (a flat texture should lie on the base: 0 everywhere).
 
 Run: ``pip install ".[viz]" && python benchmarks/render_bend.py`` (about 30 s); writes
-``docs/bend_ear_tip.png`` and prints both results' median and largest distances and the share
-of texture vertices farther than 2%.
+``docs/bend_ear_tip.png`` and prints each result's median and largest distances, the share of
+texture vertices farther than 2%, and its quality verdict.
 """
 
 from __future__ import annotations
@@ -28,6 +30,9 @@ from _common import texture_view  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CLIM = 2.0  # % of the patch diameter
+VARIANTS = (("paper: flat encoding, harmonic map", dict(bend=False, correspondence="harmonic")),
+            ("bent encoding, harmonic map", dict(correspondence="harmonic")),
+            ("default: bent, balanced map", dict()))
 
 
 def main():
@@ -41,18 +46,18 @@ def main():
     diameter = np.ptp(V[patch.vertex_ids], axis=0).max()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        results = {b: transfer((V, F), patch, np.zeros((96, 96)), resolution=96, bend=b) for b in (False, True)}
-    plotter = pv.Plotter(off_screen=True, window_size=[1400, 650], shape=(1, 2))
-    for k, (bend, result) in enumerate(results.items()):
+        results = {label: transfer((V, F), patch, np.zeros((96, 96)), resolution=96, **kw) for label, kw in VARIANTS}
+    plotter = pv.Plotter(off_screen=True, window_size=[2100, 650], shape=(1, 3))
+    for k, (label, result) in enumerate(results.items()):
         VT, FT = result.vertices, result.faces
         tex, centre, normal, extent = texture_view(result)
         used = np.unique(tex)
         d = np.zeros(len(VT))
         d[used] = igl.signed_distance(VT[used], V, F)[0] / diameter * 100
-        label = "bent onto the base (default)" if bend else "flat, as the paper (bend=False)"
         far = np.mean(np.abs(d[used]) > CLIM) * 100
         print(f"{label}: median |distance| {np.median(np.abs(d[used])):.3g}%, largest {np.abs(d[used]).max():.3g}% "
-              f"of the patch diameter; {far:.3g}% of the texture's vertices farther than {CLIM:g}%")
+              f"of the patch diameter; {far:.3g}% of the texture's vertices farther than {CLIM:g}%; "
+              f"ok {result.quality['ok']} {result.quality['problems']}")
         mesh = polydata(VT, FT)
         mesh.point_data["distance"] = d
         base_part = polydata(V, F)
@@ -60,11 +65,11 @@ def main():
         plotter.set_background("white")
         plotter.add_mesh(base_part, color="#d0d0d0", opacity=0.25)
         plotter.add_mesh(mesh.extract_cells(np.arange(len(FT) - len(tex), len(FT))), scalars="distance",
-                         cmap="coolwarm", clim=[-CLIM, CLIM], show_scalar_bar=k == 1,
+                         cmap="coolwarm", clim=[-CLIM, CLIM], show_scalar_bar=k == 2,
                          scalar_bar_args={"title": "distance from the base (% of the patch diameter)",
                                           "color": "black"})
-        plotter.add_text(f"flat texture on the ear tip, encoded {label}: median "
-                         f"{np.median(np.abs(d[used])):.2f}%", font_size=9, color="black")
+        plotter.add_text(f"{label}: median {np.median(np.abs(d[used])):.2f}%, largest "
+                         f"{np.abs(d[used]).max():.1f}%", font_size=9, color="black")
         side = np.cross(normal, [0.0, 0.0, 1.0])
         plotter.camera_position = [tuple(centre + 2.2 * extent * (0.6 * normal + 0.8 * side / np.linalg.norm(side))),
                                    tuple(centre), (0, 1, 0)]

@@ -321,8 +321,8 @@ def test_result_does_not_depend_on_where_the_mesh_sits(spot_demo, solver):
 
 def test_cli_refuses_to_write_a_folded_result_unless_asked(tmp_path, capsys):
     # A small geodesic disk on the bunny's ear tip with steep gravel folds without the fold
-    # guard (measured: 19 faces, 28 crossing pairs): the CLI must say so, exit 4, and write
-    # nothing without --keep-bad-output.
+    # guard through the paper's harmonic correspondence (measured: 19 faces, 28 crossing
+    # pairs): the CLI must say so, exit 4, and write nothing without --keep-bad-output.
     V, F = gttjax.load_mesh(DATA / "bunny.off")
     tip = V[np.argmax(V[:, 1])]
     out = tmp_path / "out.ply"
@@ -330,14 +330,17 @@ def test_cli_refuses_to_write_a_folded_result_unless_asked(tmp_path, capsys):
     args = ["transfer", str(DATA / "bunny.off"), "--texture", str(tmp_path / "g.npy"), "--patch-center",
             *map(str, tip), "--patch-radius", str(0.25 * np.ptp(V, axis=0).max()), "--resolution", "64",
             "--height", "0.05", "--no-fold-guard", "-o", str(out), "-q"]
-    assert main(args) == 4
-    assert "quality checks" in capsys.readouterr().err and not out.exists()
-    assert main(args + ["--keep-bad-output", "--report", str(tmp_path / "bent.json")]) == 4
+    harmonic = ["--correspondence", "harmonic"]
+    assert main(args + harmonic) == 4
+    assert "faces are folded" in capsys.readouterr().err and not out.exists()
+    assert main(args + harmonic + ["--keep-bad-output", "--report", str(tmp_path / "bent.json")]) == 4
     assert out.exists()
     # --flat-encoding is the paper's encoding (bend=False); the default bends it onto the base.
-    assert json.loads((tmp_path / "bent.json").read_text())["bent_encoding"] is True
+    report = json.loads((tmp_path / "bent.json").read_text())
+    assert report["bent_encoding"] is True and report["correspondence"] == "harmonic"
     main(args + ["--keep-bad-output", "--flat-encoding", "--report", str(tmp_path / "flat.json")])
-    assert json.loads((tmp_path / "flat.json").read_text())["bent_encoding"] is False
+    report = json.loads((tmp_path / "flat.json").read_text())
+    assert report["bent_encoding"] is False and report["correspondence"] == "balanced"
 
 
 def test_transfer_warns_on_a_bad_result(spot_demo):
