@@ -238,6 +238,15 @@ def test_balanced_disk_map_is_injective_closer_to_an_isometry_and_keeps_its_boun
     folded[inner] = uv[b[0]] * 1.5
     assert not np.all(orientation * signed_areas(folded, Fp) > 0)
     assert balanced_disk_map(Vp, Fp, b, folded) is None
+    # A planar disk's harmonic map is within 5% of an isometry already (4.15 here; the
+    # staircase boundary is what keeps it above 4): kept as it is.
+    Vg, Fg, plane = planar_grid_disk(60)
+    Vq, Fq, bq = Vg[plane.vertex_ids], plane.faces, plane.boundary
+    uq = harmonic_disk_map(Vq, Fq, bq, boundary_angles(Vq, bq))
+    scale = np.sqrt(np.pi / (0.5 * np.linalg.norm(np.cross(Vq[Fq[:, 1]] - Vq[Fq[:, 0]], Vq[Fq[:, 2]] - Vq[Fq[:, 0]]),
+                                                  axis=1).sum()))
+    assert symmetric_dirichlet(scale * Vq, Fq, uq) < 4.2
+    assert balanced_disk_map(Vq, Fq, bq, uq) is None
 
 
 def test_a_flat_texture_stays_on_the_ear_tip_through_the_balanced_map_and_is_flagged_without_it():

@@ -28,6 +28,11 @@ def harmonic_disk_map(V, F, boundary, angles) -> np.ndarray:
 # levels off after 3-5 iterations: the ear tip's from 31.3 to 6.26, against 4 for an isometry).
 BALANCE_ITERATIONS = 10
 BALANCE_TOL = 1e-3
+# A harmonic map whose energy is within this fraction of an isometry's (4) is kept as it is:
+# there is little to even out, and a SLIM iteration costs about 0.4 s at 20k vertices (Spot
+# subdivided to 750k vertices, the demo's patch of 37.5k: 4.06, against 4.35-31.3 on
+# benchmarks/quality.py's patches and 6.18 on Fertility's at 1.15M vertices).
+BALANCE_SKIP = 0.05
 
 
 def signed_areas(uv, F) -> np.ndarray:
@@ -71,7 +76,8 @@ def balanced_disk_map(V, F, boundary, uv, iterations: int = BALANCE_ITERATIONS) 
     (:func:`symmetric_dirichlet`) still falls by ``BALANCE_TOL`` relative. SLIM keeps a map
     injective, so ``uv`` must be: the result is None where ``uv`` has a face that is not
     positively oriented (after reflecting a map that is clockwise as a whole), or where the
-    result is not injective or finite — the caller keeps ``uv`` then.
+    result is not injective or finite, and also where ``uv`` is within ``BALANCE_SKIP`` of an
+    isometry's energy already — the caller keeps ``uv`` then.
     """
     import igl
 
@@ -84,10 +90,13 @@ def balanced_disk_map(V, F, boundary, uv, iterations: int = BALANCE_ITERATIONS) 
     if not np.all(signed_areas(start, F) > 0):
         return None
     scaled = V * np.sqrt(np.pi / (igl.doublearea(V, F).sum() / 2))
+    energy = symmetric_dirichlet(scaled, F, start)
+    if energy <= 4.0 * (1.0 + BALANCE_SKIP):
+        return None
     data = igl.slim_precompute(np.asfortranarray(scaled), np.asfortranarray(F.astype(np.int32)),
                                np.asfortranarray(start), igl.MappingEnergyType.SYMMETRIC_DIRICHLET,
                                b.astype(np.int32), np.asfortranarray(start[b]), 1e5)
-    energy, out = symmetric_dirichlet(scaled, F, start), start
+    out = start
     for _ in range(int(iterations)):
         step = np.array(igl.slim_solve(data, 1)[:, :2], dtype=np.float64)
         step[b] = start[b]
