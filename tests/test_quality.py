@@ -238,8 +238,8 @@ def test_balanced_disk_map_is_injective_closer_to_an_isometry_and_keeps_its_boun
     folded[inner] = uv[b[0]] * 1.5
     assert not np.all(orientation * signed_areas(folded, Fp) > 0)
     assert balanced_disk_map(Vp, Fp, b, folded) is None
-    # A planar disk's harmonic map is within 5% of an isometry already (4.15 here; the
-    # staircase boundary is what keeps it above 4): kept as it is.
+    # A planar disk's harmonic map is near an isometry already (4.15 here, the staircase
+    # boundary keeps it above 4): kept as it is.
     Vg, Fg, plane = planar_grid_disk(60)
     Vq, Fq, bq = Vg[plane.vertex_ids], plane.faces, plane.boundary
     uq = harmonic_disk_map(Vq, Fq, bq, boundary_angles(Vq, bq))
@@ -291,10 +291,10 @@ def test_demo_case_has_no_folds_and_the_relief_asked_for(spot_demo):
     # Base seam faces are the base's own (the base is not split).
     assert q["seam_min_angle"] == pytest.approx(q["base_seam_min_angle"])
     # The texture's side of the seam: cut to the patch boundary's corners, its first ring is
-    # not squeezed at them (measured 13.1° here, 9.1° cut to the plain circle, outline="round";
-    # through the paper's harmonic correspondence 21.4° and 7.7°).
-    assert result.report["outline"] == "patch" and result.report["correspondence"] == "balanced"
-    assert q["texture_seam_min_angle"] > 10
+    # not squeezed at them (measured 21.4° here; 7.7° cut to the plain circle, outline="round").
+    # The patch's harmonic map is near an isometry (distortion energy 4.35 against 4): kept.
+    assert result.report["outline"] == "patch" and result.report["correspondence"] == "harmonic"
+    assert q["texture_seam_min_angle"] > 15
     result.raise_if_bad()
 
 

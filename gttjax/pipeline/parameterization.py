@@ -28,11 +28,15 @@ def harmonic_disk_map(V, F, boundary, angles) -> np.ndarray:
 # levels off after 3-5 iterations: the ear tip's from 31.3 to 6.26, against 4 for an isometry).
 BALANCE_ITERATIONS = 10
 BALANCE_TOL = 1e-3
-# A harmonic map whose energy is within this fraction of an isometry's (4) is kept as it is:
-# there is little to even out, and a SLIM iteration costs about 0.4 s at 20k vertices (Spot
-# subdivided to 750k vertices, the demo's patch of 37.5k: 4.06, against 4.35-31.3 on
-# benchmarks/quality.py's patches and 6.18 on Fertility's at 1.15M vertices).
-BALANCE_SKIP = 0.05
+# A harmonic map whose energy is within this fraction of an isometry's (4) is kept as it is.
+# On benchmarks/quality.py's patches evening out changed nothing measurable below it (the demo
+# patch 4.35, camelhead 4.41, teddy 4.91, Spot subdivided 5.02: a flat texture's Hausdorff
+# distance from the patch within ±0.1% of the patch size either way) and helped above it (the
+# bunny's back 5.56: 2.6% -> 1.6%; fertility 5.43: 1.7% -> 1.4%; the ear tip 31.3: 12% ->
+# 2.9%), and a SLIM iteration costs about 0.4 s at 20k vertices (Spot subdivided to 750k
+# vertices, the demo's patch of 37.5k: 4.71, kept; Fertility at 1.15M vertices: 6.18, evened
+# out to 4.15).
+BALANCE_SKIP = 0.3
 
 
 def signed_areas(uv, F) -> np.ndarray:
@@ -77,7 +81,7 @@ def balanced_disk_map(V, F, boundary, uv, iterations: int = BALANCE_ITERATIONS) 
     injective, so ``uv`` must be: the result is None where ``uv`` has a face that is not
     positively oriented (after reflecting a map that is clockwise as a whole), or where the
     result is not injective or finite, and also where ``uv`` is within ``BALANCE_SKIP`` of an
-    isometry's energy already — the caller keeps ``uv`` then.
+    isometry's energy already (30%: nothing measurable to gain) — the caller keeps ``uv`` then.
     """
     import igl
 

@@ -213,9 +213,10 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         texture (the bunny's ear tip: faces spread over 0.3-4.7 x their own area, against
         0.7-2.5 x balanced) and a flat texture balloons off the base there (up to 16% of the
         patch size off it, 4% balanced; ``benchmarks/quality.py``). Where the harmonic map is
-        not injective, or SLIM's result is not, or the harmonic map is within 5% of an
-        isometry's distortion energy already (a fine, gently curved patch), the harmonic map is
-        kept; ``report["correspondence"]`` says which was used.
+        not injective, or SLIM's result is not, or the harmonic map is within 30% of an
+        isometry's distortion energy already (there it gained nothing measurable: 4 of the 7
+        patches of ``benchmarks/quality.py``), the harmonic map is kept;
+        ``report["correspondence"]`` says which was used.
     relax_seam : bool
         Not in the paper: after the solve, flip the edges of nearly coplanar face pairs and move
         the texture vertices of the two rings inside the glued boundary along the texture's
