@@ -17,7 +17,7 @@ iterations and time. Then
 * the self-intersection check on 50k faces (median of 5);
 * renders of one result, whole and the seam close up, into ``docs/``.
 
-Run: ``pip install ".[bench]" && python benchmarks/quality.py`` (about 17 minutes on 2 cores);
+Run: ``pip install ".[bench]" && python benchmarks/quality.py`` (about 22 minutes on 2 cores);
 it prints the tables and rewrites the ``quality`` section of ``RESULTS.md``.
 """
 

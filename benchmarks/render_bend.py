@@ -50,7 +50,9 @@ def main():
     plotter = pv.Plotter(off_screen=True, window_size=[2100, 650], shape=(1, 3))
     for k, (label, result) in enumerate(results.items()):
         VT, FT = result.vertices, result.faces
-        tex, centre, normal, extent = texture_view(result)
+        tex = texture_view(result)[0]
+        if k == 0:  # one camera for all three, the paper's result's view
+            _, centre, normal, extent = texture_view(result)
         used = np.unique(tex)
         d = np.zeros(len(VT))
         d[used] = igl.signed_distance(VT[used], V, F)[0] / diameter * 100
