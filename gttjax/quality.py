@@ -214,15 +214,21 @@ SEAM_MIN_ANGLE = 10.0  # degrees; the issue-8 target for faces the pipeline make
 BLOW_UP_FACTOR = 3.0  # largest distance from the base, in units of (relief + 10% of the patch size)
 # The texture keeps the base's shape: no vertex farther from the base than SHAPE_RELIEF x the
 # relief asked plus SHAPE_PATCH x the patch size. Measured on benchmarks/quality.py's 21 height-map
-# cases: 1.06-1.52 x the relief asked everywhere but on the bunny's ear tip (5.2-6.6 x: a
-# thin lobe whose disk map squeezes the texture, which then balloons off the base); a flat
-# texture lies within 3% of the patch size off the base there, 16% on the ear tip.
+# cases: 1.06-1.52 x the relief asked everywhere but on the bunny's ear tip, a thin lobe whose
+# harmonic disk map squeezes the texture, which then balloons off the base (5.2-6.6 x; a flat
+# texture 16% of the patch size off it, against 3% elsewhere). Through the balanced map (the
+# default) the ear tip is at 2.05-2.23 x, a flat texture at 4%.
 SHAPE_RELIEF = 2.0
 SHAPE_PATCH = 0.05
 # The relief achieved, as the least-squares slope of achieved against asked offsets, lies within
 # this factor of 1 (the target is 10%, benchmarks/quality.py tracks it; past this factor the
-# relief is lost or doubled, measured 0.89-1.19 on all cases but the ear tip's 1.3-2.7).
+# relief is lost or doubled). Measured 0.915-1.15 on all cases but the ear tip's 1.24-1.35
+# (1.3-2.7 through the harmonic map).
 RELIEF_FACTOR = 1.25
+# A correspondence whose area stretch (5th-95th percentile) spreads wider than this factor
+# marks a patch far from developable in the shape check's message: measured 1.3-2.4 on
+# benchmarks/quality.py's patches, 15.6 on the ear tip through the harmonic map (3.6 balanced).
+STRETCH_SPREAD = 4.0
 
 
 def correspondence_stretch(V_planar, F, base_points) -> np.ndarray:
@@ -355,7 +361,7 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
     if area_stretch is not None:
         lo, hi = (float(q) for q in np.percentile(np.asarray(area_stretch, dtype=np.float64), [5, 95]))
         out["area_stretch"] = [lo, hi]
-        if hi / lo > 4.0:
+        if hi > STRETCH_SPREAD * lo:
             spread_note = (f"; the disk map spreads the texture's faces over {lo:.2g}-{hi:.2g} x their own area on "
                            "the base (5th-95th percentile): the patch is far from developable, a smaller or "
                            "flatter patch keeps the texture's shape")
