@@ -261,8 +261,9 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         Output faces that came from the texture (the new region).
     seam_vertices : (b,) int
         Output vertices on the glued boundary. The seam band is the base side's faces with a
-        vertex there (``seam_min_angle``, checked against the base's own); the texture's
-        faces there are reported (``texture_seam_min_angle``), their shape is the solve's.
+        vertex there (``seam_min_angle``), the texture's side its faces with a vertex there
+        (``texture_seam_min_angle``, their shape the solve's); both are checked against 10°, or
+        against the base's own seam faces where those are worse.
     base_points, base_normals : (k, 3)
         For each of ``texture_vertices``, its place on the base patch and the base's unit
         normal there (from the disk-map correspondence).
@@ -376,6 +377,14 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         problems.append(f"{crossing.shape[0]} pairs of faces intersect each other")
     if below and seam_min < min(SEAM_MIN_ANGLE, base_seam_min_angle):
         problems.append(f"{below} seam faces have an angle under {SEAM_MIN_ANGLE:g}° (smallest {seam_min:.2f}°)")
+    # The texture's side of the seam is the pipeline's own making: held to the same 10°, or to
+    # the base's own seam faces where those are worse.
+    texture_floor = min(SEAM_MIN_ANGLE, base_seam_min_angle)
+    if texture_seam_min < texture_floor:
+        thin = int((tex_angles < texture_floor).sum())
+        problems.append(f"{thin} texture faces along the seam have an angle under {texture_floor:.3g}° (smallest "
+                        f"{texture_seam_min:.2f}°; the base's own seam faces go down to {base_seam_min_angle:.3g}°): "
+                        "slivers that shade as streaks")
     bound = BLOW_UP_FACTOR * (relief_requested + 0.1 * patch_diameter)
     if distance > bound:
         problems.append(f"the texture strays {distance:.4g} from the base, more than {BLOW_UP_FACTOR:g} x (relief "

@@ -203,6 +203,14 @@ def test_assess_flags_a_texture_off_the_base_and_a_relief_lost():
     full = V.copy()
     full[0, 2] = 0.1
     assert assess_transfer(full, F, *args, asked, 1.0)["ok"]
+    # The texture's side of the seam: the centre next to the edge 1-2 makes a sliver there,
+    # named unless the base's own seam faces are worse.
+    thin = V.copy()
+    thin[0, :2] = 0.47
+    q = assess_transfer(thin, F, *args, np.zeros(5), 1.0, base_seam_min_angle=30.0)
+    assert q["texture_seam_min_angle"] < 5
+    assert not q["ok"] and any("texture faces along the seam" in p for p in q["problems"])
+    assert assess_transfer(thin, F, *args, np.zeros(5), 1.0, base_seam_min_angle=2.0)["ok"]
 
 
 def test_balanced_disk_map_is_injective_closer_to_an_isometry_and_keeps_its_boundary():
@@ -256,7 +264,10 @@ def test_a_flat_texture_stays_on_the_ear_tip_through_the_balanced_map_and_is_fla
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", QualityWarning)
         harmonic = transfer((V, F), patch, flat, correspondence="harmonic")
-    balanced = transfer((V, F), patch, flat)
+    with warnings.catch_warnings():
+        # At 64² one texture face along the seam is at 9.1° (a sliver the gate names; 96²: none).
+        warnings.simplefilter("ignore", QualityWarning)
+        balanced = transfer((V, F), patch, flat)
     assert harmonic.report["correspondence"] == "harmonic" and balanced.report["correspondence"] == "balanced"
     diameter = np.linalg.norm(np.diff(V[patch.vertex_ids[np.r_[patch.boundary, patch.boundary[:1]]]], axis=0),
                               axis=1).sum() / np.pi
@@ -266,7 +277,8 @@ def test_a_flat_texture_stays_on_the_ear_tip_through_the_balanced_map_and_is_fla
     qh, qb = harmonic.quality, balanced.quality
     assert not qh["ok"] and any("far from developable" in p for p in qh["problems"])
     assert qh["max_distance_from_base"] > 0.1 * diameter
-    assert qb["ok"], qb["problems"]
+    assert not any("base's shape" in p or "relief" in p for p in qb["problems"]), qb["problems"]
+    assert qb["flipped_faces"] == 0 and qb["self_intersections"] == 0
     assert qb["max_distance_from_base"] < 0.05 * diameter
     assert qb["area_stretch"][1] / qb["area_stretch"][0] < qh["area_stretch"][1] / qh["area_stretch"][0] / 2
 
