@@ -264,8 +264,8 @@ def main():
                 [[r[0], r[1], r[3], r[5], r[2], r[4], r[6]] for r in flat_rows])
         + "\n\n### The correspondence evened out by area (`correspondence=\"balanced\"`, default) against the "
           "paper's harmonic disk map (`correspondence=\"harmonic\"`), MVE\n\n"
-          "*used*: `balanced`, or `harmonic` where the evened-out map was refused (a harmonic map that is not "
-          "injective). A flat texture through each: the table above (*harmonic map* columns).\n\n"
+          "*used*: `balanced`, or `harmonic` where the harmonic map was kept (within 30% of an isometry's "
+          "distortion energy already, or not injective). A flat texture through each: the table above (*harmonic map* columns).\n\n"
         + table(["case", "texture", "used", "area stretch balanced", "area stretch harmonic",
                  "distance / asked balanced", "distance / asked harmonic", "relief gain balanced",
                  "relief gain harmonic", "texture seam angle balanced", "texture seam angle harmonic",
