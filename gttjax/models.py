@@ -112,8 +112,9 @@ class BaseSurface:
 
     Without it the MVE encoding is the source's own (eq. 11-12): a flat texture encodes a
     plane, and only the handles bend it onto a curved patch, as a membrane pinned at a few
-    points (``benchmarks/render_bend.py``: a flat texture on the bunny's ear tip lies a median
-    1.93% of the patch diameter off the base, 1.05% bent). With it the heights ``b`` also
+    points (``benchmarks/render_bend.py``: a flat texture on the bunny's ear tip, through the
+    harmonic correspondence, lies a median 1.74% of the patch diameter off the base, 1.08%
+    bent). With it the heights ``b`` also
     carry the base's curvature
     (:func:`gttjax.descriptors.bent_mve_heights`), and the handles only have to hold the
     position.

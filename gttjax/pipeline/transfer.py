@@ -200,7 +200,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         patch and the handles only hold its position. ``False`` encodes the texture as it is,
         flat, as the paper does: between the handles it then spans the patch like a membrane
         and stays off a strongly curved base (``benchmarks/quality.py``: a flat texture's
-        median distance from the patch 0.04-1.93% of its diameter flat, 0.03-1.05% bent, the
+        median distance from the patch 0.04-1.07% of its diameter flat, 0.03-0.72% bent, the
         largest on the bunny's ear tip). On by default.
     correspondence : ``"balanced"`` | ``"harmonic"``
         How texture points find their place on the patch (the handles' targets, the
