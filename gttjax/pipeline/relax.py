@@ -10,9 +10,10 @@ rings of texture faces are squeezed into slivers (the quality report's
 inside the boundary. It flips edges towards Delaunay where the two faces are nearly coplanar
 (within 20°: the surface keeps its shape) and the flip widens their smallest angle, then
 moves those vertices along the texture's own surface (perpendicular to its vertex normal, so
-the shape is kept to first order) towards the mean of their neighbours, one independent set
-of vertices at a time, keeping a move only where it makes the smallest angle of that
-vertex's faces larger; twice. Neither turns a face against the base normal or against the
+the shape is kept to first order) towards the mean of their neighbours or a third of an edge
+along one of eight tangent directions, one independent set of vertices at a time, each taking
+the move that makes the smallest angle of its faces largest, and none where no move makes it
+larger; twice. Neither turns a face against the base normal or against the
 surface it was part of. Boundary vertices (the base's), handle vertices and everything
 further inside stay where the solve put them.
 """
@@ -56,6 +57,12 @@ def _colour(A, vertices):
             c += 1
         colour[v] = c
     return np.asarray(colour, dtype=np.int64)
+
+
+# Tangent directions a free vertex also tries a step along (besides the step towards its
+# neighbours' mean). With them the texture's smallest seam angle on benchmarks/quality.py's cases
+# rose on every case (benchmarks/quality.py; three_peaks on the demo patch 6.2 -> 11.1°).
+DIRECTIONS = 8
 
 
 def _cosines(a, b):
@@ -218,12 +225,32 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
                 t = t.sum(axis=1)
                 t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
                 d -= np.sum(d * t, axis=1, keepdims=True) * t
-                before, _ = local(V)
-                trial = V.copy()
-                trial[ids] = V[ids] + rate * d
-                after, facing = local(trial, V)
-                ok = (after[sel] > before[sel] + 1e-12) & (facing[sel] > 0)
-                V[ids[ok]] = trial[ids[ok]]
+                # Candidates: the step towards the neighbours' mean, and steps of a third of the
+                # vertex's mean edge length along DIRECTIONS directions of its tangent plane
+                # (next to a reflex corner of the seam the mean lies at the corner, and a step
+                # towards it does not widen the smallest angle); each vertex takes the candidate
+                # that widens the smallest angle of its faces most, if any does.
+                Ai = A[ids]
+                rows = np.repeat(np.arange(ids.size), np.diff(Ai.indptr))
+                spacing = np.bincount(rows, np.linalg.norm(V[Ai.indices] - V[ids[rows]], axis=1),
+                                      minlength=ids.size) / degree[sel]
+                e1 = np.cross(t, np.where(np.abs(t[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
+                e1 /= np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), 1e-300)
+                e2 = np.cross(t, e1)
+                angles = 2 * np.pi * np.arange(DIRECTIONS) / DIRECTIONS
+                moves = [rate * d] + [(spacing / 3)[:, None] * (np.cos(a) * e1 + np.sin(a) * e2) for a in angles]
+                best, _ = local(V)
+                best = best[sel]
+                choice = np.full(ids.size, -1)
+                for k, step in enumerate(moves):
+                    trial = V.copy()
+                    trial[ids] = V[ids] + step
+                    after, facing = local(trial, V)
+                    better = (after[sel] > best + 1e-12) & (facing[sel] > 0)
+                    best = np.where(better, after[sel], best)
+                    choice = np.where(better, k, choice)
+                ok = choice >= 0
+                V[ids[ok]] += np.stack(moves)[choice[ok], np.flatnonzero(ok)]
                 moved[ids[ok]] = True
                 changed += int(ok.sum())
             if changed == 0:
