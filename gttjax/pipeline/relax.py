@@ -61,7 +61,7 @@ def _colour(A, vertices):
 
 # Tangent directions a free vertex also tries a step along (besides the step towards its
 # neighbours' mean). With them the texture's smallest seam angle over benchmarks/quality.py's 21
-# MVE height-map cases went from 8.6-23.7° to 11.1-26.2° (up on 19, within 0.1° on 2), and on
+# MVE height-map cases went from 8.6-23.7° to 11.1-26.2° (up on 18, within 0.1° on 3), and on
 # three_peaks on the demo patch from 6.2° to 11.1°.
 DIRECTIONS = 8
 
