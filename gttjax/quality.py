@@ -238,14 +238,12 @@ def correspondence_stretch(V_planar, F, base_points) -> np.ndarray:
     1 everywhere on a developable patch whose disk map is an isometry; a curved patch
     squeezes the texture's faces somewhere (below 1) and stretches them elsewhere.
     """
+    import igl
+
     V_planar, base_points = np.asarray(V_planar, dtype=np.float64), np.asarray(base_points, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
-
-    def areas(P):
-        return 0.5 * np.linalg.norm(np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]]), axis=1)
-
-    own = areas(V_planar)
-    return areas(base_points) / np.maximum(own, np.finfo(np.float64).tiny)
+    own = igl.doublearea(V_planar, F)
+    return igl.doublearea(base_points, F) / np.maximum(own, np.finfo(np.float64).tiny)
 
 
 def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normals, texture_vertices,

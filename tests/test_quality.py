@@ -214,6 +214,8 @@ def test_assess_flags_a_texture_off_the_base_and_a_relief_lost():
 
 
 def test_balanced_disk_map_is_injective_closer_to_an_isometry_and_keeps_its_boundary():
+    import igl
+
     from gttjax.pipeline.parameterization import (
         balanced_disk_map,
         boundary_angles,
@@ -235,8 +237,7 @@ def test_balanced_disk_map_is_injective_closer_to_an_isometry_and_keeps_its_boun
     assert out is not None and np.array_equal(out[b], uv[b])
     orientation = np.sign(signed_areas(uv, Fp).sum())
     assert np.all(orientation * signed_areas(out, Fp) > 0)
-    scaled = Vp * np.sqrt(np.pi / (0.5 * np.linalg.norm(np.cross(Vp[Fp[:, 1]] - Vp[Fp[:, 0]],
-                                                                  Vp[Fp[:, 2]] - Vp[Fp[:, 0]]), axis=1).sum()))
+    scaled = Vp * np.sqrt(2 * np.pi / igl.doublearea(Vp, Fp).sum())
     # The ear tip, a thin lobe: the harmonic map's distortion energy 31 falls to about 6.
     before, after = symmetric_dirichlet(scaled, Fp, uv), symmetric_dirichlet(scaled, Fp, out)
     assert before > 20 and after < 8
@@ -251,8 +252,7 @@ def test_balanced_disk_map_is_injective_closer_to_an_isometry_and_keeps_its_boun
     Vg, Fg, plane = planar_grid_disk(60)
     Vq, Fq, bq = Vg[plane.vertex_ids], plane.faces, plane.boundary
     uq = harmonic_disk_map(Vq, Fq, bq, boundary_angles(Vq, bq))
-    scale = np.sqrt(np.pi / (0.5 * np.linalg.norm(np.cross(Vq[Fq[:, 1]] - Vq[Fq[:, 0]], Vq[Fq[:, 2]] - Vq[Fq[:, 0]]),
-                                                  axis=1).sum()))
+    scale = np.sqrt(2 * np.pi / igl.doublearea(Vq, Fq).sum())
     assert symmetric_dirichlet(scale * Vq, Fq, uq) < 4.2
     assert balanced_disk_map(Vq, Fq, bq, uq) is None
 
