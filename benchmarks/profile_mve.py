@@ -19,7 +19,8 @@ HOST = {"apply": 0.0, "refresh": 0.0}
 
 
 preconditioner._apply_host = timed_into(HOST, "apply", preconditioner._apply_host)
-gauss_newton._factor_gauss_newton_matrix = timed_into(HOST, "refresh", gauss_newton._factor_gauss_newton_matrix)
+for _p, _f in list(gauss_newton._FACTOR_IN.items()):
+    gauss_newton._FACTOR_IN[_p] = timed_into(HOST, "refresh", _f)
 
 COMPONENTS = {
     "set-up (`mve_model`: encoding, checks, weight matrix, factorisation)": ("models.py", "mve_model"),

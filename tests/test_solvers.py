@@ -254,6 +254,39 @@ def test_factorisation_backends_agree_and_are_chosen_as_documented(monkeypatch):
         cholesky.SparseCholesky(A * np.nan, backend="superlu")
 
 
+def test_a_single_precision_preconditioner_factor_is_kept_only_where_it_inverts_its_probe():
+    # precision="single": SuperLU factors in float32 (a preconditioner's factor), checked on a
+    # probe; where float32 cannot invert the matrix well (condition 1e12) it factors in double.
+    import scipy.sparse as sp
+
+    from gttjax.solvers import cholesky
+
+    rng = np.random.default_rng(0)
+    R = sp.random(300, 300, density=0.02, random_state=1)
+    A = (R @ R.T + sp.eye(300)).tocsc()
+    B = rng.standard_normal((300, 3))
+    single = cholesky.SparseCholesky(A, backend="superlu", precision="single")
+    assert single.precision == "single" and single.probe_error < 1e-4
+    X = single.solve(B)
+    assert X.dtype == np.float64
+    err = np.abs(A @ X - B).max() / np.abs(B).max()
+    assert 1e-12 < err < 1e-4  # a float32 solve: good, and not the double one
+    Q, _ = np.linalg.qr(rng.standard_normal((60, 60)))
+    hard = sp.csc_matrix((Q * np.geomspace(1.0, 1e12, 60)) @ Q.T)
+    hard = (hard + hard.T) / 2
+    kept = cholesky.SparseCholesky(hard, backend="superlu", precision="single")
+    assert kept.precision == "double"
+    b = hard @ np.ones(60)
+    assert np.abs(kept.solve(b) - 1).max() < 1e-3
+    huge = cholesky.SparseCholesky(A * 1e50, backend="superlu", precision="single")  # beyond float32's range
+    assert huge.precision == "double"
+    for backend in cholesky.available_backends():
+        if backend != "superlu":  # CHOLMOD factors in double whatever it is asked
+            assert cholesky.SparseCholesky(A, backend=backend, precision="single").precision == "double"
+    with pytest.raises(ValueError, match="precision must be"):
+        cholesky.SparseCholesky(A, precision="half")
+
+
 def test_two_solves_in_two_threads_match_the_solves_one_after_the_other():
     # The preconditioners of jitted solves are named by tokens, not kept in a shared slot.
     import threading

@@ -20,6 +20,14 @@ faster (0.56-0.76 s against 2.6-2.9 s over two runs) and its solves are as fast 
 ``benchmarks/factorization.py``, which also measures qdldl (Apache-2.0; slower than SuperLU
 here), cholespy and sparsax (BSD-3 wrappers whose wheels bundle CHOLMOD, GPL Supernodal
 module included) and pypardiso (Intel MKL, proprietary licence).
+
+A factor that only preconditions an iterative solve need not be exact: ``precision="single"``
+factors in float32 with SuperLU (half its time and memory: the Gauss-Newton matrix of a 200²
+gravel transfer, 60k rows, 2.5 s against 4.7-5.6 s) and solves in float32, returning float64.
+It is checked on a probe — ``z`` from a fixed seed, ``x = A⁻¹(A z)`` — and factored again in
+double precision when ``||x - z|| / ||z||`` exceeds :data:`SINGLE_PROBE_TOL` (a preconditioner
+that far from ``A⁻¹`` would cost more CG iterations than it saves) or when the float32
+elimination fails. ``precision`` says which was kept. CHOLMOD (cvxopt) factors in double only.
 """
 
 from __future__ import annotations
@@ -34,6 +42,10 @@ from ..errors import GTTError
 
 BACKENDS = ("superlu", "cholmod")
 ENV = "GTTJAX_FACTORIZATION"
+PRECISIONS = ("double", "single")
+# A single-precision factor is kept when it inverts a probe to this relative error (measured:
+# 1.3e-3 on the 200² gravel Gauss-Newton matrix; CG then needs 2 iterations to 1e-8, against 1).
+SINGLE_PROBE_TOL = 0.05
 
 
 def available_backends() -> tuple[str, ...]:
@@ -80,9 +92,14 @@ class SparseCholesky:
     A : (n, n) sparse, symmetric positive definite
     backend : {"auto", "superlu", "cholmod"}
         See the module's table. ``"auto"`` honours ``GTTJAX_FACTORIZATION``.
+    precision : {"double", "single"}
+        ``"single"``: a preconditioner's factor, float32 where the backend has it (SuperLU) and
+        the probe accepts it (see the module). The attribute ``precision`` is the one used.
     """
 
-    def __init__(self, A: sp.spmatrix, backend: str | None = "auto"):
+    def __init__(self, A: sp.spmatrix, backend: str | None = "auto", precision: str = "double"):
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         A = sp.csc_matrix(A, dtype=np.float64)
         if A.shape[0] != A.shape[1]:
             raise ValueError(f"Cholesky needs a square matrix, got {A.shape}")
@@ -90,6 +107,9 @@ class SparseCholesky:
             raise GTTError("sparse factorisation: the matrix has non-finite entries")
         self.n = A.shape[0]
         self.backend = resolve_backend(backend)
+        self.precision = "double"
+        if precision == "single" and self.backend == "superlu" and self._factor_superlu_single(A):
+            return
         getattr(self, f"_factor_{self.backend}")(A)
 
     # -- SuperLU (SciPy): LU with a symmetric ordering and no pivoting (A is SPD) ---------
@@ -101,7 +121,28 @@ class SparseCholesky:
             raise GTTError(f"sparse factorisation failed: the matrix is singular ({exc})") from exc
 
     def _solve_superlu(self, B):
+        if self.precision == "single":
+            return self._f.solve(B.astype(np.float32)).astype(np.float64)
         return self._f.solve(B)
+
+    def _factor_superlu_single(self, A) -> bool:
+        """Factor ``A`` in float32 and keep it if it passes the probe (see the module)."""
+        with np.errstate(over="ignore"):
+            A32 = A.astype(np.float32)
+        if not np.isfinite(A32.data).all():
+            return False  # entries beyond float32's range
+        try:
+            f = spla.splu(A32, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        except RuntimeError:
+            return False  # a zero pivot in float32: double precision decides
+        z = np.random.default_rng(0).standard_normal(self.n)
+        with np.errstate(all="ignore"):
+            x = f.solve((A @ z).astype(np.float32)).astype(np.float64)
+            err = np.linalg.norm(x - z) / np.linalg.norm(z) if self.n else 0.0
+        if not err <= SINGLE_PROBE_TOL:  # also NaN
+            return False
+        self._f, self.precision, self.probe_error = f, "single", float(err)
+        return True
 
     # -- CHOLMOD (cvxopt): supernodal Cholesky --------------------------------------------
     def _factor_cholmod(self, A):

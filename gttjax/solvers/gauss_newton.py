@@ -277,11 +277,13 @@ def refresh_bytes(rows: int, nonzeros: int) -> float:
     return REFRESH_BYTES_PER_NONZERO * nonzeros * max(1.0, rows / REFRESH_ROWS) ** 2
 
 
-def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, row_mask, previous):
-    """Host side of :meth:`GaussNewtonModel.factor`: assemble and factor, drop the factor it
-    replaces first (so that two factors are never held at once). When the factor would not fit
-    in memory (:func:`refresh_bytes`), the preconditioner in use is kept: its own
-    token is handed back, which tells :class:`InexactNewtonDescent` to stop asking."""
+def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, row_mask, previous,
+                                precision="double"):
+    """Host side of :meth:`GaussNewtonModel.factor`: assemble and factor (in ``precision``,
+    :class:`~gttjax.solvers.cholesky.SparseCholesky`), drop the factor it replaces first (so
+    that two factors are never held at once). When the factor would not fit in memory
+    (:func:`refresh_bytes`), the preconditioner in use is kept: its own token is handed back,
+    which tells :class:`InexactNewtonDescent` to stop asking."""
     n = int(np.asarray(row_mask).sum())
     lin = mv.Linearization(BlockSparseJacobian(blocks, nbr, rev, unknown), None, FaceJacobian(grads, faces), cdiag)
     M = gauss_newton_matrix(lin, n)
@@ -289,7 +291,7 @@ def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, 
     if avail is not None and refresh_bytes(M.shape[0], M.nnz) > REFRESH_MEMORY_SHARE * avail:
         return int(previous)  # refused: the descent goes on with this factor
     preconditioner.discard(previous)
-    factor = SparseCholesky(M)
+    factor = SparseCholesky(M, precision=precision)
 
     def apply_inverse(R):
         # R: (n, 3k), k right-hand sides in (n, 3) layout -> coordinate-major (3n, k) and back.
@@ -298,6 +300,11 @@ def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, 
         return factor.solve(B).reshape(3, n, k).transpose(1, 2, 0).reshape(n, 3 * k)
 
     return apply_inverse, n
+
+
+# One host function per precision (stable objects: the compiled step that calls back into
+# one is reused from problem to problem).
+_FACTOR_IN = {p: functools.partial(_factor_gauss_newton_matrix, precision=p) for p in ("double", "single")}
 
 
 class GaussNewtonModel(eqx.Module):
@@ -317,7 +324,9 @@ class GaussNewtonModel(eqx.Module):
       compiled step (measured: +1 s of compilation per size bucket). Factored on the host
       (CHOLMOD or SuperLU, as :class:`~gttjax.solvers.cholesky.SparseCholesky` picks) in one
       callback; the factor it replaces is released then unless it is pinned (the solve's own
-      starting factor).
+      starting factor). ``precision="single"`` (the inexact ``"gn"``: the factor only
+      preconditions CG) lets SuperLU factor in float32, in about half the time and memory;
+      ``"gn-direct"``, the exact reference, factors in double.
 
     A module, not a closure: one compiled step serves every problem of a size bucket.
     """
@@ -326,6 +335,7 @@ class GaussNewtonModel(eqx.Module):
     colours: Any
     jacobian: str = eqx.field(static=True)
     assembly: str = eqx.field(static=True)
+    precision: str = eqx.field(static=True, default="double")
 
     def operator(self, y):
         s = self.system
@@ -369,7 +379,7 @@ class GaussNewtonModel(eqx.Module):
         J, Jq = self.blocks(operator)
         args = jax.lax.stop_gradient((J.blocks, J.neighbors, J.reverse_slot, J.unknown_mask, Jq.grads, Jq.faces,
                                       mv.constraint_diagonal(y, self.system), self.system.rings.row_mask, previous))
-        return preconditioner.factor_token(_factor_gauss_newton_matrix, *args)
+        return preconditioner.factor_token(_FACTOR_IN[self.precision], *args)
 
 
 # ---------------------------------------------------------------- the descent
@@ -645,7 +655,8 @@ def make_solver(name: str, *, tol: float, length: float, token, system: mv.MVESy
             linear_solver=linear_solver, grtol=f64(tol * tol), etol=f64(tol), stol=f64(tol), length=f64(length),
             forcing=not direct,
             confirm_rtol=f64(confirm_rtol), check_gap=jacobian != "full",
-            model=GaussNewtonModel(system, colours, jacobian, assembly), refresh=True,
+            model=GaussNewtonModel(system, colours, jacobian, assembly, "double" if direct else "single"),
+            refresh=True,
             refresh_after=0 if direct else refresh_after, refresh_first=direct)
         return ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=descent)
     if name == "optimistix-lm":
