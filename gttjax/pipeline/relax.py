@@ -198,18 +198,20 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
         colour = _colour(A, free)[free]
         inc, pad = _incident(F, free)
 
-        def local(Vx, previous=None):
-            """Each free vertex's smallest face angle, and the smallest cosine-like product of
-            its faces' normals with the base's (and with their own normals in ``previous``)."""
-            P = Vx[F[inc]]  # (free, width, 3, 3)
-            angles = np.where(pad, np.pi, smallest_angles(P))
+        def local(Vx, sel, previous=None):
+            """Each selected free vertex's smallest face angle, and the smallest cosine-like
+            product of its faces' normals with the base's (and with their own normals in
+            ``previous``)."""
+            faces, unused = F[inc[sel]], pad[sel]
+            P = Vx[faces]  # (selected, width, 3, 3)
+            angles = np.where(unused, np.pi, smallest_angles(P))
             nrm = np.cross(P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :])
-            facing = np.sum(nrm * face_ref[inc], axis=-1)
+            facing = np.sum(nrm * face_ref[inc[sel]], axis=-1)
             if previous is not None:
-                Q = previous[F[inc]]
+                Q = previous[faces]
                 facing = np.minimum(facing, np.sum(nrm * np.cross(Q[..., 1, :] - Q[..., 0, :], Q[..., 2, :] - Q[..., 0, :]),
                                                    axis=-1))
-            facing = np.where(pad, 1.0, facing)
+            facing = np.where(unused, 1.0, facing)
             return angles.min(axis=1), facing.min(axis=1)
 
         for _ in range(sweeps):
@@ -240,15 +242,15 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
                 e2 = np.cross(t, e1)
                 angles = 2 * np.pi * np.arange(DIRECTIONS) / DIRECTIONS
                 moves = [rate * d] + [(spacing / 3)[:, None] * (np.cos(a) * e1 + np.sin(a) * e2) for a in angles]
-                best, _ = local(V)
-                best = best[sel]
+                # A colour's vertices share no face: a move changes only its own faces.
+                best, _ = local(V, sel)
                 choice = np.full(ids.size, -1)
                 for k, step in enumerate(moves):
                     trial = V.copy()
                     trial[ids] = V[ids] + step
-                    after, facing = local(trial, V)
-                    better = (after[sel] > best + 1e-12) & (facing[sel] > 0)
-                    best = np.where(better, after[sel], best)
+                    after, facing = local(trial, sel, V)
+                    better = (after > best + 1e-12) & (facing > 0)
+                    best = np.where(better, after, best)
                     choice = np.where(better, k, choice)
                 ok = choice >= 0
                 V[ids[ok]] += np.stack(moves)[choice[ok], np.flatnonzero(ok)]
