@@ -287,6 +287,47 @@ def test_a_single_precision_preconditioner_factor_is_kept_only_where_it_inverts_
         cholesky.SparseCholesky(A, precision="half")
 
 
+def test_vertex_blocked_matrices_factor_in_nested_dissection_order(monkeypatch):
+    # A 3n x 3n matrix of 3-vectors coupled vertex to vertex (coordinate-major): SuperLU factors
+    # it in METIS's order of the vertex graph, each vertex's three rows together; the solves
+    # are those of the plain factor.
+    import builtins
+
+    import scipy.sparse as sp
+
+    from gttjax.solvers import cholesky
+
+    n = 2500
+    L = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(50, 50))
+    G = (sp.kron(L, sp.eye(50)) + sp.kron(sp.eye(50), L)).tocsc()  # a 50 x 50 grid's Laplacian
+    rng = np.random.default_rng(2)
+    C = rng.standard_normal((3, 3))
+    A = (sp.kron(C @ C.T + 3 * np.eye(3), G) + sp.eye(3 * n)).tocsc()
+    order = cholesky.nested_dissection(A, block=3)
+    assert np.array_equal(np.sort(order), np.arange(3 * n))
+    assert np.array_equal(order.reshape(n, 3) % n, np.repeat(order[::3, None] % n, 3, axis=1))  # vertex by vertex
+    assert np.array_equal(order, cholesky.nested_dissection(A, block=3))  # deterministic
+    assert cholesky.nested_dissection(A, block=1) is None
+    B = rng.standard_normal((3 * n, 2))
+    nd = cholesky.SparseCholesky(A, backend="superlu", block=3)
+    plain = cholesky.SparseCholesky(A, backend="superlu")
+    assert nd._perm is not None and plain._perm is None
+    X = nd.solve(B)
+    assert np.abs(A @ X - B).max() < 1e-10 * np.abs(B).max()
+    assert np.abs(X - plain.solve(B)).max() < 1e-10 * np.abs(X).max()
+    real_import = builtins.__import__
+
+    def no_pymetis(name, *args, **kwargs):
+        if name == "pymetis":
+            raise ImportError("No module named 'pymetis'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_pymetis)
+    assert cholesky.nested_dissection(A, block=3) is None  # SuperLU's own order then
+    X2 = cholesky.SparseCholesky(A, backend="superlu", block=3).solve(B)
+    assert np.abs(X2 - X).max() < 1e-10 * np.abs(X).max()
+
+
 def test_two_solves_in_two_threads_match_the_solves_one_after_the_other():
     # The preconditioners of jitted solves are named by tokens, not kept in a shared slot.
     import threading

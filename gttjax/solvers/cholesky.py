@@ -21,6 +21,14 @@ faster (0.56-0.76 s against 2.6-2.9 s over two runs) and its solves are as fast 
 here), cholespy and sparsax (BSD-3 wrappers whose wheels bundle CHOLMOD, GPL Supernodal
 module included) and pypardiso (Intel MKL, proprietary licence).
 
+SuperLU orders a matrix of 3-vectors coupled vertex to vertex (``block=3``: the Gauss-Newton
+matrix of MVE) by METIS's nested dissection of the vertex graph (``pymetis``, MIT; METIS itself
+is Apache-2.0), and everything else by its own minimum degree. On the 60k-row Gauss-Newton
+matrix of a 200² gravel transfer: 41.9M entries in ``L + U`` against 47.6M, the float32 factor
+in 2.0-2.3 s against 2.6-2.7 s (SuperLU's minimum-degree ordering of the 3n-row graph alone
+takes 0.8 s; METIS orders the vertex graph in 0.18 s). On a scalar 20k-row matrix of the same
+graph METIS's order factored slower (0.37 s against 0.25 s), so it is not used there.
+
 A factor that only preconditions an iterative solve need not be exact: ``precision="single"``
 factors in float32 with SuperLU (half its time and memory: the Gauss-Newton matrix of a 200²
 gravel transfer, 60k rows, 2.5 s against 4.7-5.6 s) and solves in float32, returning float64.
@@ -84,6 +92,37 @@ def resolve_backend(backend: str | None = "auto") -> str:
     return backend
 
 
+# Below this many rows SuperLU's own ordering is as good and METIS's call costs more than it saves.
+ND_MIN_ROWS = 2000
+
+
+def nested_dissection(A: sp.spmatrix, block: int = 1) -> np.ndarray | None:
+    """A fill-reducing order (new position -> old row) of a symmetric matrix ``A`` whose rows
+    are ``block`` coordinates of ``n = rows / block`` vertices, coordinate-major (all first
+    coordinates, then all second ...), coupled vertex to vertex: METIS's nested dissection of
+    the vertex graph (``block²`` times smaller than ``A``'s), each vertex's coordinates kept
+    together. ``None`` for ``block < 2`` (see the module), a small ``A``, or without pymetis.
+    """
+    N = A.shape[0]
+    if block < 2 or N < ND_MIN_ROWS or N % block:
+        return None
+    try:
+        import pymetis
+    except ImportError:
+        return None
+    n = N // block
+    C = sp.coo_matrix(A)
+    r, c = C.row % n, C.col % n
+    off = r != c
+    G = sp.csr_matrix((np.ones(int(off.sum()), dtype=np.int8), (r[off], c[off])), shape=(n, n))
+    G = (G + G.T).tocsr()
+    G.sort_indices()
+    if G.nnz == 0:
+        return None
+    order = np.asarray(pymetis.nested_dissection(pymetis.CSRAdjacency(G.indptr, G.indices))[0], dtype=np.int64)
+    return (order[:, None] + n * np.arange(block)[None, :]).ravel()
+
+
 class SparseCholesky:
     """A factorisation of a symmetric positive definite SciPy matrix; ``solve`` applies ``A⁻¹``.
 
@@ -95,9 +134,12 @@ class SparseCholesky:
     precision : {"double", "single"}
         ``"single"``: a preconditioner's factor, float32 where the backend has it (SuperLU) and
         the probe accepts it (see the module). The attribute ``precision`` is the one used.
+    block : int
+        ``A`` holds ``block`` coordinates per vertex, coordinate-major: SuperLU then factors in
+        :func:`nested_dissection`'s order. Only the ordering uses it.
     """
 
-    def __init__(self, A: sp.spmatrix, backend: str | None = "auto", precision: str = "double"):
+    def __init__(self, A: sp.spmatrix, backend: str | None = "auto", precision: str = "double", block: int = 1):
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         A = sp.csc_matrix(A, dtype=np.float64)
@@ -108,15 +150,24 @@ class SparseCholesky:
         self.n = A.shape[0]
         self.backend = resolve_backend(backend)
         self.precision = "double"
+        self._perm = None
+        if self.backend == "superlu":
+            # CHOLMOD orders for itself; SuperLU gets the nested-dissection order, if any.
+            self._perm = nested_dissection(A, block)
+            if self._perm is not None:
+                A = A[self._perm][:, self._perm].tocsc()
         if precision == "single" and self.backend == "superlu" and self._factor_superlu_single(A):
             return
         getattr(self, f"_factor_{self.backend}")(A)
 
     # -- SuperLU (SciPy): LU with a symmetric ordering and no pivoting (A is SPD) ---------
+    def _splu(self, A):
+        return spla.splu(A, permc_spec="MMD_AT_PLUS_A" if self._perm is None else "NATURAL", diag_pivot_thresh=0.0,
+                         options={"SymmetricMode": True})
+
     def _factor_superlu(self, A):
         try:
-            self._f = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                options={"SymmetricMode": True})
+            self._f = self._splu(A)
         except RuntimeError as exc:
             raise GTTError(f"sparse factorisation failed: the matrix is singular ({exc})") from exc
 
@@ -132,7 +183,7 @@ class SparseCholesky:
         if not np.isfinite(A32.data).all():
             return False  # entries beyond float32's range
         try:
-            f = spla.splu(A32, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+            f = self._splu(A32)
         except RuntimeError:
             return False  # a zero pivot in float32: double precision decides
         z = np.random.default_rng(0).standard_normal(self.n)
@@ -174,5 +225,10 @@ class SparseCholesky:
     def solve(self, B) -> np.ndarray:
         """``A⁻¹ B`` for ``B`` of shape ``(n,)`` or ``(n, k)``."""
         B = np.asarray(B, dtype=np.float64)
-        X = getattr(self, f"_solve_{self.backend}")(B.reshape(self.n, -1))
-        return np.asarray(X).reshape(B.shape)
+        flat = B.reshape(self.n, -1)
+        if self._perm is None:
+            X = np.asarray(getattr(self, f"_solve_{self.backend}")(flat))
+        else:
+            X = np.empty_like(flat)
+            X[self._perm] = getattr(self, f"_solve_{self.backend}")(np.ascontiguousarray(flat[self._perm]))
+        return X.reshape(B.shape)

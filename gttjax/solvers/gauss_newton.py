@@ -291,7 +291,7 @@ def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, 
     if avail is not None and refresh_bytes(M.shape[0], M.nnz) > REFRESH_MEMORY_SHARE * avail:
         return int(previous)  # refused: the descent goes on with this factor
     preconditioner.discard(previous)
-    factor = SparseCholesky(M, precision=precision)
+    factor = SparseCholesky(M, precision=precision, block=3)
 
     def apply_inverse(R):
         # R: (n, 3k), k right-hand sides in (n, 3) layout -> coordinate-major (3n, k) and back.
