@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +33,6 @@ def texture_scale(scale_by: str, patch_area: float, patch_length: float, texture
     return float(patch_length / texture_length)
 
 
-@dataclass(frozen=True)
 class Texture:
     """A geometric texture ``M_S``: an open disk mesh with one boundary loop.
 
@@ -43,8 +41,9 @@ class Texture:
     V, F : arrays
         Vertices and faces (counter-clockwise seen from the side the relief points to). For a
         height map this is the texture on its own (footprint outline sampled at the pixel
-        spacing, relief ``height`` times the footprint's diameter); :func:`transfer` rebuilds
-        it with one boundary vertex per patch boundary vertex (:meth:`fitted`).
+        spacing, relief ``height`` times the footprint's diameter), built when first read:
+        :func:`transfer` never reads it, it builds the texture with one boundary vertex per
+        patch boundary vertex instead (:meth:`fitted`).
     kind : str
         ``"heightmap"`` (handles by eq. 27, displacement ``ε = z``) or ``"mesh"`` (a 3D detail
         mesh, handles by eq. 30 with a local displacement vector).
@@ -61,14 +60,37 @@ class Texture:
         (``height``), or in mesh units (``relief``, which wins when given).
     """
 
-    V: np.ndarray
-    F: np.ndarray
-    kind: str
-    boundary: np.ndarray
-    heights: np.ndarray | None = None
-    footprint: str | None = None
-    height: float = 0.05
-    relief: float | None = None
+    def __init__(self, V, F, kind: str, boundary, heights: np.ndarray | None = None, footprint: str | None = None,
+                 height: float = 0.05, relief: float | None = None):
+        if V is None and kind != "heightmap":
+            raise TextureError("only a height-map texture builds its own mesh")
+        self._mesh = None if V is None else (V, F, boundary)
+        self.kind, self.heights, self.footprint = kind, heights, footprint
+        self.height, self.relief = height, relief
+
+    def _own_mesh(self):
+        if self._mesh is None:
+            from ..geometry.footprint import footprint_radius
+
+            h = self.heights
+            n_b = max(8, int(round(footprint_perimeter(h.shape, self.footprint) * (max(h.shape) - 1))))
+            V, F, boundary = footprint_mesh(h, self.footprint, np.arange(n_b) / n_b)
+            V[:, 2] *= (self.relief if self.relief is not None
+                        else self.height * 2 * footprint_radius(h.shape, self.footprint))
+            self._mesh = (V, F, boundary)
+        return self._mesh
+
+    @property
+    def V(self) -> np.ndarray:
+        return self._own_mesh()[0]
+
+    @property
+    def F(self) -> np.ndarray:
+        return self._own_mesh()[1]
+
+    @property
+    def boundary(self) -> np.ndarray:
+        return self._own_mesh()[2]
 
     @property
     def n_vertices(self) -> int:
@@ -293,11 +315,9 @@ def heightmap_texture(heights, *, height: float = 0.05, relief: float | None = N
     h = np.clip((h - lo) / (hi - lo), 0.0, 1.0) if hi > lo else np.zeros_like(h)
     if falloff > 0:
         h = h * _falloff_weights(h.shape, footprint, falloff * footprint_radius(h.shape, footprint))
-    # The texture on its own: its outline sampled at about the pixel spacing.
-    n_b = max(8, int(round(footprint_perimeter(h.shape, footprint) * (max(h.shape) - 1))))
-    V, F, boundary = footprint_mesh(h, footprint, np.arange(n_b) / n_b)
-    V[:, 2] *= (relief if relief is not None else height * 2 * footprint_radius(h.shape, footprint))
-    return Texture(V, F, "heightmap", boundary, heights=h, footprint=footprint, height=float(height),
+    # The texture on its own (its outline sampled at about the pixel spacing) is built when
+    # first read (Texture.V).
+    return Texture(None, None, "heightmap", None, heights=h, footprint=footprint, height=float(height),
                    relief=None if relief is None else float(relief))
 
 
