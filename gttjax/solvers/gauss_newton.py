@@ -270,6 +270,15 @@ def _quiet(**kwargs) -> None:
 REFRESH_BYTES_PER_NONZERO = 200
 REFRESH_ROWS = 100_000
 REFRESH_MEMORY_SHARE = 0.5
+# The precision a refresh of "gn" factors in (GaussNewtonModel.precision; "gn-direct", the exact
+# reference, factors in double). Single (SuperLU in float32; CHOLMOD stays double), measured end
+# to end with SuperLU: the 200² gravel transfer on Spot 9.0-9.3 s against 12.6 s warm (both in
+# SuperLU's own order), the 150² quarter-cylinder gravel solve 5.6-6.1 s against 7.0-8.2 s (both
+# in METIS's order; same 7 iterations, same CG counts, one refresh, same energy). Factored
+# alone at that problem's linearized start, not where the refresh happens, float32 was slower
+# instead (benchmarks/factorization.py: 4.5 s against 3.2 s at 150², 18.7 s against 8.8 s at
+# 200²); the probe keeps a float32 factor only where it is a good preconditioner.
+REFRESH_PRECISION = "single"
 
 
 def refresh_bytes(rows: int, nonzeros: int) -> float:
@@ -324,9 +333,9 @@ class GaussNewtonModel(eqx.Module):
       compiled step (measured: +1 s of compilation per size bucket). Factored on the host
       (CHOLMOD or SuperLU, as :class:`~gttjax.solvers.cholesky.SparseCholesky` picks) in one
       callback; the factor it replaces is released then unless it is pinned (the solve's own
-      starting factor). ``precision="single"`` (the inexact ``"gn"``: the factor only
-      preconditions CG) lets SuperLU factor in float32, in about half the time and memory;
-      ``"gn-direct"``, the exact reference, factors in double.
+      starting factor). ``precision="single"`` lets SuperLU factor in float32 (the factor only
+      preconditions CG): half the memory, and on some matrices half the time, on others
+      twice it (:data:`REFRESH_PRECISION`).
 
     A module, not a closure: one compiled step serves every problem of a size bucket.
     """
@@ -655,7 +664,7 @@ def make_solver(name: str, *, tol: float, length: float, token, system: mv.MVESy
             linear_solver=linear_solver, grtol=f64(tol * tol), etol=f64(tol), stol=f64(tol), length=f64(length),
             forcing=not direct,
             confirm_rtol=f64(confirm_rtol), check_gap=jacobian != "full",
-            model=GaussNewtonModel(system, colours, jacobian, assembly, "double" if direct else "single"),
+            model=GaussNewtonModel(system, colours, jacobian, assembly, "double" if direct else REFRESH_PRECISION),
             refresh=True,
             refresh_after=0 if direct else refresh_after, refresh_first=direct)
         return ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=descent)
