@@ -4,7 +4,15 @@ The matrix is ``(I - W)ᵀ(I - W) + 2λ SᵀS`` of an n x n quarter-cylinder tex
 20% handles, λ = 1): a 2-ring stencil, the one our Gauss-Newton factors once per problem and
 then applies once per CG iteration (3 right-hand sides: x, y, z).
 
-    python benchmarks/factorization.py [--sizes 100 200 300] [--repeats 3]
+    python benchmarks/factorization.py [--sizes 100 200 300] [--gn-sizes 150 200] [--repeats 3]
+
+A second table (``--gn-sizes``) factors what a preconditioner refresh factors: the 3n x 3n
+Gauss-Newton matrix ``JᵀJ + 2λ SᵀS`` of a rough texture (the bundled gravel on the quarter
+cylinder, at the linearized start), coordinates coupled, with gttjax's own ways: SuperLU in
+double precision and its own minimum-degree order (the refresh until commit 0aa4c42), in
+double with METIS's nested-dissection order of the vertex graph, in single precision with
+that order (the ``gn`` default since), and CHOLMOD (double). "CG its" is how many iterations
+preconditioned CG then needs to solve that matrix to 1e-8 (relative 2-norm residual).
 
 gttjax's backends (``gttjax.solvers.cholesky``): SciPy's SuperLU (BSD-3, the default) and
 CHOLMOD through cvxopt (GPL-3, the ``cholmod`` extra, taken when installed). Peers, each
@@ -23,8 +31,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from _common import cylinder, fmt, machine, median_time, table, write_section
-from gttjax.models import mve_model
+from gttjax.models import initial_guess, mve_model
+from gttjax.solvers import cholesky
+from gttjax.solvers import mve_system as mv
 from gttjax.solvers.cholesky import SparseCholesky, available_backends
+from gttjax.solvers.gauss_newton import gauss_newton_matrix
 
 
 def _cholespy(M):
@@ -74,6 +85,79 @@ def _ours(backend):
     return make
 
 
+def _gn_matrix(n):
+    """The Gauss-Newton matrix of the rough n x n benchmark problem at its linearized start."""
+    import jax.numpy as jnp
+
+    _, prob = cylinder(n, rough=True)
+    model = mve_model(prob)
+    x = jnp.asarray(prob.layout.pad_unknowns(initial_guess(model, "linearized")))
+    lin = mv.linearize_jit(x, model.system, jacobian="full")[0]
+    return gauss_newton_matrix(lin, prob.n_unknown).tocsc()
+
+
+def _gn_ways():
+    """gttjax's ways of factoring a refresh: label -> factory of a SparseCholesky."""
+    def superlu(precision, block, nd):
+        def make(M):
+            saved = cholesky.ND_MIN_ROWS
+            cholesky.ND_MIN_ROWS = saved if nd else 1 << 62
+            try:
+                return SparseCholesky(M, backend="superlu", precision=precision, block=block)
+            finally:
+                cholesky.ND_MIN_ROWS = saved
+        return make
+
+    ways = {"superlu, double, minimum degree": superlu("double", 3, False),
+            "superlu, double, METIS order": superlu("double", 3, True),
+            "superlu, single, METIS order (gn)": superlu("single", 3, True)}
+    if "cholmod" in available_backends():
+        ways["cholmod, double"] = lambda M: SparseCholesky(M, backend="cholmod", block=3)
+    return ways
+
+
+def _pcg_iterations(M, solve, b, rtol=1e-8, max_steps=100):
+    """Iterations of CG on ``M x = b`` preconditioned by ``solve`` to ``rtol`` (2-norm)."""
+    x = np.zeros_like(b)
+    r = b.copy()
+    z = solve(r)
+    p = z.copy()
+    rz = r @ z
+    nb = np.linalg.norm(b)
+    for k in range(1, max_steps + 1):
+        Mp = M @ p
+        a = rz / (p @ Mp)
+        x += a * p
+        r -= a * Mp
+        if np.linalg.norm(r) <= rtol * nb:
+            return k
+        z = solve(r)
+        rz, rz_old = r @ z, rz
+        p = z + (rz / rz_old) * p
+    return max_steps
+
+
+def gn_rows(sizes, repeats):
+    rows = []
+    for n in sizes:
+        M0 = _gn_matrix(n)
+        b = np.random.default_rng(0).standard_normal(M0.shape[0])
+        for name, make in _gn_ways().items():
+            reps = 1 if (name.startswith("superlu, double") and n > 150) else repeats
+            count = [0]
+
+            def factor():
+                count[0] += 1
+                return make(M0 * (1.0 + 1e-9 * count[0]))
+            t_f, f = median_time(factor, reps)
+            t_s, x = median_time(lambda: f.solve(b), 3)
+            err = np.abs(M0 @ x - b).max() / np.abs(b).max()
+            rows.append([f"{n}² gravel", M0.shape[0], f"{M0.nnz:,}", name, f.precision, fmt(t_f), fmt(t_s),
+                         f"{err:.0e}", _pcg_iterations(M0, f.solve, b)])
+            print(rows[-1], flush=True)
+    return rows
+
+
 def _peer_available(name):
     try:
         __import__(name)
@@ -85,6 +169,7 @@ def _peer_available(name):
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", type=int, nargs="+", default=[100, 200, 300])
+    p.add_argument("--gn-sizes", type=int, nargs="*", default=[150, 200])
     p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args()
     methods = {f"{b} (gttjax)": _ours(b) for b in available_backends()}
@@ -113,11 +198,21 @@ def main():
             print(rows[-1], flush=True)
     text = table(["texture", "unknowns", "backend", "factor (s)", "3-RHS solve (s)", "residual"], rows)
     print(text)
+    gn_text = ""
+    if args.gn_sizes:
+        gn_text = table(["texture", "rows", "non-zeros", "factorisation", "precision kept", "factor (s)", "solve (s)",
+                         "residual", "CG its to 1e-8"], gn_rows(args.gn_sizes, args.repeats))
+        print(gn_text)
+        gn_text = ("\nThe Gauss-Newton matrix of a rough texture, what a preconditioner refresh factors (3n x 3n, "
+                   "gravel on the quarter cylinder at the linearized start; SuperLU in double above 150²: one "
+                   "factorisation). A refresh factors a later iterate's matrix; there, end to end, single precision "
+                   "was the faster (`gttjax.solvers.gauss_newton.REFRESH_PRECISION`), though not at this start:"
+                   f"\n\n{gn_text}\n")
     threads = os.environ.get("OMP_NUM_THREADS", "unset")
     write_section("factorization", f"## Factorising the preconditioner (`python benchmarks/factorization.py`)\n\n"
                   f"{machine()}, OMP_NUM_THREADS={threads}; medians of {args.repeats} factorisations "
                   f"(SuperLU and qdldl above 200²: 1) and of ≥ 3 solves; matrices perturbed between repeats. "
-                  f"Residual: max |Mx - b| / max |b|.\n\n{text}\n")
+                  f"Residual: max |Mx - b| / max |b|.\n\n{text}\n{gn_text}")
 
 
 if __name__ == "__main__":
