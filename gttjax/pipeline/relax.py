@@ -198,21 +198,27 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
         colour = _colour(A, free)[free]
         inc, pad = _incident(F, free)
 
-        def local(Vx, sel, previous=None):
-            """Each selected free vertex's smallest face angle, and the smallest cosine-like
-            product of its faces' normals with the base's (and with their own normals in
-            ``previous``)."""
+        def local(sel, ids, moves=None):
+            """The selected free vertices' (``ids``, one colour) smallest face angle, where each
+            is moved by each of ``moves`` (``(k, selected, 3)``; none: where they are), and the
+            smallest cosine-like product of their faces' normals with the base's and with their
+            own normals before the move: ``(k, selected)`` each. The vertices of one colour
+            share no face, so every candidate of every vertex is evaluated at once."""
             faces, unused = F[inc[sel]], pad[sel]
-            P = Vx[faces]  # (selected, width, 3, 3)
+            P0 = V[faces]  # (selected, width, 3, 3)
+            if moves is None:
+                P = P0[None]
+            else:
+                own = (faces == ids[:, None, None])[None, ..., None]  # the moved vertex's corner
+                P = np.where(own, (V[ids][None] + moves)[:, :, None, None, :], P0[None])
             angles = np.where(unused, np.pi, smallest_angles(P))
             nrm = np.cross(P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :])
             facing = np.sum(nrm * face_ref[inc[sel]], axis=-1)
-            if previous is not None:
-                Q = previous[faces]
-                facing = np.minimum(facing, np.sum(nrm * np.cross(Q[..., 1, :] - Q[..., 0, :], Q[..., 2, :] - Q[..., 0, :]),
-                                                   axis=-1))
+            if moves is not None:
+                before = np.cross(P0[..., 1, :] - P0[..., 0, :], P0[..., 2, :] - P0[..., 0, :])
+                facing = np.minimum(facing, np.sum(nrm * before, axis=-1))
             facing = np.where(unused, 1.0, facing)
-            return angles.min(axis=1), facing.min(axis=1)
+            return angles.min(axis=-1), facing.min(axis=-1)
 
         for _ in range(sweeps):
             changed = 0
@@ -243,17 +249,16 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
                 angles = 2 * np.pi * np.arange(DIRECTIONS) / DIRECTIONS
                 moves = [rate * d] + [(spacing / 3)[:, None] * (np.cos(a) * e1 + np.sin(a) * e2) for a in angles]
                 # A colour's vertices share no face: a move changes only its own faces.
-                best, _ = local(V, sel)
+                moves = np.stack(moves)
+                best = local(sel, ids)[0][0]
+                after, facing = local(sel, ids, moves)
                 choice = np.full(ids.size, -1)
-                for k, step in enumerate(moves):
-                    trial = V.copy()
-                    trial[ids] = V[ids] + step
-                    after, facing = local(trial, sel, V)
-                    better = (after > best + 1e-12) & (facing > 0)
-                    best = np.where(better, after, best)
+                for k in range(moves.shape[0]):  # the first candidate that widens most wins
+                    better = (after[k] > best + 1e-12) & (facing[k] > 0)
+                    best = np.where(better, after[k], best)
                     choice = np.where(better, k, choice)
                 ok = choice >= 0
-                V[ids[ok]] += np.stack(moves)[choice[ok], np.flatnonzero(ok)]
+                V[ids[ok]] += moves[choice[ok], np.flatnonzero(ok)]
                 moved[ids[ok]] = True
                 changed += int(ok.sum())
             if changed == 0:
