@@ -30,8 +30,9 @@ takes 0.8 s; METIS orders the vertex graph in 0.18 s). On a scalar 20k-row matri
 graph METIS's order factored slower (0.37 s against 0.25 s), so it is not used there.
 
 A factor that only preconditions an iterative solve need not be exact: ``precision="single"``
-factors in float32 with SuperLU (half its time and memory: the Gauss-Newton matrix of a 200²
-gravel transfer, 60k rows, 2.5 s against 4.7-5.6 s) and solves in float32, returning float64.
+factors in float32 with SuperLU (half the memory; on the 60k-row Gauss-Newton matrix of a 200²
+gravel transfer 2.5 s against 4.7-5.6 s, but slower than double on others, see
+``benchmarks/factorization.py``) and solves in float32, returning float64.
 It is checked on a probe — ``z`` from a fixed seed, ``x = A⁻¹(A z)`` — and factored again in
 double precision when ``||x - z|| / ||z||`` exceeds :data:`SINGLE_PROBE_TOL` (a preconditioner
 that far from ``A⁻¹`` would cost more CG iterations than it saves) or when the float32
@@ -150,6 +151,7 @@ class SparseCholesky:
         self.n = A.shape[0]
         self.backend = resolve_backend(backend)
         self.precision = "double"
+        self.probe_error = None  # a kept single-precision factor's probe error
         self._perm = None
         if self.backend == "superlu":
             # CHOLMOD orders for itself; SuperLU gets the nested-dissection order, if any.
