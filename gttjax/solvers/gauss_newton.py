@@ -277,7 +277,11 @@ REFRESH_MEMORY_SHARE = 0.5
 # in METIS's order; same 7 iterations, same CG counts, one refresh, same energy). Factored
 # alone at that problem's linearized start, not where the refresh happens, float32 was slower
 # instead (benchmarks/factorization.py: 4.5 s against 3.2 s at 150², 18.7 s against 8.8 s at
-# 200²); the probe keeps a float32 factor only where it is a good preconditioner.
+# 200²), and the flat-texture matrix of a smooth 300² texture factored 4x slower in float32 than
+# in double (10.3 s against 2.4 s): a float32 elimination can meet subnormal numbers, which the
+# CPU computes slowly (a guess: 14.5k of the 150² factor's 20.5M entries are below float32's
+# smallest normal). The probe keeps a float32 factor only where it is a good preconditioner; it
+# does not time it. So the flat factor stays double, and this choice rests on the two solves.
 REFRESH_PRECISION = "single"
 
 
