@@ -373,14 +373,14 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         problems.append(f"{flipped.size} texture faces are folded (their normal opposes the base's)")
     if crossing.shape[0]:
         problems.append(f"{crossing.shape[0]} pairs of faces intersect each other")
-    if below and seam_min < min(SEAM_MIN_ANGLE, base_seam_min_angle):
+    # Both sides of the seam are held to 10°, or to the base's own seam faces where those are
+    # worse; the texture's side is the pipeline's own making.
+    seam_floor = min(SEAM_MIN_ANGLE, base_seam_min_angle)
+    if below and seam_min < seam_floor:
         problems.append(f"{below} seam faces have an angle under {SEAM_MIN_ANGLE:g}° (smallest {seam_min:.2f}°)")
-    # The texture's side of the seam is the pipeline's own making: held to the same 10°, or to
-    # the base's own seam faces where those are worse.
-    texture_floor = min(SEAM_MIN_ANGLE, base_seam_min_angle)
-    if texture_seam_min < texture_floor:
-        thin = int((tex_angles < texture_floor).sum())
-        problems.append(f"{thin} texture faces along the seam have an angle under {texture_floor:.3g}° (smallest "
+    if texture_seam_min < seam_floor:
+        thin = int((tex_angles < seam_floor).sum())
+        problems.append(f"{thin} texture faces along the seam have an angle under {seam_floor:.3g}° (smallest "
                         f"{texture_seam_min:.2f}°; the base's own seam faces go down to {base_seam_min_angle:.3g}°): "
                         "slivers that shade as streaks")
     bound = BLOW_UP_FACTOR * (relief_requested + 0.1 * patch_diameter)
