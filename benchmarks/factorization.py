@@ -29,10 +29,10 @@ import os
 
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from _common import cylinder, fmt, machine, median_time, table, write_section
 from gttjax.models import initial_guess, mve_model
-from gttjax.solvers import cholesky
 from gttjax.solvers import mve_system as mv
 from gttjax.solvers.cholesky import SparseCholesky, available_backends
 from gttjax.solvers.gauss_newton import gauss_newton_matrix
@@ -97,44 +97,27 @@ def _gn_matrix(n):
 
 
 def _gn_ways():
-    """gttjax's ways of factoring a refresh: label -> factory of a SparseCholesky."""
-    def superlu(precision, block, nd):
-        def make(M):
-            saved = cholesky.ND_MIN_ROWS
-            cholesky.ND_MIN_ROWS = saved if nd else 1 << 62
-            try:
-                return SparseCholesky(M, backend="superlu", precision=precision, block=block)
-            finally:
-                cholesky.ND_MIN_ROWS = saved
-        return make
-
-    ways = {"superlu, double, minimum degree": superlu("double", 3, False),
-            "superlu, double, METIS order": superlu("double", 3, True),
-            "superlu, single, METIS order (gn)": superlu("single", 3, True)}
+    """gttjax's ways of factoring a refresh: label -> factory of a SparseCholesky (``block=1``:
+    SuperLU's own order; ``block=3``: METIS's order of the vertex graph)."""
+    ways = {"superlu, double, minimum degree": lambda M: SparseCholesky(M, backend="superlu", block=1),
+            "superlu, double, METIS order": lambda M: SparseCholesky(M, backend="superlu", block=3),
+            "superlu, single, METIS order (gn)": lambda M: SparseCholesky(M, backend="superlu", precision="single",
+                                                                           block=3)}
     if "cholmod" in available_backends():
         ways["cholmod, double"] = lambda M: SparseCholesky(M, backend="cholmod", block=3)
     return ways
 
 
 def _pcg_iterations(M, solve, b, rtol=1e-8, max_steps=100):
-    """Iterations of CG on ``M x = b`` preconditioned by ``solve`` to ``rtol`` (2-norm)."""
-    x = np.zeros_like(b)
-    r = b.copy()
-    z = solve(r)
-    p = z.copy()
-    rz = r @ z
-    nb = np.linalg.norm(b)
-    for k in range(1, max_steps + 1):
-        Mp = M @ p
-        a = rz / (p @ Mp)
-        x += a * p
-        r -= a * Mp
-        if np.linalg.norm(r) <= rtol * nb:
-            return k
-        z = solve(r)
-        rz, rz_old = r @ z, rz
-        p = z + (rz / rz_old) * p
-    return max_steps
+    """Iterations of SciPy's CG on ``M x = b`` preconditioned by ``solve`` to ``rtol`` (2-norm)."""
+    count = [0]
+
+    def tick(_):
+        count[0] += 1
+
+    spla.cg(M, b, rtol=rtol, atol=0.0, maxiter=max_steps, M=spla.LinearOperator(M.shape, solve, dtype=np.float64),
+            callback=tick)
+    return count[0]
 
 
 def gn_rows(sizes, repeats):
