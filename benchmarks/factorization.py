@@ -12,7 +12,9 @@ cylinder, at the linearized start), coordinates coupled, with gttjax's own ways:
 double precision and its own minimum-degree order (the refresh until commit 0aa4c42), in
 double with METIS's nested-dissection order of the vertex graph, in single precision with
 that order (the ``gn`` default since), and CHOLMOD (double). "CG its" is how many iterations
-preconditioned CG then needs to solve that matrix to 1e-8 (relative 2-norm residual).
+preconditioned CG then needs to solve that matrix to 1e-8 (relative 2-norm residual). A third
+table solves those rough problems whole (``solve_mve``, ``gn``, SuperLU) with the refresh in
+each precision, which is what ``gauss_newton.REFRESH_PRECISION`` was chosen on.
 
 gttjax's backends (``gttjax.solvers.cholesky``): SciPy's SuperLU (BSD-3, the default) and
 CHOLMOD through cvxopt (GPL-3, the ``cholmod`` extra, taken when installed). Peers, each
@@ -79,9 +81,9 @@ def _qdldl(M):
     return lambda b: np.stack([f.solve(np.ascontiguousarray(c)) for c in b.T], axis=1)
 
 
-def _ours(backend):
+def _ours(backend, precision="double"):
     def make(M):
-        return SparseCholesky(M, backend=backend).solve
+        return SparseCholesky(M, backend=backend, precision=precision).solve
     return make
 
 
@@ -141,6 +143,37 @@ def gn_rows(sizes, repeats):
     return rows
 
 
+def solve_rows(sizes, repeats):
+    """The whole rough solve (``solve_mve``, ``gn``, tol 1e-8, SuperLU) with its refresh in each
+    precision (:data:`gttjax.solvers.gauss_newton.REFRESH_PRECISION`): what decides the default."""
+    from gttjax.models import solve_mve
+    from gttjax.solvers import gauss_newton
+
+    saved, saved_env = gauss_newton.REFRESH_PRECISION, os.environ.get("GTTJAX_FACTORIZATION")
+    os.environ["GTTJAX_FACTORIZATION"] = "superlu"  # CHOLMOD factors in double whatever it is asked
+    rows = []
+    try:
+        for n in sizes:
+            _, prob = cylinder(n, rough=True)
+            for precision in ("double", "single"):
+                gauss_newton.REFRESH_PRECISION = precision
+
+                def run():
+                    return solve_mve(prob, solver="gn", tol=1e-8, max_iterations=100)
+                run()  # compile
+                t, res = median_time(run, repeats)
+                rows.append([f"{n}² gravel", precision, fmt(t), res.iterations, sum(res.history["cg_iterations"]),
+                             res.history["preconditioner_refreshes"], f"{res.energy:.10g}"])
+                print(rows[-1], flush=True)
+    finally:
+        gauss_newton.REFRESH_PRECISION = saved
+        if saved_env is None:
+            os.environ.pop("GTTJAX_FACTORIZATION")
+        else:
+            os.environ["GTTJAX_FACTORIZATION"] = saved_env
+    return rows
+
+
 def _peer_available(name):
     try:
         __import__(name)
@@ -156,6 +189,7 @@ def main():
     p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args()
     methods = {f"{b} (gttjax)": _ours(b) for b in available_backends()}
+    methods["superlu, single (gttjax, not used for this matrix)"] = _ours("superlu", "single")
     for name, fn in (("qdldl", _qdldl), ("cholespy", _cholespy), ("sparsax", _sparsax), ("pypardiso", _pypardiso)):
         if _peer_available(name):
             methods[f"{name} (peer)"] = fn
@@ -186,11 +220,15 @@ def main():
         gn_text = table(["texture", "rows", "non-zeros", "factorisation", "precision kept", "factor (s)", "solve (s)",
                          "residual", "CG its to 1e-8"], gn_rows(args.gn_sizes, args.repeats))
         print(gn_text)
+        solve_text = table(["texture", "refresh precision", "solve (s)", "GN iterations", "CG iterations",
+                            "refreshes", "energy"], solve_rows(args.gn_sizes, args.repeats))
+        print(solve_text)
         gn_text = ("\nThe Gauss-Newton matrix of a rough texture, what a preconditioner refresh factors (3n x 3n, "
                    "gravel on the quarter cylinder at the linearized start; SuperLU in double above 150²: one "
                    "factorisation). A refresh factors a later iterate's matrix; there, end to end, single precision "
                    "was the faster (`gttjax.solvers.gauss_newton.REFRESH_PRECISION`), though not at this start:"
-                   f"\n\n{gn_text}\n")
+                   f"\n\n{gn_text}\n\nThe whole rough solve (`solve_mve`, `gn`, tol 1e-8, SuperLU, median of "
+                   f"{args.repeats}, warm) with its refresh in each precision:\n\n{solve_text}\n")
     threads = os.environ.get("OMP_NUM_THREADS", "unset")
     write_section("factorization", f"## Factorising the preconditioner (`python benchmarks/factorization.py`)\n\n"
                   f"{machine()}, OMP_NUM_THREADS={threads}; medians of {args.repeats} factorisations "
