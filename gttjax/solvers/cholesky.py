@@ -23,20 +23,22 @@ module included) and pypardiso (Intel MKL, proprietary licence).
 
 SuperLU orders a matrix of 3-vectors coupled vertex to vertex (``block=3``: the Gauss-Newton
 matrix of MVE) by METIS's nested dissection of the vertex graph (``pymetis``, MIT; METIS itself
-is Apache-2.0), and everything else by its own minimum degree. On the 60k-row Gauss-Newton
-matrix of a 200² gravel transfer: 41.9M entries in ``L + U`` against 47.6M, the float32 factor
-in 2.0-2.3 s against 2.6-2.7 s (SuperLU's minimum-degree ordering of the 3n-row graph alone
-takes 0.8 s; METIS orders the vertex graph in 0.18 s). On a scalar 20k-row matrix of the same
-graph METIS's order factored slower (0.37 s against 0.25 s), so it is not used there.
+is Apache-2.0), and everything else by its own minimum degree. ``benchmarks/factorization.py``
+(2 cores, the Gauss-Newton matrix of the quarter-cylinder gravel): in double precision 3.23 s
+against 8.01 s at 150², 8.84 s against 15.8 s at 200². On a scalar 20k-row matrix METIS's order
+factored slower (0.37 s against 0.25 s), so it is not used there.
 
 A factor that only preconditions an iterative solve need not be exact: ``precision="single"``
-factors in float32 with SuperLU (half the memory; on the 60k-row Gauss-Newton matrix of a 200²
-gravel transfer 2.5 s against 4.7-5.6 s, but slower than double on others, see
-``benchmarks/factorization.py``) and solves in float32, returning float64.
-It is checked on a probe — ``z`` from a fixed seed, ``x = A⁻¹(A z)`` — and factored again in
-double precision when ``||x - z|| / ||z||`` exceeds :data:`SINGLE_PROBE_TOL` (a preconditioner
-that far from ``A⁻¹`` would cost more CG iterations than it saves) or when the float32
-elimination fails. ``precision`` says which was kept. CHOLMOD (cvxopt) factors in double only.
+factors in float32 with SuperLU (half the memory) and solves in float32, returning float64.
+Its speed depends on the matrix: in ``benchmarks/factorization.py`` it factored those
+Gauss-Newton matrices slower than double (4.44 s against 3.23 s at 150²) and the flat-texture
+matrix of a 300² texture 4x slower (10.4 s against 2.53 s), yet the whole rough solves with
+their refresh in single were the faster (6.87 s against 7.45 s at 150², 15.7 s against 20.3 s
+at 200²; see ``gauss_newton.REFRESH_PRECISION``). It is checked on a probe — ``z`` from a fixed
+seed, ``x = A⁻¹(A z)`` — and factored again in double precision when ``||x - z|| / ||z||``
+exceeds :data:`SINGLE_PROBE_TOL` (a preconditioner that far from ``A⁻¹`` would cost more CG
+iterations than it saves) or when the float32 elimination fails. ``precision`` says which was
+kept. CHOLMOD (cvxopt) factors in double only.
 """
 
 from __future__ import annotations
@@ -52,8 +54,8 @@ from ..errors import GTTError
 BACKENDS = ("superlu", "cholmod")
 ENV = "GTTJAX_FACTORIZATION"
 PRECISIONS = ("double", "single")
-# A single-precision factor is kept when it inverts a probe to this relative error (measured:
-# 1.3e-3 on the 200² gravel Gauss-Newton matrix; CG then needs 2 iterations to 1e-8, against 1).
+# A single-precision factor is kept when it inverts a probe to this relative error (CG then
+# needs 2 iterations to 1e-8 where the double factor needs 1: benchmarks/factorization.py).
 SINGLE_PROBE_TOL = 0.05
 
 

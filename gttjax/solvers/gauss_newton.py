@@ -272,16 +272,14 @@ REFRESH_ROWS = 100_000
 REFRESH_MEMORY_SHARE = 0.5
 # The precision a refresh of "gn" factors in (GaussNewtonModel.precision; "gn-direct", the exact
 # reference, factors in double). Single (SuperLU in float32; CHOLMOD stays double), measured end
-# to end with SuperLU: the 200² gravel transfer on Spot 9.0-9.3 s against 12.6 s warm (both in
-# SuperLU's own order), the 150² quarter-cylinder gravel solve 5.6-6.1 s against 7.0-8.2 s (both
-# in METIS's order; same 7 iterations, same CG counts, one refresh, same energy). Factored
-# alone at that problem's linearized start, not where the refresh happens, float32 was slower
-# instead (benchmarks/factorization.py: 4.5 s against 3.2 s at 150², 18.7 s against 8.8 s at
-# 200²), and the flat-texture matrix of a smooth 300² texture factored 4x slower in float32 than
-# in double (10.3 s against 2.4 s): a float32 elimination can meet subnormal numbers, which the
-# CPU computes slowly (a guess: 14.5k of the 150² factor's 20.5M entries are below float32's
-# smallest normal). The probe keeps a float32 factor only where it is a good preconditioner; it
-# does not time it. So the flat factor stays double, and this choice rests on the two solves.
+# to end with SuperLU by benchmarks/factorization.py (2 cores, quarter-cylinder gravel, warm):
+# 6.87 s against 7.45 s at 150², 15.7 s against 20.3 s at 200², same iterations, CG counts and
+# energy. Factored alone at that problem's linearized start, not where the refresh happens,
+# float32 was slower instead (4.44 s against 3.23 s at 150², 19.1 s against 8.84 s at 200²), and
+# the flat-texture matrix of a smooth 300² texture factored 4x slower in float32 (10.4 s against
+# 2.53 s): a float32 elimination can meet subnormal numbers, which the CPU computes slowly (a
+# guess, not proven). The probe keeps a float32 factor only where it is a good preconditioner;
+# it does not time it. So the flat factor stays double, and this choice rests on whole solves.
 REFRESH_PRECISION = "single"
 
 
