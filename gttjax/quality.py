@@ -249,7 +249,8 @@ def correspondence_stretch(V_planar, F, base_points) -> np.ndarray:
 def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normals, texture_vertices,
                     requested_offsets, patch_diameter: float, handle_positions=None,
                     handle_targets=None, base_seam_min_angle: float = 180.0, energy: float = 0.0,
-                    base_size: float | None = None, area_stretch=None) -> dict:
+                    base_size: float | None = None, area_stretch=None, crossings=None,
+                    relief_limit=None) -> dict:
     """Quality figures of a textured mesh and a verdict (``ok``, ``problems``).
 
     Parameters
@@ -288,6 +289,13 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         in the texture's own plane (:func:`correspondence_stretch`). Its 5th and 95th
         percentiles are reported; where the texture does not keep the base's shape they say
         whether the correspondence squeezes it (a patch far from developable).
+    crossings : (k, 2) int, optional
+        ``self_intersecting_pairs(V, F, texture_faces)`` where the caller has it already.
+    relief_limit : (k,) float, optional
+        For each of ``texture_vertices``, the factor its requested offset was cut to where the
+        base left the relief no room (``transfer(limit_relief=True)``), 1 elsewhere. The
+        figures still compare with the relief requested; a relief-gain complaint says how
+        many vertices were cut.
 
     Returns
     -------
@@ -299,7 +307,8 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         relief is reproduced at its asked-for amplitude; the low-frequency shape error
         between handles does not bias it), ``max_distance_from_base``, ``area_stretch`` (the
         5th and 95th percentiles above, when given), ``handle_residual_max``,
-        ``handle_residual_rms``, ``ok``, ``problems`` (a list of sentences).
+        ``handle_residual_rms``, ``relief_limited_vertices`` (when ``relief_limit`` is given),
+        ``ok``, ``problems`` (a list of sentences).
     """
     V, F = np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
     texture_faces = np.asarray(texture_faces, dtype=np.int64)
@@ -318,7 +327,7 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
     ref = corner_normal[F[texture_faces]].sum(axis=1)
     flipped = flipped_faces(V, F, ref, texture_faces)
 
-    crossing = self_intersecting_pairs(V, F, texture_faces)
+    crossing = self_intersecting_pairs(V, F, texture_faces) if crossings is None else np.asarray(crossings)
 
     # Only the faces along the seam matter here (a large base has millions of others).
     seam_faces = texture_faces[on_seam[F[texture_faces]].any(axis=1)]
@@ -364,6 +373,10 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
             spread_note = (f"; the disk map spreads the texture's faces over {lo:.2g}-{hi:.2g} x their own area on "
                            "the base (5th-95th percentile): the patch is far from developable, a smaller or "
                            "flatter patch keeps the texture's shape")
+    limited = 0
+    if relief_limit is not None:
+        limited = int(np.sum(np.asarray(relief_limit) < 1))
+        out["relief_limited_vertices"] = limited
     if handle_positions is not None and len(handle_positions):
         res = np.linalg.norm(np.asarray(handle_positions) - np.asarray(handle_targets), axis=1)
         out["handle_residual_max"] = float(res.max())
@@ -392,8 +405,10 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
                         f"more than {SHAPE_RELIEF:g} x the relief asked ({relief_requested:.4g}) + "
                         f"{SHAPE_PATCH:.0%} of the patch size ({patch_diameter:.4g}){spread_note}")
     if np.isfinite(gain) and not 1.0 / RELIEF_FACTOR <= gain <= RELIEF_FACTOR:
+        cut = (f"; the relief was cut at {limited} vertices, where faces crossed: the base's creases leave it no "
+               "more room there" if limited else "")
         problems.append(f"the relief achieved is {gain:.2f} x the relief asked (the slope of the offsets from the "
-                        f"base against the asked ones), outside {1 / RELIEF_FACTOR:.2f}-{RELIEF_FACTOR:.2f}")
+                        f"base against the asked ones), outside {1 / RELIEF_FACTOR:.2f}-{RELIEF_FACTOR:.2f}{cut}")
     if base_size is not None and relief_measured > base_size:
         problems.append(f"the relief reaches {relief_measured:.4g} (peak to valley), more than the base's own size "
                         f"{base_size:.4g} (its bounding box's diagonal): check height= (a fraction of the patch "

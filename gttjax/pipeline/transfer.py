@@ -16,7 +16,7 @@ from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces
 from ..geometry.validation import validated_mesh
 from ..models import BaseSurface, build_problem, solve_lap, solve_mve, solve_ncc
-from ..quality import correspondence_stretch
+from ..quality import correspondence_stretch, self_intersecting_pairs
 from ..solvers.result import SolveResult
 from .boundary import (
     best_start_offset,
@@ -37,6 +37,10 @@ from .texture import Texture, heightmap_texture, load_texture, mesh_texture, tex
 
 METHODS = ("mve", "ncc", "lap")
 DEFAULT_LAMBDA = {"mve": 1.0, "ncc": 10.0, "lap": 10.0}
+# limit_relief: how many times the relief around crossing faces is halved (down to 1/16), and
+# how far the cut tapers off around them, in units of the largest offset asked.
+RELIEF_LIMIT_ROUNDS = 4
+RELIEF_LIMIT_TAPER = 1.0
 
 
 @dataclass
@@ -128,8 +132,9 @@ def _as_patch(F, patch) -> Patch:
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", outline: str = "patch", falloff: float = 0.0,
-             scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True, relax_seam: bool = True,
-             bend: bool = True, correspondence: str = "balanced", solver: str = "gn",
+             scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True,
+             limit_relief: bool = True, relax_seam: bool = True, bend: bool = True,
+             correspondence: str = "balanced", solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
              progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
@@ -193,6 +198,16 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         (:class:`gttjax.models.FoldGuard`), from the largest unfolded fraction of the
         displacement mapping; ``report["fold_guard"]`` says whether it was used and what the
         unguarded solve gave. On by default; ``False`` solves the paper's energy alone.
+    limit_relief : bool
+        Not in the paper: where the output's texture faces cross each other or the base —
+        relief deeper than a concave crease leaves room for, so that the offsets of its two
+        sides run into each other (``benchmarks/random_patches.py``: a teddy's lobes, a camel's
+        neck folds) — halve the relief around the crossing faces (tapered to none at the largest
+        offset asked from them) and solve again from where the solve ended, at most
+        ``RELIEF_LIMIT_ROUNDS`` (4) times. ``report["relief_limit"]`` gives the rounds, the
+        crossing pairs before each, the vertices whose relief was limited and the smallest
+        factor; the quality figures compare the relief with the one asked. On by default;
+        ``False`` keeps the relief asked and the quality gate flags the crossings.
     bend : bool
         GTT-MVE only (not in the paper): encode the texture bent onto the base — the heights
         ``b`` of its encoding (eq. 12) also carry the base's curvature under each texture
@@ -277,6 +292,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         raise A.ArgumentError(f"seam_handles must be True or False, got {seam_handles!r}")
     if not isinstance(fold_guard, (bool, np.bool_)):
         raise A.ArgumentError(f"fold_guard must be True or False, got {fold_guard!r}")
+    if not isinstance(limit_relief, (bool, np.bool_)):
+        raise A.ArgumentError(f"limit_relief must be True or False, got {limit_relief!r}")
     if not isinstance(relax_seam, (bool, np.bool_)):
         raise A.ArgumentError(f"relax_seam must be True or False, got {relax_seam!r}")
     if not isinstance(bend, (bool, np.bool_)):
@@ -399,18 +416,21 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     corr = disk_correspondence(tex_uv, patch_uv, P, V_I, base_normals)
     p_k = V_I[P.vertex_ids[chosen]]
     n_k = base_normals[P.vertex_ids[chosen]]
-    if tex.kind == "heightmap":
-        targets = p_k + heights[matched, None] * n_k
-        if seam_handles:
-            # The texture's first ring inside the seam, held at its displacement-mapped place
-            # (eq. 1 on the disk-map correspondence): the seam then continues the base's
-            # tangent plane instead of creasing where no random handle happens to fall.
-            ring = np.setdiff1d(np.unique(F_S[np.isin(F_S, b_S).any(axis=1)]), np.concatenate([b_S, matched]))
-            seam_targets = corr.displaced(heights)[ring]
-            matched = np.concatenate([matched, ring])
-            targets = np.vstack([targets, seam_targets])
-    else:
-        targets = _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, chosen, base_normals)
+    ring = np.zeros(0, dtype=np.int64)
+    if tex.kind == "heightmap" and seam_handles:
+        # The texture's first ring inside the seam, held at its displacement-mapped place
+        # (eq. 1 on the disk-map correspondence): the seam then continues the base's
+        # tangent plane instead of creasing where no random handle happens to fall.
+        ring = np.setdiff1d(np.unique(F_S[np.isin(F_S, b_S).any(axis=1)]), np.concatenate([b_S, matched]))
+    n_random = matched.size
+    matched = np.concatenate([matched, ring])
+
+    def handle_targets(V_S, heights):
+        if heights is not None:
+            return np.vstack([p_k + heights[matched[:n_random], None] * n_k, corr.displaced(heights)[ring]])
+        return _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, chosen, base_normals)
+
+    targets = handle_targets(V_S, heights)
     times["constraints"] = time.perf_counter() - t
 
     say(f"solve ({method})")
@@ -429,49 +449,84 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         init = corr.displaced(offsets)[problem.layout.unknown_ids]
         if method == "mve" and fold_guard:
             guarded, guarded_init, guard_report = _guarded(problem, corr, offsets, F_S, up)
-    if method == "mve":
-        options = dict(solver=solver, jacobian=jacobian, tol=tol, max_iterations=max_iterations, progress=progress)
-        result = solve_mve(problem, init=init, **options)
-        if guarded is not None:
-            # The paper's energy first: where its minimiser folds nothing and crosses nothing
-            # the guard would change nothing but the path (it costs steps even where it ends
-            # inactive). Otherwise solve again with the guard, from its own unfolded start.
-            folds, crossings = _folds_and_crossings(guarded, result.vertices, F_S)
-            guard_report.update(used=bool(folds or crossings), unguarded_folds=folds,
-                                unguarded_crossings=crossings, unguarded_iterations=int(result.iterations))
-            if folds or crossings:
-                say(f"fold guard: the paper's energy folds {folds} faces and crosses {crossings} pairs; "
-                    "solving again with the guard")
-                problem = guarded
-                result = solve_mve(problem, init=guarded_init, **options)
-    elif method == "ncc":
-        result = solve_ncc(problem, tol=tol, max_iterations=max_iterations, progress=progress)
-    else:
-        result = solve_lap(problem)
-    times["solve"] = time.perf_counter() - t
+    options = dict(solver=solver, jacobian=jacobian, tol=tol, max_iterations=max_iterations, progress=progress)
 
-    say("stitch")
+    def solve(problem, init):
+        if method == "mve":
+            return solve_mve(problem, init=init, **options)
+        if method == "ncc":
+            return solve_ncc(problem, tol=tol, max_iterations=max_iterations, progress=progress)
+        return solve_lap(problem)
+
+    result = solve(problem, init)
+    if guarded is not None:
+        # The paper's energy first: where its minimiser folds nothing and crosses nothing
+        # the guard would change nothing but the path (it costs steps even where it ends
+        # inactive). Otherwise solve again with the guard, from its own unfolded start.
+        folds, crossings = _folds_and_crossings(guarded, result.vertices, F_S)
+        guard_report.update(used=bool(folds or crossings), unguarded_folds=folds,
+                            unguarded_crossings=crossings, unguarded_iterations=int(result.iterations))
+        if folds or crossings:
+            say(f"fold guard: the paper's energy folds {folds} faces and crosses {crossings} pairs; "
+                "solving again with the guard")
+            problem = guarded
+            result = solve(problem, guarded_init)
+    times["solve"] = time.perf_counter() - t
+    times["stitch"] = 0.0
+
+    weights = np.ones(V_S.shape[0])
+    limit_report = {"enabled": bool(limit_relief), "rounds": 0, "crossings": [], "limited_vertices": 0,
+                    "smallest_factor": 1.0}
+    F_S_solved = F_S
+    while True:
+        say("stitch")
+        t = time.perf_counter()
+        V_tex = problem.full_vertices(result.vertices)
+        seam_report = {"enabled": bool(relax_seam), "moved_vertices": 0, "flipped_edges": 0}
+        F_S = F_S_solved
+        if relax_seam:
+            V_tex, F_S, seam_report["moved_vertices"], seam_report["flipped_edges"] = relax_texture_seam(
+                V_tex, F_S, b_S, corr.base_normals, fixed=matched)
+        patch_faces = np.flatnonzero(in_patch)
+        V_T, F_T, base_index, texture_index = stitch(V_I, F_I, patch_faces, P.vertex_ids[P.interior], F_S, b_S,
+                                                     glued, V_tex)
+        texture_faces = np.arange(F_T.shape[0] - F_S.shape[0], F_T.shape[0])
+        crossing = self_intersecting_pairs(V_T, F_T, texture_faces)
+        times["stitch"] += time.perf_counter() - t
+        if not limit_relief or crossing.shape[0] == 0 or limit_report["rounds"] == RELIEF_LIMIT_ROUNDS:
+            break
+        # Relief deeper than the room the base leaves it (a concave crease whose sides' offsets
+        # meet): halve it around the crossing faces and solve again from where this solve ended.
+        limit_report["rounds"] += 1
+        limit_report["crossings"].append(int(crossing.shape[0]))
+        crossed = crossing.ravel()
+        crossed = crossed[crossed >= texture_faces[0]] - texture_faces[0]
+        weights = _limited_relief(weights, planar, F_S[crossed], offsets)
+        say(f"relief limit: {crossing.shape[0]} crossing face pairs; halving the relief around them "
+            f"(round {limit_report['rounds']} of {RELIEF_LIMIT_ROUNDS})")
+        t = time.perf_counter()
+        V_S_limited = V_S - ((1 - weights) * offsets)[:, None] * up
+        limited = build_problem(V_S_limited, F_S_solved, b_S, V_I[glued], matched,
+                                handle_targets(V_S_limited, None if heights is None else weights * heights), lam,
+                                base_surface=surface)
+        problem = dataclasses.replace(limited, guard=problem.guard)
+        result = solve(problem, result.vertices)
+        times["solve"] += time.perf_counter() - t
+    limit_report.update(limited_vertices=int(np.sum(weights < 1)), smallest_factor=float(weights.min()),
+                        remaining_crossings=int(crossing.shape[0]))
     t = time.perf_counter()
-    V_tex = problem.full_vertices(result.vertices)
-    seam_report = {"enabled": bool(relax_seam), "moved_vertices": 0, "flipped_edges": 0}
-    if relax_seam:
-        V_tex, F_S, seam_report["moved_vertices"], seam_report["flipped_edges"] = relax_texture_seam(
-            V_tex, F_S, b_S, corr.base_normals, fixed=matched)
-    patch_faces = np.flatnonzero(in_patch)
-    V_T, F_T, base_index, texture_index = stitch(V_I, F_I, patch_faces, P.vertex_ids[P.interior], F_S, b_S, glued,
-                                                 V_tex)
     import trimesh
 
     mesh = trimesh.Trimesh(V_T, F_T, process=False)
     _check_output(F_T, V_T.shape[0], texture_index, was_watertight)
     located = dataclasses.replace(corr, output_ids=np.asarray(texture_index, dtype=np.int64), offsets=heights)
-    times["stitch"] = time.perf_counter() - t
+    times["stitch"] += time.perf_counter() - t
 
     say("quality")
     t = time.perf_counter()
     quality = _assess(V_T, F_T, F_S, texture_index, located, offsets, b_S,
                       loop_edge_lengths(V_I, b_P_ref).sum() / np.pi, problem, result, V_base, F_base, P,
-                      correspondence_stretch(planar, F_S, corr.base_points))
+                      correspondence_stretch(planar, F_S, corr.base_points), crossing, weights)
     times["quality"] = time.perf_counter() - t
     times["total"] = time.perf_counter() - t0
     report = {
@@ -508,6 +563,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "timings": {k: float(v) for k, v in times.items()},
         "quality": quality,
         "fold_guard": guard_report,
+        "relief_limit": limit_report,
         "seam_relaxation": seam_report,
     }
     out = TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index, problem=problem,
@@ -523,7 +579,7 @@ class QualityWarning(UserWarning):
 
 
 def _assess(V_T, F_T, F_S, texture_index, corr, asked, b_S, patch_diameter, problem, result,
-            V_base, F_base, patch, area_stretch) -> dict:
+            V_base, F_base, patch, area_stretch, crossings, relief_limit) -> dict:
     """The quality figures of a stitched output (see :func:`gttjax.quality.assess_transfer`)."""
     from ..quality import assess_transfer, triangle_angles
 
@@ -542,7 +598,8 @@ def _assess(V_T, F_T, F_S, texture_index, corr, asked, b_S, patch_diameter, prob
         asked, patch_diameter,
         handle_positions=None if handles is None else V_T[texture_index[handles]],
         handle_targets=problem.handle_targets, base_seam_min_angle=base_min, energy=result.energy,
-        base_size=float(np.linalg.norm(np.ptp(V_base, axis=0))), area_stretch=area_stretch,
+        base_size=float(np.linalg.norm(np.ptp(V_base, axis=0))), area_stretch=area_stretch, crossings=crossings,
+        relief_limit=relief_limit,
     )
 
 
@@ -599,10 +656,23 @@ def _guarded(problem, corr, heights, F_S, up):
     return guarded, start(lo), {"enabled": True, "start_relief": lo, "soft_faces": int(soft.sum())}
 
 
+def _limited_relief(weights, planar, crossed_faces, offsets, factor=0.5):
+    """``weights`` with the relief halved at the vertices of ``crossed_faces`` (texture faces),
+    the cut tapering off (a cosine) to none at ``RELIEF_LIMIT_TAPER`` x the largest offset from
+    them, measured in the texture's plane."""
+    from scipy.spatial import cKDTree
+
+    radius = RELIEF_LIMIT_TAPER * float(np.abs(offsets).max())
+    if radius <= 0:
+        return weights
+    d, _ = cKDTree(planar[np.unique(crossed_faces)]).query(planar, distance_upper_bound=radius)
+    bump = np.where(np.isfinite(d), 0.5 * (1 + np.cos(np.pi * np.minimum(d / radius, 1.0))), 0.0)
+    return weights * (1 - (1 - factor) * bump)
+
+
 def _folds_and_crossings(guarded, x, F_S) -> tuple[int, int]:
     """Faces of the texture alone folded against the guard's normals, and its crossing pairs."""
     from ..models import folded_faces
-    from ..quality import self_intersecting_pairs
 
     folds = int(folded_faces(guarded, x, soft=True).size)
     crossings = int(self_intersecting_pairs(guarded.full_vertices(x), F_S).shape[0])
