@@ -80,7 +80,7 @@ def main():
                   f"size), the bundled gravel at {args.resolution}², defaults. *Relief cut at*: the texture "
                   "vertices whose relief `limit_relief` (default) cut where faces crossed, and the crossing pairs "
                   f"before each cut. {passed} passed the quality gate, "
-                  f"{flagged} were flagged, {refused} raised an error naming why the patch cannot be used.\n\n"
+                  f"{flagged} flagged, {refused} raised an error naming why the patch cannot be used.\n\n"
                   f"{text}\n")
 
 

@@ -93,6 +93,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--max-iterations", type=int, default=200, help="Gauss-Newton / NCC iteration limit (default 200)")
     t.add_argument("--no-fold-guard", action="store_true",
                    help="GTT-MVE: solve the paper's energy alone, without the barrier that keeps faces unfolded")
+    t.add_argument("--no-relief-limit", action="store_true",
+                   help="keep the relief asked where the texture's faces cross (a concave crease too tight for "
+                        "it) instead of cutting it there; the quality check then fails on the crossings")
     t.add_argument("--flat-encoding", action="store_true",
                    help="GTT-MVE: encode the texture flat, as the paper does, instead of bent onto the base's "
                         "curvature (between the handles it then sags off a curved patch)")
@@ -213,6 +216,7 @@ def _run_transfer(base, patch, texture, method, args, say):
                           scale_by=getattr(args, "scale_by", "area"), resolution=args.resolution,
                           max_iterations=getattr(args, "max_iterations", 200),
                           fold_guard=not getattr(args, "no_fold_guard", False),
+                          limit_relief=not getattr(args, "no_relief_limit", False),
                           bend=not getattr(args, "flat_encoding", False),
                           correspondence=getattr(args, "correspondence", "balanced"),
                           relax_seam=not getattr(args, "no_seam_relaxation", False), progress=say)
@@ -224,6 +228,9 @@ def _run_transfer(base, patch, texture, method, args, say):
         say(f"quality: {q['flipped_faces']} folded faces, {q['self_intersections']} self-intersections, seam angle "
             f">= {q['seam_min_angle']:.1f} deg, relief asked {q['relief_requested']:.4g} (peak to valley), achieved "
             f"{q['relief_gain']:.2f} x (slope of achieved against asked offsets)")
+        if q.get("relief_limited_vertices"):
+            say(f"relief cut at {q['relief_limited_vertices']} of {r['texture_vertices']} texture vertices, where "
+                f"faces crossed (down to {r['relief_limit']['smallest_factor']:.3g} x; --no-relief-limit keeps it)")
     problem = None
     if not r["converged"]:
         problem = BadResult(f"the {method} solve did not converge ({r['reason']})", 3)

@@ -67,7 +67,11 @@ class TransferResult:
         boundary, handles), for re-solving with other solvers or settings. Its faces are
         the texture's as solved, before the seam relaxation's edge flips: the output's
         texture faces are the last ``len(problem.faces)`` rows of ``mesh.faces`` (in output
-        vertex ids).
+        vertex ids). Where ``limit_relief`` cut the relief, it is the problem with the relief
+        as cut.
+    relief_factor : (n_S,) float
+        For each texture vertex (in the order of ``correspondence.output_ids``), the factor
+        ``limit_relief`` cut its relief to: 1 where it was not cut.
     """
 
     mesh: object
@@ -76,6 +80,7 @@ class TransferResult:
     base_index: np.ndarray | None = None
     problem: object = None
     correspondence: object = None
+    relief_factor: np.ndarray | None = None
 
     @property
     def quality(self) -> dict:
@@ -567,7 +572,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "seam_relaxation": seam_report,
     }
     out = TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index, problem=problem,
-                         correspondence=located)
+                         correspondence=located, relief_factor=weights)
     if not quality["ok"]:
         warnings.warn("gttjax.transfer: the output failed its quality checks: " + "; ".join(quality["problems"]),
                       QualityWarning, stacklevel=2)
