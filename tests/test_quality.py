@@ -402,13 +402,14 @@ def test_displacement_start_reaches_the_same_minimum_sooner():
     V, F = gttjax.load_mesh(DATA / "teddy.obj")
     patch = geodesic_disk_patch(V, F, 1516, 0.2 * np.ptp(V, axis=0).max())
     # The paper's energy (its flat encoding, no fold guard, which only the displacement start
-    # can feed). (Bent onto the base, both starts take 5 iterations here.)
-    paper = dict(resolution=48, fold_guard=False, bend=False)
+    # can feed, and the relief asked everywhere: its minimiser crosses here, and the relief
+    # limit would solve again from it). (Bent onto the base, both starts take 5 iterations.)
+    paper = dict(resolution=48, fold_guard=False, bend=False, limit_relief=False)
     a = transfer((V, F), patch, _bricks(), init="linearized", **paper)
     b = transfer((V, F), patch, _bricks(), **paper)  # auto: the displacement mapping
     assert b.solve.energy == pytest.approx(a.solve.energy, rel=1e-6)
-    # Ahead from the start (measured: energy 2.27 against 3.56, then 0.203 against 0.249) and
-    # never behind (6 iterations each here; cut to the plain circle, 5 against 6).
+    # Ahead from the start (measured: energy 1.11 against 3.40, then 0.099 against 0.159) and
+    # never behind (5 iterations against 6 here).
     assert b.report["iterations"] <= a.report["iterations"]
     assert b.report["energy"][0] < 0.8 * a.report["energy"][0] and b.report["energy"][1] < a.report["energy"][1]
 

@@ -210,8 +210,10 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         neck folds) — halve the relief around the crossing faces (tapered to none at the largest
         offset asked from them) and solve again from where the solve ended, at most
         ``RELIEF_LIMIT_ROUNDS`` (4) times. ``report["relief_limit"]`` gives the rounds, the
-        crossing pairs before each, the vertices whose relief was limited and the smallest
-        factor; the quality figures compare the relief with the one asked. On by default;
+        crossing pairs and the solve's iterations before each (``report["iterations"]`` and
+        ``report["energy"]`` are the last solve's), the vertices whose relief was limited and
+        the smallest factor (``result.relief_factor`` per vertex); the quality figures compare
+        the relief with the one asked. On by default;
         ``False`` keeps the relief asked and the quality gate flags the crossings.
     bend : bool
         GTT-MVE only (not in the paper): encode the texture bent onto the base — the heights
@@ -415,6 +417,14 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     chosen = choose_patch_vertices(P.interior, P.n_vertices, rate, seed)
     tex_interior = np.setdiff1d(np.arange(V_S.shape[0]), b_S)
     matched = match_in_disk(patch_uv[chosen], tex_uv, tex_interior)
+    # No handle on the texture's first ring: the boundary holds it already, and a handle there
+    # pins a vertex between the base's seam and the relief, which the seam relaxation may not
+    # move (measured: a 1.2° face at a camelhead seam corner, with a handle as its apex). Those
+    # handles are dropped, not moved inwards: matched to a vertex farther off, they would pull
+    # it to the wrong place (measured: the final energy of bricks on a teddy patch 2.4x higher).
+    off_ring = ~np.isin(matched, F_S[np.isin(F_S, b_S).any(axis=1)])
+    if off_ring.any():
+        matched, chosen = matched[off_ring], chosen[off_ring]
     matched, first = np.unique(matched, return_index=True)
     chosen = chosen[first]
     base_normals = igl.per_vertex_normals(V_I, F_I, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_AREA)
@@ -480,8 +490,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     times["stitch"] = 0.0
 
     weights = np.ones(V_S.shape[0])
-    limit_report = {"enabled": bool(limit_relief), "rounds": 0, "crossings": [], "limited_vertices": 0,
-                    "smallest_factor": 1.0}
+    limit_report = {"enabled": bool(limit_relief), "rounds": 0, "crossings": [], "iterations": [],
+                    "limited_vertices": 0, "smallest_factor": 1.0}
     F_S_solved = F_S
     while True:
         say("stitch")
@@ -504,6 +514,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         # meet): halve it around the crossing faces and solve again from where this solve ended.
         limit_report["rounds"] += 1
         limit_report["crossings"].append(int(crossing.shape[0]))
+        limit_report["iterations"].append(int(result.iterations))
         crossed = crossing.ravel()
         crossed = crossed[crossed >= texture_faces[0]] - texture_faces[0]
         weights = _limited_relief(weights, planar, F_S[crossed], offsets)
