@@ -256,6 +256,21 @@ def test_patch_with_a_handle_is_rejected():
         patch_from_faces(F, np.setdiff1d(all_faces, hole))
 
 
+def test_a_geodesic_disk_round_a_handle_says_up_to_which_radius_it_is_a_disk():
+    # Fertility (genus 4), random_patches.py's disk at vertex 3147: at 30% of the mesh's size it
+    # reaches round a handle (3 boundary loops). The error names the largest radius found at
+    # which the disk is one, and that radius gives a disk.
+    import re
+
+    V, F = load("fertility.off")
+    with pytest.raises(PatchError, match="3 boundary loops") as info:
+        geodesic_disk_patch(V, F, 3147, 0.298 * np.ptp(V, axis=0).max())
+    best = float(re.search(r"it is a disk up to radius ([0-9.e+-]+)", str(info.value)).group(1))
+    assert 0.5 * 0.298 * np.ptp(V, axis=0).max() < best < 0.298 * np.ptp(V, axis=0).max()
+    patch = geodesic_disk_patch(V, F, 3147, best)
+    assert patch.boundary.size > 0 and patch.n_vertices > 100
+
+
 def test_texture_errors(tmp_path):
     with pytest.raises(TextureError, match="NaN"):
         heightmap_texture(np.full((5, 5), np.nan))

@@ -8,7 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .._args import index_array, real
-from ..errors import PatchError
+from ..errors import NonManifoldError, PatchError
 from .topology import boundary_loops, euler_characteristic, isin_sorted
 from .validation import _Edges, check_faces_not_degenerate, check_mesh_arrays
 
@@ -184,10 +184,35 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
         igl.heat_geodesics_precompute(sub_V, sub_f, data)
         d = igl.heat_geodesics_solve(data, local)
     dist[sub_v] = np.asarray(d).ravel()
+    reach = dist[F[near]].max(axis=1)  # the radius from which each face near is in
+    if not np.any(reach <= radius):
+        raise PatchError(f"no face lies within geodesic distance {radius} of vertex {source}; increase the radius")
+    try:
+        return _disk_within(V, F, dist, radius, source, near, smooth)
+    except (PatchError, NonManifoldError) as exc:
+        # Not a disk (it reaches round a handle of the base, or rings a hole): say up to which
+        # radius it is one. The faces change only where the radius passes a face's reach, so
+        # the search runs over those.
+        steps = np.unique(reach[reach < radius])
+        lo, hi, best = 0, steps.size - 1, None
+        while lo <= hi:
+            mid = (lo + hi) // 2
+            try:
+                _disk_within(V, F, dist, float(steps[mid]), source, near, smooth)
+            except (PatchError, NonManifoldError):
+                hi = mid - 1
+            else:
+                best, lo = float(steps[mid]), mid + 1
+        hint = (f"; around vertex {source} it is a disk up to radius {best:.6g} (largest found)" if best is not None
+                else "")
+        raise PatchError(f"the geodesic disk of radius {radius:.6g} around vertex {source} is not a disk: {exc}"
+                         f"{hint}") from exc
+
+
+def _disk_within(V, F, dist, radius, source, near, smooth) -> Patch:
+    """The patch of the faces whose three vertices lie within ``dist <= radius``, holes filled."""
     inside = dist <= radius
     faces = np.flatnonzero(inside[F[:, 0]] & inside[F[:, 1]] & inside[F[:, 2]])
-    if faces.size == 0:
-        raise PatchError(f"no face lies within geodesic distance {radius} of vertex {source}; increase the radius")
     # Keep the component around the centre: a radius can also catch far-away pieces.
     touching = (F[faces] == source).any(axis=1)
     if touching.any():
