@@ -138,7 +138,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", outline: str = "patch", falloff: float = 0.0,
              scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True,
-             limit_relief: bool = True, relax_seam: bool = True, bend: bool = True,
+             limit_relief: bool = True, hold_relief: bool = True, relax_seam: bool = True, bend: bool = True,
              correspondence: str = "balanced", solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
              progress=None) -> TransferResult:
@@ -203,6 +203,15 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         (:class:`gttjax.models.FoldGuard`), from the largest unfolded fraction of the
         displacement mapping; ``report["fold_guard"]`` says whether it was used and what the
         unguarded solve gave. On by default; ``False`` solves the paper's energy alone.
+    hold_relief : bool
+        GTT-MVE with a height map, not in the paper: GTT-MVE keeps the texture's detail up to a
+        local similarity, so where the correspondence stretches the texture over the base (a
+        patch far from developable: the bunny's ear tip, up to 2.5 x a face's area) its relief
+        grows with it (``benchmarks/quality.py``: 1.25-1.26 x the relief asked there). With
+        ``hold_relief`` (default) the relief is encoded divided by the local stretch (the
+        linear scale of the correspondence, at the patch's resolution, where it exceeds 1), so
+        that it comes out as asked; where the texture is squeezed it is left as it is (raised
+        there, its slopes would steepen and fold). ``False``: the relief encoded as asked.
     limit_relief : bool
         Not in the paper: where the output's texture faces cross each other or the base —
         relief deeper than a concave crease leaves room for, so that the offsets of its two
@@ -299,6 +308,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         raise A.ArgumentError(f"seam_handles must be True or False, got {seam_handles!r}")
     if not isinstance(fold_guard, (bool, np.bool_)):
         raise A.ArgumentError(f"fold_guard must be True or False, got {fold_guard!r}")
+    if not isinstance(hold_relief, (bool, np.bool_)):
+        raise A.ArgumentError(f"hold_relief must be True or False, got {hold_relief!r}")
     if not isinstance(limit_relief, (bool, np.bool_)):
         raise A.ArgumentError(f"limit_relief must be True or False, got {limit_relief!r}")
     if not isinstance(relax_seam, (bool, np.bool_)):
@@ -451,10 +462,22 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     say(f"solve ({method})")
     t = time.perf_counter()
     surface = BaseSurface(corr.base_points, corr.base_normals) if bend and method == "mve" else None
-    problem = build_problem(V_S, F_S, b_S, V_I[glued], matched, targets, lam, base_surface=surface)
-    guard_report = {"enabled": False, "start_relief": None}
     if heights is not None:
         offsets, up = heights, R @ np.array([0.0, 0.0, 1.0])
+    # The relief encoded, per texture vertex, as a factor of the one asked: GTT-MVE keeps detail
+    # up to a local similarity, so where the correspondence stretches the texture its relief
+    # grows with it; there the encoding carries it divided by the stretch.
+    encoded = np.ones(V_S.shape[0])
+    if hold_relief and heights is not None and method == "mve":
+        encoded = 1.0 / np.maximum(_local_scale(planar, F_S, tex_uv, V_I[P.vertex_ids], P, patch_uv, corr), 1.0)
+
+    def source(weights):
+        """The texture as encoded, its relief cut to ``weights`` x the one asked."""
+        return V_S - ((1 - weights * encoded) * offsets)[:, None] * up
+
+    problem = build_problem(source(np.ones(V_S.shape[0])), F_S, b_S, V_I[glued], matched, targets, lam,
+                            base_surface=surface)
+    guard_report = {"enabled": False, "start_relief": None}
     # (A detail mesh's offsets come from its boundary's plane, above: its tangential detail is
     # left to the solve.)
     if isinstance(init, str) and init == "auto":
@@ -521,7 +544,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         say(f"relief limit: {crossing.shape[0]} crossing face pairs; halving the relief around them "
             f"(round {limit_report['rounds']} of {RELIEF_LIMIT_ROUNDS})")
         t = time.perf_counter()
-        V_S_limited = V_S - ((1 - weights) * offsets)[:, None] * up
+        V_S_limited = source(weights)
         limited = build_problem(V_S_limited, F_S_solved, b_S, V_I[glued], matched,
                                 handle_targets(V_S_limited, None if heights is None else weights * heights), lam,
                                 base_surface=surface)
@@ -580,6 +603,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "quality": quality,
         "fold_guard": guard_report,
         "relief_limit": limit_report,
+        "hold_relief": {"enabled": bool(hold_relief and heights is not None and method == "mve"),
+                        "vertices": int(np.sum(encoded < 1)), "smallest_factor": float(encoded.min())},
         "seam_relaxation": seam_report,
     }
     out = TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index, problem=problem,
@@ -670,6 +695,25 @@ def _guarded(problem, corr, heights, F_S, up):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if ok(mid) else (lo, mid)
     return guarded, start(lo), {"enabled": True, "start_relief": lo, "soft_faces": int(soft.sum())}
+
+
+def _local_scale(planar, F_S, tex_uv, V_patch, patch, patch_uv, corr):
+    """Each texture vertex's linear scale on the base under the correspondence, at the patch's
+    resolution: the square root of the patch faces' area on the base over their area in the
+    disk, against the texture's own area over its disk area, interpolated to the texture's
+    vertices through the correspondence (smooth at the base's scale, not the texture's)."""
+    import igl
+
+    area_uv = igl.doublearea(np.column_stack([patch_uv, np.zeros(len(patch_uv))]), patch.faces)
+    density = igl.doublearea(V_patch, patch.faces) / np.maximum(area_uv, 1e-300)
+    tex_uv3 = np.column_stack([tex_uv, np.zeros(len(tex_uv))])
+    own = igl.doublearea(planar, F_S).sum() / igl.doublearea(tex_uv3, F_S).sum()
+    n = len(V_patch)
+    weight = np.bincount(patch.faces.ravel(), np.repeat(area_uv, 3), minlength=n)
+    at_vertex = np.bincount(patch.faces.ravel(), np.repeat(area_uv * density, 3), minlength=n)
+    at_vertex = at_vertex / np.maximum(weight, 1e-300) / own
+    local = np.searchsorted(patch.face_ids, corr.base_faces)
+    return np.sqrt(np.einsum("nk,nk->n", corr.barycentric, at_vertex[patch.faces[local]]))
 
 
 def _limited_relief(weights, planar, crossed_faces, offsets, factor=0.5):
