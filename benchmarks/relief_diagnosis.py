@@ -20,9 +20,11 @@ achieved along the base normal with the offsets asked for:
   is the carrier's, not the texture's).
 
 Then the terrain on every case of ``benchmarks/quality.py`` with a falloff of its relief towards
-the boundary (0, 15%, 30% of the footprint's radius).
+the boundary (0, 15%, 30% of the footprint's radius), and every case with each height map, the
+relief held where the correspondence stretches the texture (``hold_relief``, default) and
+encoded as asked.
 
-Writes the ``relief`` section of ``benchmarks/RESULTS.md`` (about 4 minutes on 2 cores).
+Writes the ``relief`` section of ``benchmarks/RESULTS.md`` (about 10 minutes on 2 cores).
 """
 
 from __future__ import annotations
@@ -92,6 +94,32 @@ def main():
     text += ("\n\nThe terrain on every case of `benchmarks/quality.py`, relief gain against the falloff of the "
              "relief towards the boundary (a fraction of the footprint's radius, `falloff=`):\n\n"
              + table(["case"] + [f"falloff {f:g}" for f in FALLOFFS], falloff_rows))
+    # GTT-MVE keeps detail up to a local similarity: where the correspondence stretches the
+    # texture, its relief grows with it. hold_relief (default) encodes it divided by the stretch.
+    hold_rows = []
+    for label, mesh, centre, radius in CASES:
+        V, F, patch = load_case(mesh, centre, radius)
+        for tname, h in tex.items():
+            row = [label, tname, None, None]
+            for hold in (True, False):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    r = transfer((V, F), patch, h, resolution=RESOLUTION, hold_relief=hold)
+                q = r.quality
+                if hold:
+                    row[2] = f"{q['area_stretch'][0]:.2f}-{q['area_stretch'][1]:.2f}"
+                    row[3] = fmt(r.report["hold_relief"]["smallest_factor"])
+                row += [fmt(q["relief_gain"]), fmt(q["max_distance_from_base"] / q["relief_requested"]),
+                        r.report["iterations"], "yes" if q["ok"] else "no"]
+            hold_rows.append(row)
+            print(" | ".join(str(v) for v in row), flush=True)
+    text += ("\n\nEvery case of `benchmarks/quality.py` and its three height maps, GTT-MVE with the relief held "
+             "where the correspondence stretches the texture (`hold_relief=True`, default) and encoded as asked "
+             "(`hold_relief=False`). *Area stretch*: 5th-95th percentile of the texture faces' area on the base "
+             "over their own.\n\n"
+             + table(["case", "texture", "area stretch", "smallest factor held", "relief gain (held)",
+                      "distance / asked (held)", "its (held)", "ok (held)", "relief gain (as asked)",
+                      "distance / asked (as asked)", "its (as asked)", "ok (as asked)"], hold_rows))
     write_section("relief", f"## Relief gain: texture size, amplitude and registration (`python benchmarks/relief_diagnosis.py`)\n\n"
                   f"{machine()}; {RESOLUTION}², relief 5% of the patch diameter, pipeline defaults. The gain is "
                   "std ratio × correlation. Sized by the boundary's length (the paper's rule) the texture is "

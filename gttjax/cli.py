@@ -96,9 +96,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--no-relief-limit", action="store_true",
                    help="keep the relief asked where the texture's faces cross (a concave crease too tight for "
                         "it) instead of cutting it there; the quality check then fails on the crossings")
-    t.add_argument("--no-hold-relief", action="store_true",
-                   help="GTT-MVE with a height map: encode the relief as asked where the correspondence stretches "
-                        "the texture (there it then comes out raised with the stretch) instead of divided by it")
+    t.add_argument("--hold-relief", action="store_true",
+                   help="GTT-MVE with a height map: encode the relief divided by the correspondence's stretch where "
+                        "it stretches the texture (there the relief otherwise comes out raised with the stretch)")
     t.add_argument("--flat-encoding", action="store_true",
                    help="GTT-MVE: encode the texture flat, as the paper does, instead of bent onto the base's "
                         "curvature (between the handles it then sags off a curved patch)")
@@ -220,7 +220,7 @@ def _run_transfer(base, patch, texture, method, args, say):
                           max_iterations=getattr(args, "max_iterations", 200),
                           fold_guard=not getattr(args, "no_fold_guard", False),
                           limit_relief=not getattr(args, "no_relief_limit", False),
-                          hold_relief=not getattr(args, "no_hold_relief", False),
+                          hold_relief=getattr(args, "hold_relief", False),
                           bend=not getattr(args, "flat_encoding", False),
                           correspondence=getattr(args, "correspondence", "balanced"),
                           relax_seam=not getattr(args, "no_seam_relaxation", False), progress=say)

@@ -138,7 +138,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", outline: str = "patch", falloff: float = 0.0,
              scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True,
-             limit_relief: bool = True, hold_relief: bool = True, relax_seam: bool = True, bend: bool = True,
+             limit_relief: bool = True, hold_relief: bool = False, relax_seam: bool = True, bend: bool = True,
              correspondence: str = "balanced", solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
              progress=None) -> TransferResult:
@@ -204,14 +204,16 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         displacement mapping; ``report["fold_guard"]`` says whether it was used and what the
         unguarded solve gave. On by default; ``False`` solves the paper's energy alone.
     hold_relief : bool
-        GTT-MVE with a height map, not in the paper: GTT-MVE keeps the texture's detail up to a
-        local similarity, so where the correspondence stretches the texture over the base (a
-        patch far from developable: the bunny's ear tip, up to 2.5 x a face's area) its relief
-        grows with it (``benchmarks/quality.py``: 1.25-1.26 x the relief asked there). With
-        ``hold_relief`` (default) the relief is encoded divided by the local stretch (the
-        linear scale of the correspondence, at the patch's resolution, where it exceeds 1), so
-        that it comes out as asked; where the texture is squeezed it is left as it is (raised
-        there, its slopes would steepen and fold). ``False``: the relief encoded as asked.
+        GTT-MVE with a height map, not in the paper, off by default: GTT-MVE keeps the
+        texture's detail up to a local similarity, so where the correspondence stretches the
+        texture over the base its relief can grow with it. ``True`` encodes the relief divided
+        by the local stretch (the linear scale of the correspondence, at the patch's
+        resolution, where it exceeds 1; squeezed regions are left alone: raised there, the
+        relief's slopes would steepen and fold). It helps where the stretch is what raises the
+        relief (the bunny's ear tip, faces spread over up to 2.5 x their area) and
+        over-corrects where it is not (small teddy patches: relief gain 1.03 -> 0.87);
+        ``benchmarks/relief_diagnosis.py`` compares both on every case of
+        ``benchmarks/quality.py``. ``report["hold_relief"]`` says how far it cut.
     limit_relief : bool
         Not in the paper: where the output's texture faces cross each other or the base —
         relief deeper than a concave crease leaves room for, so that the offsets of its two
@@ -430,24 +432,31 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     matched = match_in_disk(patch_uv[chosen], tex_uv, tex_interior)
     # No handle on the texture's first ring: the boundary holds it already, and a handle there
     # pins a vertex between the base's seam and the relief, which the seam relaxation may not
-    # move (measured: a 1.2° face at a camelhead seam corner, with a handle as its apex). Those
-    # handles are dropped, not moved inwards: matched to a vertex farther off, they would pull
-    # it to the wrong place (measured: the final energy of bricks on a teddy patch 2.4x higher).
-    off_ring = ~np.isin(matched, F_S[np.isin(F_S, b_S).any(axis=1)])
-    if off_ring.any():
-        matched, chosen = matched[off_ring], chosen[off_ring]
+    # move (measured: a 1.2° face at a camelhead seam corner, with a handle as its apex). A
+    # height map's handle there moves to the nearest texture vertex off the ring and holds it
+    # at its own displacement-mapped place (eq. 1 through the correspondence; the patch
+    # vertex's place would pull it where it is not: measured, the final energy of bricks on a
+    # teddy patch 2.4x higher); a detail mesh's is dropped.
+    first_ring = np.unique(F_S[np.isin(F_S, b_S).any(axis=1)])
+    on_ring = np.isin(matched, first_ring)
+    moved = np.zeros(0, dtype=np.int64)
+    if on_ring.any() and not on_ring.all():
+        if tex.kind == "heightmap":
+            moved = match_in_disk(patch_uv[chosen[on_ring]], tex_uv, np.setdiff1d(tex_interior, first_ring))
+        matched, chosen = matched[~on_ring], chosen[~on_ring]
     matched, first = np.unique(matched, return_index=True)
     chosen = chosen[first]
     base_normals = igl.per_vertex_normals(V_I, F_I, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_AREA)
     corr = disk_correspondence(tex_uv, patch_uv, P, V_I, base_normals)
     p_k = V_I[P.vertex_ids[chosen]]
     n_k = base_normals[P.vertex_ids[chosen]]
-    ring = np.zeros(0, dtype=np.int64)
+    ring = moved
     if tex.kind == "heightmap" and seam_handles:
         # The texture's first ring inside the seam, held at its displacement-mapped place
         # (eq. 1 on the disk-map correspondence): the seam then continues the base's
         # tangent plane instead of creasing where no random handle happens to fall.
-        ring = np.setdiff1d(np.unique(F_S[np.isin(F_S, b_S).any(axis=1)]), np.concatenate([b_S, matched]))
+        ring = np.concatenate([ring, np.setdiff1d(first_ring, b_S)])
+    ring = np.setdiff1d(ring, matched)  # texture vertices held at their displacement-mapped place
     n_random = matched.size
     matched = np.concatenate([matched, ring])
 
