@@ -185,7 +185,8 @@ def main():
                                fmt(a["texture_seam_min_angle"]), fmt(b["texture_seam_min_angle"])])
             if label.startswith(("bunny", "teddy", "spot (demo")):
                 with_seam, _ = run(V, F, patch, h, resolution=RESOLUTION, seam_handles=True)
-                unguarded, sec_u = run(V, F, patch, h, resolution=RESOLUTION, fold_guard=False)
+                unguarded, sec_u = run(V, F, patch, h, resolution=RESOLUTION, fold_guard=False,
+                                       limit_relief=False)
                 a, b = kept[(label, tname)][3].report["quality"], with_seam.report["quality"]
                 seam_rows.append([label, tname, a["flipped_faces"], b["flipped_faces"], a["self_intersections"],
                                   b["self_intersections"], fmt(a["texture_seam_min_angle"]),
@@ -243,7 +244,7 @@ def main():
         "developable patch). *ok*: the quality gate's verdict (`report[\"quality\"][\"ok\"]`). One run per "
         "row.\n\n"
         + table(HEADER, rows)
-        + "\n\n### The fold guard (default) against the paper's energy alone (`fold_guard=False`), MVE\n\n"
+        + "\n\n### The fold guard (default) against the paper's energy alone (`fold_guard=False, limit_relief=False`), MVE\n\n"
         + "*start relief*: the fraction of the displacement mapping the guarded solve starts from. The default solves the paper's energy first and uses the guard only when that folds or crosses: *its guarded* counts the guarded solve's iterations, *time guarded* is the whole default transfer (both solves).\n\n"
         + table(["case", "texture", "folds unguarded", "folds guarded", "self-int. unguarded", "self-int. guarded",
                  "relief gain unguarded", "relief gain guarded", "its unguarded", "its guarded", "start relief",

@@ -1,5 +1,6 @@
 """Before / after picture of the fold guard: the bundled gravel on the bunny's back, 96²,
-relief 5% of the patch diameter, GTT-MVE with the paper's energy alone (``fold_guard=False``)
+relief 5% of the patch diameter, GTT-MVE with the paper's energy alone (``fold_guard=False``,
+``limit_relief=False``)
 and with the guard (the default). Folded faces are drawn red, faces of self-intersecting
 pairs purple, the rest of the texture amber.
 
@@ -54,7 +55,8 @@ def main():
     gravel = read_heightmap(data_path("gravel_160.png"))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        results = {g: transfer((V, F), patch, gravel, resolution=96, fold_guard=g) for g in (False, True)}
+        results = {g: transfer((V, F), patch, gravel, resolution=96, fold_guard=g, limit_relief=g)
+                   for g in (False, True)}
     plotter = pv.Plotter(off_screen=True, window_size=[1400, 650], shape=(1, 2))
     for k, (guard, result) in enumerate(results.items()):
         q = result.quality
