@@ -1,8 +1,7 @@
 """Before / after picture of the fold guard: the bundled gravel on the bunny's back, 96²,
 relief 5% of the patch diameter, GTT-MVE with the paper's energy alone (``fold_guard=False``,
-``limit_relief=False``)
-and with the guard (the default). Folded faces are drawn red, faces of self-intersecting
-pairs purple, the rest of the texture amber.
+``limit_relief=False``) and with the guard (the default). Folded faces are drawn red, faces of
+self-intersecting pairs purple, the rest of the texture amber.
 
 Run: ``pip install ".[viz]" && python benchmarks/render_fold_guard.py`` (about 30 s); writes
 ``docs/fold_guard_bunny.png`` and prints both results' quality figures.

@@ -210,10 +210,12 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         by the local stretch (the linear scale of the correspondence, at the patch's
         resolution, where it exceeds 1; squeezed regions are left alone: raised there, the
         relief's slopes would steepen and fold). It helps where the stretch is what raises the
-        relief (the bunny's ear tip, faces spread over up to 2.5 x their area) and
-        over-corrects where it is not (small teddy patches: relief gain 1.03 -> 0.87);
-        ``benchmarks/relief_diagnosis.py`` compares both on every case of
-        ``benchmarks/quality.py``. ``report["hold_relief"]`` says how far it cut.
+        relief (``benchmarks/relief_diagnosis.py``: the bunny's ear tip, faces spread over up
+        to 2.5 x their area, relief gain 1.25 -> 1.03-1.08; the other cases of
+        ``benchmarks/quality.py`` move by at most 0.03) and over-corrects where it is not (two
+        small teddy patches, one-off runs: 1.03 -> 0.87, 0.88 -> 0.75); at outlying distorted
+        faces of the disk map it cuts hard (0.21 x at a few vertices of subdivided Spot).
+        ``report["hold_relief"]`` says how far it cut.
     limit_relief : bool
         Not in the paper: where the output's texture faces cross each other or the base —
         relief deeper than a concave crease leaves room for, so that the offsets of its two
