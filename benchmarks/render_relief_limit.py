@@ -3,7 +3,8 @@ diameter, on a teddy disk across the crease where two lobes meet (vertex 1149 of
 ``random_patches.py``), GTT-MVE with the relief asked everywhere (``limit_relief=False``) and
 with the relief cut around the faces that crossed (the default). Faces of self-intersecting
 pairs are drawn purple, folded faces red, the rest of the texture amber; the texture vertices
-whose relief was cut are marked blue.
+whose relief was cut are marked blue. Only the faces near the crossings are drawn, seen along
+the base's normal there (the lobe above the crease would hide them).
 
 Run: ``pip install ".[viz]" && python benchmarks/render_relief_limit.py`` (about 40 s); writes
 ``docs/relief_limit_teddy.png`` and prints both results' quality figures.
@@ -60,8 +61,10 @@ def main():
               f"relief cut at {lim_report['limited_vertices']} of {result.report['texture_vertices']} texture "
               f"vertices (rounds {lim_report['rounds']}, crossings before {lim_report['crossings']}), relief gain {q['relief_gain']:.3f}, "
               f"gate ok: {q['ok']}")
-        mesh = polydata(result.vertices, result.faces)
-        mesh.cell_data["kind"] = colours(result)
+        # Only the faces within reach of the crossings: the lobe above the crease would hide them.
+        near = np.all(np.linalg.norm(result.vertices[result.faces] - focus, axis=2) < 0.6 * extent, axis=1)
+        mesh = polydata(result.vertices, result.faces[near])
+        mesh.cell_data["kind"] = colours(result)[near]
         cut = result.correspondence.output_ids[result.relief_factor < 1]
         eye = focus + 1.3 * extent * normal
         plotter.subplot(0, k)
