@@ -138,6 +138,10 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
     exact ones on subdivided Spot, so the boundary can move by about an edge), or ``"auto"``
     (default): exact up to 20,000 vertices near the centre, heat above (exact geodesics take
     1.6 s at 11k vertices and over 30 s at 41k; heat 0.5 s at 41k; ``benchmarks/large_base.py``).
+
+    Raises :class:`~gttjax.errors.PatchError` where the disk is not one (it reaches round a
+    handle of the base, rings a hole the filling cannot close, or is pinched at a vertex),
+    naming the largest radius found around the same centre at which it is one.
     """
     if method not in ("auto", "exact", "heat"):
         raise PatchError(f"method must be 'auto', 'exact' or 'heat', got {method!r}")
