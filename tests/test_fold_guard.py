@@ -222,7 +222,7 @@ def test_preconditioner_refresh_reads_the_exact_blocks_off_the_jacobian_operator
 def test_relief_limit_removes_the_crossings_of_a_crease_and_says_where():
     # Teddy, a disk across the deep crease where two lobes meet (benchmarks/random_patches.py's
     # vertex 1149): the relief asked (5% of the patch diameter) is deeper than the crease leaves
-    # room for, and the offsets of its two sides run into each other (measured at 32²: 33
+    # room for, and the offsets of its two sides run into each other (measured at 32²: 37
     # crossing pairs of texture faces, none folded). Halved around the crossings once, the
     # output crosses nothing, and the relief elsewhere stays the one asked.
     V, F = gttjax.load_mesh(DATA / "teddy.obj")
@@ -237,12 +237,12 @@ def test_relief_limit_removes_the_crossings_of_a_crease_and_says_where():
     assert q["self_intersections"] == 0 and q["flipped_faces"] == 0 and q["ok"], q["problems"]
     assert L["enabled"] and L["rounds"] >= 1 and L["crossings"][0] == plain.quality["self_intersections"]
     assert L["remaining_crossings"] == 0 and L["smallest_factor"] <= 0.5
-    # Cut around the crease only (measured: 40% of the vertices), the relief as a whole is
-    # within 10% of the one asked (measured 0.95 x).
+    # Cut around the crease only (measured: 122 of 728 vertices), the relief as a whole is
+    # within 10% of the one asked (measured 0.98 x).
     assert 0 < L["limited_vertices"] == q["relief_limited_vertices"] < 0.6 * limited.report["texture_vertices"]
     assert 0.9 <= q["relief_gain"] <= 1.1
     # The relief's pattern survives the cut: its offsets from the base follow the asked ones
-    # about as closely as the unlimited solve's do (measured: correlation 0.59 against 0.60).
+    # about as closely as the unlimited solve's do (measured: correlation 0.593 against 0.598).
     def correlation(result):
         c = result.correspondence
         off = np.sum((result.mesh.vertices[c.output_ids] - c.base_points) * c.base_normals, axis=1)

@@ -286,9 +286,9 @@ def test_a_flat_texture_stays_on_the_ear_tip_through_the_balanced_map_and_is_fla
 def test_relief_can_be_held_to_the_one_asked_where_the_texture_is_stretched():
     # The bunny's ear tip, far from developable: the balanced correspondence still spreads the
     # texture's faces over up to 2.5 x their own area, and GTT-MVE, which keeps detail up to a
-    # local similarity, raises the relief with them (measured at 48²: 1.1-1.2 x the relief
-    # asked). Encoded divided by the local stretch (hold_relief=True) it comes out nearer the
-    # one asked.
+    # local similarity, raises the relief with them (measured at 48²: 1.14 x the relief asked).
+    # Encoded divided by the local stretch (hold_relief=True) it comes out nearer the one asked
+    # (1.02).
     V, F = gttjax.load_mesh(DATA / "bunny.off")
     patch = geodesic_disk_patch(V, F, int(np.argmax(V[:, 1])), 0.25 * np.ptp(V, axis=0).max())
     gravel = read_heightmap(data_path("gravel_160.png"))
