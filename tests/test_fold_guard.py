@@ -222,30 +222,48 @@ def test_preconditioner_refresh_reads_the_exact_blocks_off_the_jacobian_operator
 def test_relief_limit_removes_the_crossings_of_a_crease_and_says_where():
     # Teddy, a disk across the deep crease where two lobes meet (benchmarks/random_patches.py's
     # vertex 1149): the relief asked (5% of the patch diameter) is deeper than the crease leaves
-    # room for, and the offsets of its two sides run into each other (measured at 32²: 37
-    # crossing pairs of texture faces, none folded). Halved around the crossings once, the
+    # room for, and the offsets of its two sides run into each other (measured at 36²: 97-99
+    # crossing pairs of texture faces with CHOLMOD and SuperLU, none folded; at 32² the count
+    # depends on the backend, 0 or 37). Halved around the crossings once, the
     # output crosses nothing, and the relief elsewhere stays the one asked.
     V, F = gttjax.load_mesh(DATA / "teddy.obj")
     patch = geodesic_disk_patch(V, F, 1149, 0.178 * np.ptp(V, axis=0).max())
     gravel = read_heightmap(data_path("gravel_160.png"))
     with pytest.warns(QualityWarning, match="intersect"):
-        plain = transfer((V, F), patch, gravel, resolution=32, limit_relief=False)
+        plain = transfer((V, F), patch, gravel, resolution=36, limit_relief=False)
     assert plain.quality["self_intersections"] > 0 and plain.quality["flipped_faces"] == 0
     assert plain.report["relief_limit"]["rounds"] == 0 and plain.quality["relief_limited_vertices"] == 0
-    limited = transfer((V, F), patch, gravel, resolution=32)
+    limited = transfer((V, F), patch, gravel, resolution=36)
     q, L = limited.quality, limited.report["relief_limit"]
     assert q["self_intersections"] == 0 and q["flipped_faces"] == 0 and q["ok"], q["problems"]
     assert L["enabled"] and L["rounds"] >= 1 and L["crossings"][0] == plain.quality["self_intersections"]
     assert L["remaining_crossings"] == 0 and L["smallest_factor"] <= 0.5
-    # Cut around the crease only (measured: 122 of 728 vertices), the relief as a whole is
-    # within 10% of the one asked (measured 0.98 x).
+    # Cut around the crease only (measured: 197 of 905 vertices), the relief as a whole is
+    # within 10% of the one asked (measured 0.97 x).
     assert 0 < L["limited_vertices"] == q["relief_limited_vertices"] < 0.6 * limited.report["texture_vertices"]
     assert 0.9 <= q["relief_gain"] <= 1.1
     # The relief's pattern survives the cut: its offsets from the base follow the asked ones
-    # about as closely as the unlimited solve's do (measured: correlation 0.593 against 0.598).
+    # about as closely as the unlimited solve's do (measured: correlation 0.57 against 0.57).
     def correlation(result):
         c = result.correspondence
         off = np.sum((result.mesh.vertices[c.output_ids] - c.base_points) * c.base_normals, axis=1)
         return np.corrcoef(off, c.offsets)[0, 1]
 
     assert correlation(limited) > 0.9 * correlation(plain)
+
+
+def test_relief_limit_weights_halve_at_the_crossings_and_taper_off_at_the_relief_size():
+    from gttjax.pipeline.transfer import RELIEF_LIMIT_TAPER, _limited_relief
+
+    # Texture vertices on a line in the texture's plane, 0.1 apart; the largest offset 0.35.
+    planar = np.column_stack([0.1 * np.arange(12), np.zeros(12), np.zeros(12)])
+    offsets = np.full(12, 0.35)
+    w = _limited_relief(np.ones(12), planar, np.array([[0, 1, 2]]), offsets)
+    assert np.all(w[:3] == 0.5)
+    radius = RELIEF_LIMIT_TAPER * 0.35  # from the nearest crossed vertex (2)
+    far = np.abs(planar[:, 0] - 0.2) >= radius
+    assert np.all(w[far] == 1.0) and np.all((w[~far] >= 0.5) & (w[~far] < 1.0))
+    assert np.all(np.diff(w[2:]) >= 0)  # rising away from the crossings
+    # A second cut halves again where it repeats; a flat texture has nothing to cut.
+    assert np.all(_limited_relief(w, planar, np.array([[0, 1, 2]]), offsets)[:3] == 0.25)
+    assert np.array_equal(_limited_relief(w, planar, np.array([[0, 1, 2]]), np.zeros(12)), w)

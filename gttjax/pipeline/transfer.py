@@ -546,12 +546,15 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             break
         # Relief deeper than the room the base leaves it (a concave crease whose sides' offsets
         # meet): halve it around the crossing faces and solve again from where this solve ended.
+        crossed = crossing.ravel()
+        crossed = crossed[crossed >= texture_faces[0]] - texture_faces[0]
+        cut = _limited_relief(weights, planar, F_S[crossed], offsets)
+        if np.array_equal(cut, weights):  # no relief there to cut (a flat texture crossing)
+            break
+        weights = cut
         limit_report["rounds"] += 1
         limit_report["crossings"].append(int(crossing.shape[0]))
         limit_report["iterations"].append(int(result.iterations))
-        crossed = crossing.ravel()
-        crossed = crossed[crossed >= texture_faces[0]] - texture_faces[0]
-        weights = _limited_relief(weights, planar, F_S[crossed], offsets)
         say(f"relief limit: {crossing.shape[0]} crossing face pairs; halving the relief around them "
             f"(round {limit_report['rounds']} of {RELIEF_LIMIT_ROUNDS})")
         t = time.perf_counter()
