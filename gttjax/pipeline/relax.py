@@ -198,25 +198,19 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
         colour = _colour(A, free)[free]
         inc, pad = _incident(F, free)
 
-        def local(sel, ids, moves=None):
-            """The selected free vertices' (``ids``, one colour) smallest face angle, where each
-            is moved by each of ``moves`` (``(k, selected, 3)``; none: where they are), and the
-            smallest cosine-like product of their faces' normals with the base's and with their
-            own normals before the move: ``(k, selected)`` each. The vertices of one colour
-            share no face, so every candidate of every vertex is evaluated at once."""
-            faces, unused = F[inc[sel]], pad[sel]
-            P0 = V[faces]  # (selected, width, 3, 3)
-            if moves is None:
-                P = P0[None]
-            else:
-                own = (faces == ids[:, None, None])[None, ..., None]  # the moved vertex's corner
-                P = np.where(own, (V[ids][None] + moves)[:, :, None, None, :], P0[None])
+        def candidates(sel, ids, faces, P0, before, moves):
+            """The selected free vertices' (``ids``, one colour; their faces ``faces``, corners
+            ``P0``, normals ``before``) smallest face angle where each is moved by each of
+            ``moves`` (``(k, selected, 3)``), and the smallest cosine-like product of their
+            faces' normals with the base's and with their own normals before the move:
+            ``(k, selected)`` each. The vertices of one colour share no face, so every
+            candidate of every vertex is evaluated at once."""
+            unused = pad[sel]
+            own = (faces == ids[:, None, None])[None, ..., None]  # the moved vertex's corner
+            P = np.where(own, (V[ids][None] + moves)[:, :, None, None, :], P0[None])
             angles = np.where(unused, np.pi, smallest_angles(P))
             nrm = np.cross(P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :])
-            facing = np.sum(nrm * face_ref[inc[sel]], axis=-1)
-            if moves is not None:
-                before = np.cross(P0[..., 1, :] - P0[..., 0, :], P0[..., 2, :] - P0[..., 0, :])
-                facing = np.minimum(facing, np.sum(nrm * before, axis=-1))
+            facing = np.minimum(np.sum(nrm * face_ref[inc[sel]], axis=-1), np.sum(nrm * before, axis=-1))
             facing = np.where(unused, 1.0, facing)
             return angles.min(axis=-1), facing.min(axis=-1)
 
@@ -227,10 +221,14 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
                 ids = free[sel]
                 mean = np.asarray(A[ids] @ V) / degree[sel, None]
                 d = mean - V[ids]
+                # The colour's faces as they are: their corners and normals serve the tangent
+                # plane, the angles to beat and the fold test of every candidate.
+                faces = F[inc[sel]]
+                P0 = V[faces]  # (selected, width, 3, 3)
+                before = np.cross(P0[..., 1, :] - P0[..., 0, :], P0[..., 2, :] - P0[..., 0, :])
                 # Along the texture's own surface (its area-weighted vertex normal), which keeps
                 # its shape to first order.
-                P = V[F[inc[sel]]]
-                t = np.where(pad[sel][..., None], 0.0, np.cross(P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :]))
+                t = np.where(pad[sel][..., None], 0.0, before)
                 t = t.sum(axis=1)
                 t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
                 d -= np.sum(d * t, axis=1, keepdims=True) * t
@@ -250,8 +248,8 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
                 moves = [rate * d] + [(spacing / 3)[:, None] * (np.cos(a) * e1 + np.sin(a) * e2) for a in angles]
                 # A colour's vertices share no face: a move changes only its own faces.
                 moves = np.stack(moves)
-                best = local(sel, ids)[0][0]
-                after, facing = local(sel, ids, moves)
+                best = np.where(pad[sel], np.pi, smallest_angles(P0)).min(axis=-1)
+                after, facing = candidates(sel, ids, faces, P0, before, moves)
                 choice = np.full(ids.size, -1)
                 for k in range(moves.shape[0]):  # the first candidate that widens most wins
                     better = (after[k] > best + 1e-12) & (facing[k] > 0)
