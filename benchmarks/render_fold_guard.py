@@ -45,6 +45,17 @@ def colours(result):
     return c
 
 
+def draw_kinds(plotter, result, keep=None):
+    """The output on a white panel, its faces (``keep`` of them, default all) coloured by
+    :func:`colours`: base grey, texture amber, crossing purple, folded red."""
+    keep = slice(None) if keep is None else keep
+    mesh = polydata(result.vertices, result.faces[keep])
+    mesh.cell_data["kind"] = colours(result)[keep]
+    plotter.set_background("white")
+    plotter.add_mesh(mesh, scalars="kind", cmap=["#d0d0d0", "#e3a857", "#8e44ad", "#e02020"], clim=[0, 3],
+                     show_scalar_bar=False, smooth_shading=False)
+
+
 def main():
     import pyvista as pv
 
@@ -61,14 +72,9 @@ def main():
         q = result.quality
         print(f"fold_guard={guard}: {q['flipped_faces']} folded faces, {q['self_intersections']} crossing pairs, "
               f"relief gain {q['relief_gain']:.3f}, {result.report['iterations']} iterations")
-        VT, FT = result.vertices, result.faces
-        mesh = polydata(VT, FT)
-        mesh.cell_data["kind"] = colours(result)
         _, centre, normal, extent = texture_view(result)
         plotter.subplot(0, k)
-        plotter.set_background("white")
-        plotter.add_mesh(mesh, scalars="kind", cmap=["#d0d0d0", "#e3a857", "#8e44ad", "#e02020"], clim=[0, 3],
-                         show_scalar_bar=False, smooth_shading=False)
+        draw_kinds(plotter, result)
         label = "fold guard (default)" if guard else "paper's energy alone (fold_guard=False)"
         plotter.add_text(f"{label}: {q['flipped_faces']} folded (red), {q['self_intersections']} crossing pairs "
                          "(purple)", font_size=9, color="black")

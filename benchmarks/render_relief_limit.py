@@ -26,10 +26,9 @@ from gttjax.cli import data_path  # noqa: E402
 from gttjax.geometry import geodesic_disk_patch  # noqa: E402
 from gttjax.pipeline import transfer  # noqa: E402
 from gttjax.pipeline.texture import read_heightmap  # noqa: E402
-from gttjax.render import polydata  # noqa: E402
 
 from gttjax.quality import self_intersecting_pairs  # noqa: E402
-from render_fold_guard import colours  # noqa: E402
+from render_fold_guard import draw_kinds  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -63,14 +62,10 @@ def main():
               f"gate ok: {q['ok']}")
         # Only the faces within reach of the crossings: the lobe above the crease would hide them.
         near = np.all(np.linalg.norm(result.vertices[result.faces] - focus, axis=2) < 0.6 * extent, axis=1)
-        mesh = polydata(result.vertices, result.faces[near])
-        mesh.cell_data["kind"] = colours(result)[near]
         cut = result.correspondence.output_ids[result.relief_factor < 1]
         eye = focus + 1.3 * extent * normal
         plotter.subplot(0, k)
-        plotter.set_background("white")
-        plotter.add_mesh(mesh, scalars="kind", cmap=["#d0d0d0", "#e3a857", "#8e44ad", "#e02020"], clim=[0, 3],
-                         show_scalar_bar=False, smooth_shading=False)
+        draw_kinds(plotter, result, near)
         label = "relief cut where faces cross (default)" if lim else "relief asked everywhere (limit_relief=False)"
         if cut.size:
             plotter.add_points(result.vertices[cut], color="#2060e0", point_size=3, render_points_as_spheres=True)
