@@ -577,7 +577,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     say("quality")
     t = time.perf_counter()
-    quality = _assess(V_T, F_T, F_S, texture_index, located, offsets, b_S,
+    quality = _assess(V_T, F_T, texture_faces, texture_index, located, offsets, b_S,
                       loop_edge_lengths(V_I, b_P_ref).sum() / np.pi, problem, result, V_base, F_base, P,
                       correspondence_stretch(planar, F_S, corr.base_points), crossing, weights)
     times["quality"] = time.perf_counter() - t
@@ -633,16 +633,16 @@ class QualityWarning(UserWarning):
     """A transfer produced an output that failed a quality check (see ``report["quality"]``)."""
 
 
-def _assess(V_T, F_T, F_S, texture_index, corr, asked, b_S, patch_diameter, problem, result,
+def _assess(V_T, F_T, texture_faces, texture_index, corr, asked, b_S, patch_diameter, problem, result,
             V_base, F_base, patch, area_stretch, crossings, relief_limit) -> dict:
-    """The quality figures of a stitched output (see :func:`gttjax.quality.assess_transfer`)."""
+    """The quality figures of a stitched output (see :func:`gttjax.quality.assess_transfer`);
+    ``crossings`` are the crossing pairs of ``texture_faces`` (the pipeline tests them once)."""
     from ..quality import assess_transfer, triangle_angles
 
     b_P = patch.vertex_ids[patch.boundary]
     in_patch_base = np.zeros(F_base.shape[0], dtype=bool)
     in_patch_base[patch.face_ids] = True
 
-    texture_faces = np.arange(F_T.shape[0] - F_S.shape[0], F_T.shape[0])
     on_seam = np.zeros(V_base.shape[0], dtype=bool)
     on_seam[b_P] = True
     kept_seam = np.flatnonzero(~in_patch_base & on_seam[F_base].any(axis=1))
