@@ -102,6 +102,42 @@ def test_footprint_mesh_grades_a_fine_boundary_onto_a_coarse_map():
     assert triangle_angles(flat, F).min() > 5.0
 
 
+def test_footprint_mesh_grades_a_real_uneven_boundary():
+    # A camelhead disk whose boundary edges differ 14x in length (random_patches.py, seed 7).
+    # The strip zip ran once round the grid's loop from one outline vertex: 129 inverted
+    # triangles at every widening, then an error. It now grades, in more rings where the
+    # outline's edges are longest.
+    from gttjax.pipeline.boundary import loop_edge_lengths
+
+    V0, F0 = gttjax.load_mesh(DATA / "camelhead.off")
+    patch = gttjax.geometry.geodesic_disk_patch(V0, F0, 10438, 0.193 * np.ptp(V0, axis=0).max())
+    lengths = loop_edge_lengths(V0, patch.vertex_ids[patch.boundary])
+    assert lengths.max() / lengths.min() > 13
+    frac = np.concatenate([[0.0], np.cumsum(lengths)[:-1]]) / lengths.sum()
+    V, F, b = footprint_mesh(np.zeros((64, 64)), "disk", frac)
+    gttjax.validate_mesh(V, F)
+    assert b.size == frac.size
+    flat = np.column_stack([V[:, :2], np.zeros(len(V))])
+    # Measured smallest angle 14.0°; before, no mesh at all.
+    assert triangle_angles(flat, F).min() > 5.0
+
+
+@pytest.mark.parametrize("seed", [1, 3, 5])
+def test_footprint_mesh_grades_a_boundary_dense_on_one_side(seed):
+    # Edges varying smoothly 14x round the loop (one side of the patch finely meshed, the other
+    # coarsely), ±25% noise: 43 of 120 such boundaries failed to grade at 64², these three
+    # among them; measured smallest angles now 9.1-12° over all 120.
+    rng = np.random.default_rng(seed)
+    t = np.arange(150) / 150
+    lengths = np.exp(np.log(14) * 0.5 * (1 + np.sin(2 * np.pi * t + rng.uniform(0, 2 * np.pi))))
+    lengths *= rng.uniform(0.8, 1.25, 150)
+    frac = np.concatenate([[0.0], np.cumsum(lengths)[:-1]]) / lengths.sum()
+    V, F, b = footprint_mesh(np.zeros((64, 64)), "disk", frac)
+    gttjax.validate_mesh(V, F)
+    flat = np.column_stack([V[:, :2], np.zeros(len(V))])
+    assert triangle_angles(flat, F).min() > 7.0
+
+
 def _interior_angles(P):
     """Interior angle (degrees) at each vertex of a counter-clockwise polygon."""
     a, c = np.roll(P, 1, axis=0) - P, np.roll(P, -1, axis=0) - P

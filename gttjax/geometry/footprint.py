@@ -28,6 +28,8 @@ FOOTPRINTS = ("disk", "square")
 # Width of the gap between two rings, as a fraction of the coarser ring's spacing: with
 # the coarse-to-fine ratio at most 2, triangles of this height keep angles above ~25°.
 _GAP = 0.55
+# How many times wider an angle than the edges beside it a strip's diagonal may span (_zip_loops).
+_STEP_REACH = 1.5
 
 NOTCH_DEPTH = 0.06  # of the outline's radius (cornered_circle)
 
@@ -122,27 +124,40 @@ def _inner_region(shape, R, inset, footprint, outline=None):
 def _zip_loops(XY, a_ids, b_ids):
     """Triangulate the strip between an outer loop ``a`` and an inner loop ``b``.
 
-    Both loops run counter-clockwise and start near the same angle. Each step adds one of
-    the two triangles that can follow (the next edge of ``a`` with the current vertex of
-    ``b``, or the reverse): the one with the shorter new diagonal (the classic contour
-    stitching rule), or the other one where that would be clockwise, as it can be where a
-    staircase loop steps in or out.
+    Both loops run counter-clockwise around the origin, star-shaped, and start near angle 0
+    (at or after it). Each step adds one of the two triangles that can follow (the next edge
+    of ``a`` with the current vertex of ``b``, or the reverse): the one with the shorter new
+    diagonal (the classic contour stitching rule), unless it is clockwise or out of step and
+    the other one is neither. Out of step: the new diagonal spans an angle more than
+    ``_STEP_REACH`` times the wider of the two edges beside it, one loop running ahead of the
+    other. Without that test a staircase loop's radial step (a clockwise candidate) sent the
+    rule once round the other loop, fanning 129 triangles from one vertex across the
+    footprint (camelhead disk 10438, a 64² map). Where neither candidate qualifies, the one
+    in step, or the one lagging less, is taken.
     """
     na, nb = a_ids.size, b_ids.size
+    phi_a = _unwrapped_angles(XY[a_ids], 0.0)
+    phi_b = _unwrapped_angles(XY[b_ids], 0.0)
+    # Angle of loop position k (0..n, position n is vertex 0 once round).
+    ang_a = np.append(phi_a, phi_a[0] + 2 * np.pi)
+    ang_b = np.append(phi_b, phi_b[0] + 2 * np.pi)
     tris = []
     i = j = 0
     while i < na or j < nb:
         ai, bj = a_ids[i % na], b_ids[j % nb]
         an, bn = a_ids[(i + 1) % na], b_ids[(j + 1) % nb]
-        # Shortest diagonal first (keeps the two loops in step), unless that triangle would be
-        # clockwise and the other one is not.
+        # Shortest diagonal first, unless that triangle would be clockwise or out of step
+        # and the other one is neither.
         take_a = j >= nb or (i < na and np.hypot(*(XY[an] - XY[bj])) <= np.hypot(*(XY[bn] - XY[ai])))
-        ok_a = i < na and _area2(XY[ai], XY[an], XY[bj]) > 0
-        ok_b = j < nb and _area2(XY[bj], XY[ai], XY[bn]) > 0
-        if take_a and not ok_a and ok_b:
-            take_a = False
-        elif not take_a and not ok_b and ok_a:
-            take_a = True
+        if i < na and j < nb:
+            reach = _STEP_REACH * max(ang_a[i + 1] - ang_a[i], ang_b[j + 1] - ang_b[j])
+            lag_a, lag_b = abs(ang_a[i + 1] - ang_b[j]), abs(ang_b[j + 1] - ang_a[i])
+            ok_a = _area2(XY[ai], XY[an], XY[bj]) > 0 and lag_a <= reach
+            ok_b = _area2(XY[bj], XY[ai], XY[bn]) > 0 and lag_b <= reach
+            if ok_a != ok_b:
+                take_a = ok_a
+            elif not ok_a and max(lag_a, lag_b) > reach:
+                take_a = lag_a <= lag_b
         if take_a:
             tris.append((ai, an, bj))
             i += 1
@@ -426,9 +441,14 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
             raise TextureError(f"the outline must have one point per boundary fraction, shape ({n_o}, 2)")
         perimeter = float(np.linalg.norm(np.roll(outline, -1, axis=0) - outline, axis=1).sum())
 
-    # Rings from the outer spacing to the grid's, at most doubling (or halving) each time;
+    # Rings from the outer spacing to the grid's, at most doubling (or halving) each time, also
+    # where the outline's edges are longest or shortest;
     # their widths add up to the inset of the inner grid, which fixes the inner ring's size,
     # which fixes the rings: a fixed point reached in a few rounds.
+    if outline is None:
+        edges = np.diff(np.append(s_out, 1.0)) * perimeter
+    else:
+        edges = np.linalg.norm(np.roll(outline, -1, axis=0) - outline, axis=1)
     inset = 2 * h
     for _ in range(4):
         F_in = _inner_region(H.shape, R, inset, footprint, outline)
@@ -443,7 +463,11 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
             raise GTTError(f"internal error: the footprint's inner grid has {len(loops)} boundary loops")
         inner = loops[0]
         n_i = inner.size
-        gaps = max(1, int(np.ceil(np.log2(max(n_o, n_i) / min(n_o, n_i)) - 1e-9)))
+        # The ratio of the spacings where it is largest: of the counts, and of the outline's
+        # longest and shortest edges to the inner loop's spacing (an uneven patch boundary,
+        # edges 14x apart on a camelhead disk, needs more rings than its count says).
+        ratio = max(n_o / n_i, n_i / n_o, edges.max() * n_i / perimeter, perimeter / (edges.min() * n_i))
+        gaps = max(1, int(np.ceil(np.log2(ratio) - 1e-9)))
         counts = np.round(n_o * (n_i / n_o) ** (np.arange(gaps + 1) / gaps)).astype(np.int64)
         counts[0], counts[-1] = n_o, n_i
         spacing = perimeter / counts
