@@ -105,8 +105,8 @@ def test_footprint_mesh_grades_a_fine_boundary_onto_a_coarse_map():
 def test_footprint_mesh_grades_a_real_uneven_boundary():
     # A camelhead disk whose boundary edges differ 14x in length (random_patches.py, seed 7).
     # The strip zip ran once round the grid's loop from one outline vertex: 129 inverted
-    # triangles at every widening, then an error. It now grades, in more rings where the
-    # outline's edges are longest.
+    # triangles at every widening, then an error. It now keeps the loops in step, and the
+    # rebuild counts rings by the outline's longest edges.
     from gttjax.pipeline.boundary import loop_edge_lengths
 
     V0, F0 = gttjax.load_mesh(DATA / "camelhead.off")
@@ -118,7 +118,7 @@ def test_footprint_mesh_grades_a_real_uneven_boundary():
     gttjax.validate_mesh(V, F)
     assert b.size == frac.size
     flat = np.column_stack([V[:, :2], np.zeros(len(V))])
-    # Measured smallest angle 14.0°; before, no mesh at all.
+    # Measured smallest angle 14.0° (5.1° had the rebuild widened the rings first); before, no mesh.
     assert triangle_angles(flat, F).min() > 5.0
 
 
@@ -126,7 +126,7 @@ def test_footprint_mesh_grades_a_real_uneven_boundary():
 def test_footprint_mesh_grades_a_boundary_dense_on_one_side(seed):
     # Edges varying smoothly 14x round the loop (one side of the patch finely meshed, the other
     # coarsely), ±25% noise: 43 of 120 such boundaries failed to grade at 64², these three
-    # among them; measured smallest angles now 9.1-12° over all 120.
+    # among them; none fails now. Measured smallest angles of these three: 11.1-12.2°.
     rng = np.random.default_rng(seed)
     t = np.arange(150) / 150
     lengths = np.exp(np.log(14) * 0.5 * (1 + np.sin(2 * np.pi * t + rng.uniform(0, 2 * np.pi))))

@@ -369,11 +369,14 @@ def footprint_mesh(heights01, footprint: str, boundary_fractions, outline=None):
 
     See :func:`_footprint_mesh_once`; when an irregular boundary spacing (a patch boundary
     with edges of very different lengths) leaves inverted triangles in the transition, the
-    rings are rebuilt wider, up to three times, before giving up with a :class:`TextureError`.
+    rings are rebuilt with as many rings as the outline's longest and shortest edges need
+    (``by_edges``), then wider (``_ATTEMPTS``), before giving up with a :class:`TextureError`.
+    Rings by the counts alone come first: where they work they keep more of the pixel grid
+    (by the edges, the quality.py patches lost 2-14% of their texture vertices at 96²).
     """
-    for widen in (1.0, 1.6, 2.5):
+    for by_edges, widen in _ATTEMPTS:
         try:
-            return _footprint_mesh_once(heights01, footprint, boundary_fractions, widen, outline)
+            return _footprint_mesh_once(heights01, footprint, boundary_fractions, widen, outline, by_edges)
         except _Inverted as exc:
             failure = exc
     raise TextureError(
@@ -383,11 +386,18 @@ def footprint_mesh(heights01, footprint: str, boundary_fractions, outline=None):
     )
 
 
+# (by_edges, widen) of each try. Widening the rings by the counts alone, which the by-edges
+# rings make needless where they work, came first before: on the camelhead disk at 10438
+# (64²) it gave a smallest angle of 5.1° where the by-edges rings give 14°.
+_ATTEMPTS = ((False, 1.0), (True, 1.0), (True, 1.6), (True, 2.5), (False, 1.6), (False, 2.5))
+
+
 class _Inverted(Exception):
     """The transition rings left inverted triangles."""
 
 
-def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: float, outline=None):
+def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: float, outline=None,
+                         by_edges: bool = False):
     """The texture mesh of a height map on a footprint, with a prescribed boundary.
 
     Parameters
@@ -406,6 +416,11 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
         the footprint, vertex 0 on the ``+x`` axis): a star-shaped polygon such as
         :func:`cornered_circle` of the patch's :func:`developed_outline`, scaled. The rings grade from it to the pixel grid as from
         the round outline.
+    widen : float
+        Factor on every ring's width.
+    by_edges : bool
+        Count the rings from the ratio of the outline's longest and shortest edge to the pixel
+        spacing too, not only from the ratio of the two loops' vertex counts.
 
     Returns
     -------
@@ -463,10 +478,12 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
             raise GTTError(f"internal error: the footprint's inner grid has {len(loops)} boundary loops")
         inner = loops[0]
         n_i = inner.size
-        # The ratio of the spacings where it is largest: of the counts, and of the outline's
-        # longest and shortest edges to the inner loop's spacing (an uneven patch boundary,
-        # edges 14x apart on a camelhead disk, needs more rings than its count says).
-        ratio = max(n_o / n_i, n_i / n_o, edges.max() * n_i / perimeter, perimeter / (edges.min() * n_i))
+        # The ratio of the two loops' spacings: of their counts, and with ``by_edges`` also of the
+        # outline's longest and shortest edge to the inner loop's spacing (an uneven patch
+        # boundary, edges 14x apart on a camelhead disk, needs more rings than its count says).
+        ratio = max(n_o / n_i, n_i / n_o)
+        if by_edges:
+            ratio = max(ratio, edges.max() * n_i / perimeter, perimeter / (edges.min() * n_i))
         gaps = max(1, int(np.ceil(np.log2(ratio) - 1e-9)))
         counts = np.round(n_o * (n_i / n_o) ** (np.arange(gaps + 1) / gaps)).astype(np.int64)
         counts[0], counts[-1] = n_o, n_i
