@@ -367,18 +367,34 @@ def _polygon_radius(phi, P):
 def footprint_mesh(heights01, footprint: str, boundary_fractions, outline=None):
     """The texture mesh of a height map on a footprint, with a prescribed boundary.
 
-    See :func:`_footprint_mesh_once`; when an irregular boundary spacing (a patch boundary
-    with edges of very different lengths) leaves inverted triangles in the transition, the
-    rings are rebuilt with as many rings as the outline's longest and shortest edges need
-    (``by_edges``), then wider (``_ATTEMPTS``), before giving up with a :class:`TextureError`.
-    Rings by the counts alone come first: where they work they keep more of the pixel grid
-    (by the edges, the quality.py patches lost 2-14% of their texture vertices at 96²).
+    See :func:`_footprint_mesh_once`. An irregular boundary spacing (a patch boundary with
+    edges of very different lengths) can leave inverted triangles or slivers in the
+    transition; then the rings are rebuilt with as many rings as the outline's longest and
+    shortest edges need (``by_edges``), then wider (``_ATTEMPTS``). The first try whose
+    smallest angle reaches ``_ACCEPT_ANGLE`` is taken, else the best-shaped one; a
+    :class:`TextureError` if every try inverts a triangle or has no room on the map. Rings by the counts alone come
+    first: where they work they keep more of the pixel grid (by the edges, the quality.py
+    patches lost 2-14% of their texture vertices at 96²).
     """
+    best, best_angle, failure, refusal = None, -1.0, None, None
     for by_edges, widen in _ATTEMPTS:
         try:
-            return _footprint_mesh_once(heights01, footprint, boundary_fractions, widen, outline, by_edges)
+            built = _footprint_mesh_once(heights01, footprint, boundary_fractions, widen, outline, by_edges)
         except _Inverted as exc:
             failure = exc
+            continue
+        except TextureError as exc:  # more or wider rings than the map has room for
+            refusal = refusal or exc
+            continue
+        angle = _smallest_flat_angle(built[0], built[1])
+        if angle >= _ACCEPT_ANGLE:
+            return built
+        if angle > best_angle:
+            best, best_angle = built, angle
+    if best is not None:
+        return best
+    if failure is None:
+        raise refusal
     raise TextureError(
         f"cannot grade the texture's boundary to the patch boundary's spacing ({failure}); the patch boundary's "
         "edges differ too much in length, or the texture is too coarse for it: raise the resolution or choose "
@@ -390,6 +406,23 @@ def footprint_mesh(heights01, footprint: str, boundary_fractions, outline=None):
 # rings make needless where they work, came first before: on the camelhead disk at 10438
 # (64²) it gave a smallest angle of 5.1° where the by-edges rings give 14°.
 _ATTEMPTS = ((False, 1.0), (True, 1.0), (True, 1.6), (True, 2.5), (False, 1.6), (False, 2.5))
+
+
+# A try whose smallest angle (in the plane) reaches this is taken; otherwise the best-shaped
+# of all tries (the seam target of issue 8).
+_ACCEPT_ANGLE = 10.0
+
+
+def _smallest_flat_angle(V, F) -> float:
+    """Smallest corner angle (degrees) of the triangles ``F`` of ``V``'s ``x, y``."""
+    P = V[:, :2][F]
+    a, b, c = (np.linalg.norm(P[:, (k + 1) % 3] - P[:, (k + 2) % 3], axis=1) for k in range(3))
+    # The smallest angle is opposite the shortest side.
+    lo = np.minimum(np.minimum(a, b), c)
+    area2 = np.abs((P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1]) - (P[:, 1, 1] - P[:, 0, 1]) * (P[:, 2, 0] - P[:, 0, 0]))
+    hi = np.maximum(np.maximum(a, b), c)
+    mid = a + b + c - lo - hi
+    return float(np.degrees(np.arcsin(np.clip(area2 / (mid * hi), 0.0, 1.0))).min())
 
 
 class _Inverted(Exception):
