@@ -1,0 +1,61 @@
+"""Relief gain against the base's resolution: the same surface, meshed finer.
+
+    python benchmarks/relief_resolution.py
+
+Two of quality.py's patches whose relief comes out more than 10% above the one asked
+(Fertility's top, 82 patch vertices under a 96² map; the bunny's ear tip, 169 patch vertices
+on a thin lobe), and the demo patch as a control, each on the bundled mesh and on the same
+mesh subdivided by midpoint subdivision (``igl.upsample``: every new vertex on an old edge,
+so the surface is the same polyhedron, only its faces are smaller), the same geodesic disk,
+the bundled gravel and the terrain at 96², GTT-MVE defaults. Each row: the patch vertices,
+the correspondence's area stretch (5th-95th percentile), the relief gain (the slope of the
+achieved offsets from the base against the asked ones), the largest distance from the base
+against the relief asked, folds, crossings and the gate's verdict.
+
+What it asks: is a relief gain above 1 the texture's stretch on the base (which
+``hold_relief`` compensates, relief_diagnosis.py), or the base's coarseness at the texture's
+scale (a few patch vertices under thousands of texture vertices)?
+"""
+
+from __future__ import annotations
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+from _common import fmt, machine, table, write_section  # noqa: E402
+from quality import DEMO_CENTER, DEMO_RADIUS, RESOLUTION, load_case, run, spread, textures  # noqa: E402
+
+CASES = [
+    ("fertility (top)", "fertility.off", "ztop", 0.08, (0, 1, 2)),
+    ("bunny (ear tip)", "bunny.off", "top", 0.25, (0, 1, 2)),
+    ("spot (demo patch)", "spot.obj", DEMO_CENTER, ("abs", DEMO_RADIUS), (0, 1)),
+]
+TEXTURES = ("gravel (bundled)", "terrain (USGS DEM)")
+
+
+def main():
+    tex = textures()
+    rows = []
+    for label, mesh, centre, radius, levels in CASES:
+        for level in levels:
+            V, F, patch = load_case(f"{mesh}@{level}" if level else mesh, centre, radius)
+            for tname in TEXTURES:
+                result, sec = run(V, F, patch, tex[tname], resolution=RESOLUTION)
+                q = result.report["quality"]
+                rows.append([label, level, len(V), patch.n_vertices, tname, spread(q), fmt(q["relief_gain"]),
+                             fmt(q["max_distance_from_base"] / q["relief_requested"]), q["flipped_faces"],
+                             q["self_intersections"], "yes" if q["ok"] else "no", fmt(sec)])
+                print(" | ".join(str(c) for c in rows[-1]), flush=True)
+    text = table(["case", "subdivisions", "base vertices", "patch vertices", "texture", "area stretch",
+                  "relief gain", "distance / asked", "folds", "self-int.", "ok", "time (s)"], rows)
+    print(text)
+    write_section("relief_resolution",
+                  "## Relief gain against the base's resolution (`python benchmarks/relief_resolution.py`)\n\n"
+                  f"{machine()}; {RESOLUTION}², relief 5% of the patch diameter, GTT-MVE defaults. The base "
+                  "subdivided by midpoint subdivision (`igl.upsample`): the same polyhedron in smaller faces, "
+                  "the same geodesic disk.\n\n" + text)
+
+
+if __name__ == "__main__":
+    main()
