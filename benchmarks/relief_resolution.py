@@ -14,7 +14,9 @@ against the relief asked, folds, crossings and the gate's verdict.
 
 What it asks: is a relief gain above 1 the texture's stretch on the base (which
 ``hold_relief`` compensates, relief_diagnosis.py), or the base's coarseness at the texture's
-scale (a few patch vertices under thousands of texture vertices)?
+scale (a few patch vertices under thousands of texture vertices)? A second table holds, on
+the bundled meshes, 1% and 5% of the texture's vertices at their displacement-mapped place
+as well (``texture_rate``): handles the coarse patch lacks.
 """
 
 from __future__ import annotations
@@ -32,11 +34,12 @@ CASES = [
     ("spot (demo patch)", "spot.obj", DEMO_CENTER, ("abs", DEMO_RADIUS), (0, 1)),
 ]
 TEXTURES = ("gravel (bundled)", "terrain (USGS DEM)")
+TEXTURE_RATES = (0.0, 1.0, 5.0)
 
 
 def main():
     tex = textures()
-    rows = []
+    rows, rate_rows = [], []
     for label, mesh, centre, radius, levels in CASES:
         for level in levels:
             V, F, patch = load_case(f"{mesh}@{level}" if level else mesh, centre, radius)
@@ -47,14 +50,30 @@ def main():
                              fmt(q["max_distance_from_base"] / q["relief_requested"]), q["flipped_faces"],
                              q["self_intersections"], "yes" if q["ok"] else "no", fmt(sec)])
                 print(" | ".join(str(c) for c in rows[-1]), flush=True)
+                if level:
+                    continue
+                for texture_rate in TEXTURE_RATES:
+                    if texture_rate:
+                        result, sec = run(V, F, patch, tex[tname], resolution=RESOLUTION, texture_rate=texture_rate)
+                        q = result.report["quality"]
+                    rate_rows.append([label, patch.n_vertices, tname, fmt(texture_rate), result.report["handles"],
+                                      fmt(q["relief_gain"]), fmt(q["max_distance_from_base"] / q["relief_requested"]),
+                                      q["flipped_faces"], q["self_intersections"], result.report["iterations"],
+                                      "yes" if q["ok"] else "no", fmt(sec)])
+                    print(" | ".join(str(c) for c in rate_rows[-1]), flush=True)
     text = table(["case", "subdivisions", "base vertices", "patch vertices", "texture", "area stretch",
                   "relief gain", "distance / asked", "folds", "self-int.", "ok", "time (s)"], rows)
+    rate_text = table(["case", "patch vertices", "texture", "texture_rate (%)", "handles", "relief gain",
+                       "distance / asked", "folds", "self-int.", "its", "ok", "time (s)"], rate_rows)
     print(text)
+    print(rate_text)
     write_section("relief_resolution",
                   "## Relief gain against the base's resolution (`python benchmarks/relief_resolution.py`)\n\n"
                   f"{machine()}; {RESOLUTION}², relief 5% of the patch diameter, GTT-MVE defaults. The base "
                   "subdivided by midpoint subdivision (`igl.upsample`): the same polyhedron in smaller faces, "
-                  "the same geodesic disk.\n\n" + text)
+                  "the same geodesic disk.\n\n" + text + "\n\nOn the bundled meshes, with texture vertices "
+                  "held at their displacement-mapped place beside the patch's handles (`texture_rate`, percent "
+                  "of the texture's interior vertices; 0 is the default):\n\n" + rate_text)
 
 
 if __name__ == "__main__":

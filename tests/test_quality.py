@@ -341,6 +341,36 @@ def test_relief_can_be_held_to_the_one_asked_where_the_texture_is_stretched():
     assert np.array_equal(held.correspondence.offsets, raised.correspondence.offsets)
 
 
+def test_texture_handles_keep_the_relief_asked_on_a_coarse_base():
+    # Fertility's top: 82 patch vertices under a 64² terrain, so 16 handles for thousands of
+    # texture vertices, and between them the relief drifts above the one asked. Texture
+    # vertices held at their displacement-mapped place as well (texture_rate) bring it back.
+    V, F = gttjax.load_mesh(DATA / "fertility.off")
+    patch = geodesic_disk_patch(V, F, int(np.argmax(V[:, 2])), 0.08 * np.ptp(V, axis=0).max())
+    terrain = np.load(DATA / "jacksboro_dem_256.npy").astype(np.float64)
+    loose = transfer((V, F), patch, terrain, resolution=64)
+    held = transfer((V, F), patch, terrain, resolution=64, texture_rate=5)
+    # Measured 1.16 and 1.03.
+    assert loose.quality["relief_gain"] > 1.12
+    assert abs(held.quality["relief_gain"] - 1) < 0.06
+    assert held.report["handles"] > loose.report["handles"] + 0.04 * held.report["texture_vertices"]
+    assert held.report["texture_rate"] == 5.0 and loose.report["texture_rate"] == 0.0
+    for r in (loose, held):
+        assert r.quality["ok"] and r.quality["flipped_faces"] == 0 and r.quality["self_intersections"] == 0
+    # The patch's own handles are the same draw either way; the texture's come on top.
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(held.problem.handle_targets).query(loose.problem.handle_targets)
+    assert d.max() == 0.0
+
+
+@pytest.mark.parametrize("bad", [-1.0, 101.0, float("nan"), "5"])
+def test_texture_rate_must_be_a_percentage(bad, spot_demo):
+    V, F, patch, heights = spot_demo
+    with pytest.raises(gttjax.errors.ArgumentError, match="texture_rate"):
+        transfer((V, F), patch, heights, resolution=32, texture_rate=bad)
+
+
 @pytest.fixture(scope="module")
 def spot_demo():
     V, F = gttjax.load_mesh(DATA / "spot.obj")

@@ -137,8 +137,8 @@ def _as_patch(F, patch) -> Patch:
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", outline: str = "patch", falloff: float = 0.0,
-             scale_by: str = "area", seam_handles: bool = False, fold_guard: bool = True,
-             limit_relief: bool = True, hold_relief: bool = False, relax_seam: bool = True, bend: bool = True,
+             scale_by: str = "area", seam_handles: bool = False, texture_rate: float = 0.0,
+             fold_guard: bool = True, limit_relief: bool = True, hold_relief: bool = False, relax_seam: bool = True, bend: bool = True,
              correspondence: str = "balanced", solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
              progress=None) -> TransferResult:
@@ -156,6 +156,19 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         GTT-MVE (26), GTT-NCC (25) or GTT-LAP (24).
     rate : float
         ``r``: percent of patch vertices used as handles, ``m = floor(n_P r / 100)``.
+    texture_rate : float
+        A height map only, not in the paper, 0 by default: percent of the texture's interior
+        vertices (off its first ring, drawn with ``seed``) also held as handles, each at its
+        own displacement-mapped place (eq. 1 through the correspondence). Handles on the
+        patch alone are few where the base is coarse under a fine texture (16 handles for
+        3961 texture vertices on Fertility's top at 96²), and between them the relief drifts
+        above the one asked. There ``texture_rate=5`` (209 handles) brings the relief gain from
+        1.15 to 1.02 with the terrain and from 1.11 to 1.06 with gravel, and the largest
+        distance from the base from 1.27-1.48 to 1.12-1.14 x the relief asked; on the demo
+        patch the gain stays at 0.99-1.00 and the distance falls from 1.10-1.19 to 1.05-1.06;
+        the ear tip, whose excess relief is mostly the texture's stretch, moves less (gravel
+        1.25 to 1.22) (``benchmarks/relief_resolution.py``). The more handles, the nearer the result
+        to the displacement mapping.
     lam : float, optional
         λ (default 1 for MVE, 10 for NCC and LAP, §6.4).
     seed : int
@@ -316,6 +329,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         raise A.ArgumentError(f"hold_relief must be True or False, got {hold_relief!r}")
     if not isinstance(limit_relief, (bool, np.bool_)):
         raise A.ArgumentError(f"limit_relief must be True or False, got {limit_relief!r}")
+    texture_rate = A.real("texture_rate", texture_rate, low=0.0, high=100.0)
     if not isinstance(relax_seam, (bool, np.bool_)):
         raise A.ArgumentError(f"relax_seam must be True or False, got {relax_seam!r}")
     if not isinstance(bend, (bool, np.bool_)):
@@ -458,6 +472,11 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         # (eq. 1 on the disk-map correspondence): the seam then continues the base's
         # tangent plane instead of creasing where no random handle happens to fall.
         ring = np.concatenate([ring, np.setdiff1d(first_ring, b_S)])
+    if texture_rate > 0 and tex.kind == "heightmap":
+        # Texture vertices held at their displacement-mapped place beside the patch's handles
+        # (the seed's next draw: the patch handles' own draw is unchanged).
+        pool = np.setdiff1d(tex_interior, first_ring)
+        ring = np.concatenate([ring, choose_patch_vertices(pool, pool.size, texture_rate, seed + 1)])
     ring = np.setdiff1d(ring, matched)  # texture vertices held at their displacement-mapped place
     n_random = matched.size
     matched = np.concatenate([matched, ring])
@@ -595,6 +614,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "patch_boundary": int(b_P.size),
         "refined_boundary": int(b_S.size),
         "handles": int(matched.size),
+        "texture_rate": float(texture_rate if tex.kind == "heightmap" else 0.0),
         "scale": float(scale),
         "scale_by": scale_by,
         "outline": outline_used,
