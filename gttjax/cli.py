@@ -69,9 +69,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--patch-radius", type=float, help="geodesic radius of the patch (mesh units)")
     t.add_argument("--method", choices=("mve", "ncc", "lap"), default="mve")
     t.add_argument("--rate", type=float, default=20.0, help="percent of patch vertices used as handles (default 20)")
-    t.add_argument("--texture-rate", type=float, default=0.0,
+    t.add_argument("--texture-rate", type=float, default=5.0,
                    help="percent of a height map's interior vertices also held at their displacement-mapped "
-                        "place (default 0; a few percent keeps the relief asked on a base coarse under the "
+                        "place (default 5: keeps the relief asked on a base coarse under the "
                         "texture)")
     t.add_argument("--lam", type=float, default=None, help="soft-constraint weight λ (default: 1 MVE, 10 NCC/LAP)")
     t.add_argument("--height", type=float, default=0.05,
@@ -225,7 +225,7 @@ def _run_transfer(base, patch, texture, method, args, say):
                           fold_guard=not getattr(args, "no_fold_guard", False),
                           limit_relief=not getattr(args, "no_relief_limit", False),
                           hold_relief=getattr(args, "hold_relief", False),
-                          texture_rate=getattr(args, "texture_rate", 0.0),
+                          texture_rate=getattr(args, "texture_rate", 5.0),
                           bend=not getattr(args, "flat_encoding", False),
                           correspondence=getattr(args, "correspondence", "balanced"),
                           relax_seam=not getattr(args, "no_seam_relaxation", False), progress=say)

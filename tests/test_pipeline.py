@@ -138,10 +138,12 @@ def test_bent_encoding_follows_a_curved_patch_closer_than_the_flat_one():
     # The torus's outer equator: curved both ways. Bent onto the base, the flat texture lies
     # on the patch (measured Hausdorff 0.5% of the diameter); encoded flat, as the paper
     # does, it sags between the handles (1.5%).
+    # The encoding's own effect, with the patch's handles alone (texture_rate=0): the default
+    # texture handles hold a flat texture on the patch either way.
     V, F, patch = _case("torus")
     dist = {}
     for bend in (True, False):
-        result = _flat("torus", "mve") if bend else transfer((V, F), patch, np.zeros((48, 48)), bend=False)
+        result = transfer((V, F), patch, np.zeros((48, 48)), bend=bend, texture_rate=0)
         assert result.report["converged"]
         dist[bend] = hausdorff_surfaces(V[patch.vertex_ids], patch.faces, *_texture_part(result), n_points=4000)
     assert dist[True] < 0.5 * dist[False]

@@ -297,13 +297,15 @@ def test_a_flat_texture_stays_on_the_ear_tip_through_the_balanced_map_and_is_fla
     V, F = gttjax.load_mesh(DATA / "bunny.off")
     patch = geodesic_disk_patch(V, F, int(np.argmax(V[:, 1])), 0.25 * np.ptp(V, axis=0).max())
     flat = np.zeros((64, 64))
+    # The maps' own effect, with the patch's handles alone (texture_rate=0): the default texture
+    # handles hold a flat texture on the base through either map.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", QualityWarning)
-        harmonic = transfer((V, F), patch, flat, correspondence="harmonic")
+        harmonic = transfer((V, F), patch, flat, correspondence="harmonic", texture_rate=0)
     with warnings.catch_warnings():
         # At 64² one texture face along the seam is at 9.1° (a sliver the gate names; 96²: none).
         warnings.simplefilter("ignore", QualityWarning)
-        balanced = transfer((V, F), patch, flat)
+        balanced = transfer((V, F), patch, flat, texture_rate=0)
     assert harmonic.report["correspondence"] == "harmonic" and balanced.report["correspondence"] == "balanced"
     diameter = np.linalg.norm(np.diff(V[patch.vertex_ids[np.r_[patch.boundary, patch.boundary[:1]]]], axis=0),
                               axis=1).sum() / np.pi
@@ -348,8 +350,8 @@ def test_texture_handles_keep_the_relief_asked_on_a_coarse_base():
     V, F = gttjax.load_mesh(DATA / "fertility.off")
     patch = geodesic_disk_patch(V, F, int(np.argmax(V[:, 2])), 0.08 * np.ptp(V, axis=0).max())
     terrain = np.load(DATA / "jacksboro_dem_256.npy").astype(np.float64)
-    loose = transfer((V, F), patch, terrain, resolution=64)
-    held = transfer((V, F), patch, terrain, resolution=64, texture_rate=5)
+    loose = transfer((V, F), patch, terrain, resolution=64, texture_rate=0)
+    held = transfer((V, F), patch, terrain, resolution=64)  # texture_rate=5, the default
     # Measured 1.16 and 1.03.
     assert loose.quality["relief_gain"] > 1.12
     assert abs(held.quality["relief_gain"] - 1) < 0.06
@@ -475,7 +477,9 @@ def test_ncc_reaiming_settles_with_relaxation_and_explains_when_it_does_not(spot
     from gttjax.models import solve_ncc
 
     V, F, patch, _ = spot_demo
-    problem = transfer((V, F), patch, _bricks(), method="ncc").problem
+    # With the patch's handles alone (texture_rate=0): the default texture handles steady NCC's
+    # re-aiming enough that even the plain iteration settles here.
+    problem = transfer((V, F), patch, _bricks(), method="ncc", texture_rate=0).problem
     plain = solve_ncc(problem, relaxation=1.0, max_iterations=30)
     relaxed = solve_ncc(problem, max_iterations=30)
     assert relaxed.converged, relaxed.reason

@@ -137,7 +137,7 @@ def _as_patch(F, patch) -> Patch:
 def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, lam: float | None = None,
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", outline: str = "patch", falloff: float = 0.0,
-             scale_by: str = "area", seam_handles: bool = False, texture_rate: float = 0.0,
+             scale_by: str = "area", seam_handles: bool = False, texture_rate: float = 5.0,
              fold_guard: bool = True, limit_relief: bool = True, hold_relief: bool = False, relax_seam: bool = True, bend: bool = True,
              correspondence: str = "balanced", solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
@@ -157,7 +157,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     rate : float
         ``r``: percent of patch vertices used as handles, ``m = floor(n_P r / 100)``.
     texture_rate : float
-        A height map only, not in the paper, 0 by default: percent of the texture's interior
+        A height map only, not in the paper, 5 by default (0: the patch's handles alone, as
+        in the paper): percent of the texture's interior
         vertices (off its first ring, drawn with ``seed``) also held as handles, each at its
         own displacement-mapped place (eq. 1 through the correspondence). Handles on the
         patch alone are few where the base is coarse under a fine texture (16 handles for
