@@ -7,7 +7,8 @@ Two of quality.py's patches whose relief comes out more than 10% above the one a
 on a thin lobe), and the demo patch as a control, each on the bundled mesh and on the same
 mesh subdivided by midpoint subdivision (``igl.upsample``: every new vertex on an old edge,
 so the surface is the same polyhedron, only its faces are smaller), the same geodesic disk,
-the bundled gravel and the terrain at 96², GTT-MVE defaults. Each row: the patch vertices,
+the bundled gravel and the terrain at 96², GTT-MVE defaults but with the patch's handles
+alone (``texture_rate=0``, the paper's handles). Each row: the patch vertices,
 the correspondence's area stretch (5th-95th percentile), the relief gain (the slope of the
 achieved offsets from the base against the asked ones), the largest distance from the base
 against the relief asked, folds, crossings and the gate's verdict.
@@ -44,7 +45,7 @@ def main():
         for level in levels:
             V, F, patch = load_case(f"{mesh}@{level}" if level else mesh, centre, radius)
             for tname in TEXTURES:
-                result, sec = run(V, F, patch, tex[tname], resolution=RESOLUTION)
+                result, sec = run(V, F, patch, tex[tname], resolution=RESOLUTION, texture_rate=0.0)
                 q = result.report["quality"]
                 rows.append([label, level, len(V), patch.n_vertices, tname, spread(q), fmt(q["relief_gain"]),
                              fmt(q["max_distance_from_base"] / q["relief_requested"]), q["flipped_faces"],
@@ -69,11 +70,12 @@ def main():
     print(rate_text)
     write_section("relief_resolution",
                   "## Relief gain against the base's resolution (`python benchmarks/relief_resolution.py`)\n\n"
-                  f"{machine()}; {RESOLUTION}², relief 5% of the patch diameter, GTT-MVE defaults. The base "
+                  f"{machine()}; {RESOLUTION}², relief 5% of the patch diameter, GTT-MVE defaults but the "
+                  "patch's handles alone (`texture_rate=0`, the paper's handles). The base "
                   "subdivided by midpoint subdivision (`igl.upsample`): the same polyhedron in smaller faces, "
                   "the same geodesic disk.\n\n" + text + "\n\nOn the bundled meshes, with texture vertices "
                   "held at their displacement-mapped place beside the patch's handles (`texture_rate`, percent "
-                  "of the texture's interior vertices; 0 is the default):\n\n" + rate_text)
+                  "of the texture's interior vertices; 5 is the default):\n\n" + rate_text)
 
 
 if __name__ == "__main__":
