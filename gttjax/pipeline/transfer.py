@@ -169,7 +169,9 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         patch the gain stays at 0.99-1.00 and the distance falls from 1.10-1.19 to 1.05-1.06;
         the ear tip, whose excess relief is mostly the texture's stretch, moves less (gravel
         1.25 to 1.22) (``benchmarks/relief_resolution.py``). The more handles, the nearer the result
-        to the displacement mapping.
+        to the displacement mapping; where that crosses itself (a crease), the relief limit
+        lets go of the texture handles before it cuts any relief
+        (``report["relief_limit"]["crossings_before_dropping_texture_handles"]``).
     lam : float, optional
         λ (default 1 for MVE, 10 for NCC and LAP, §6.4).
     seed : int
@@ -473,18 +475,24 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         # (eq. 1 on the disk-map correspondence): the seam then continues the base's
         # tangent plane instead of creasing where no random handle happens to fall.
         ring = np.concatenate([ring, np.setdiff1d(first_ring, b_S)])
+    # Texture vertices held at their displacement-mapped place: the first ring's moved handles
+    # and seam handles, and the texture handles (texture_rate; the seed's next draw, so the
+    # patch handles' own draw is unchanged). Where the relief limit acts, the texture handles
+    # go first, before any cut: they hold the displacement mapping, which is what crosses in a
+    # crease (measured on the teddy's crease, 64² gravel: kept through the cuts, the limit cut
+    # 1429 of 2604 vertices and the relief gain fell to 0.77, flagged).
+    texture_handles = np.zeros(0, dtype=np.int64)
     if texture_rate > 0 and tex.kind == "heightmap":
-        # Texture vertices held at their displacement-mapped place beside the patch's handles
-        # (the seed's next draw: the patch handles' own draw is unchanged).
         pool = np.setdiff1d(tex_interior, first_ring)
-        ring = np.concatenate([ring, choose_patch_vertices(pool, pool.size, texture_rate, seed + 1)])
-    ring = np.setdiff1d(ring, matched)  # texture vertices held at their displacement-mapped place
-    n_random = matched.size
-    matched = np.concatenate([matched, ring])
+        texture_handles = choose_patch_vertices(pool, pool.size, texture_rate, seed + 1)
+    own_ring = np.setdiff1d(ring, matched)
+    ring = np.setdiff1d(np.concatenate([ring, texture_handles]), matched)
+    patch_matched = matched
+    matched = np.concatenate([patch_matched, ring])
 
-    def handle_targets(V_S, heights):
+    def handle_targets(V_S, heights, ring=ring):
         if heights is not None:
-            return np.vstack([p_k + heights[matched[:n_random], None] * n_k, corr.displaced(heights)[ring]])
+            return np.vstack([p_k + heights[patch_matched, None] * n_k, corr.displaced(heights)[ring]])
         return _detail_targets(V_S, F_S, b_S, tex_uv, matched, p_k, n_k, V_I, P, patch_uv, chosen, base_normals)
 
     targets = handle_targets(V_S, heights)
@@ -545,7 +553,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     weights = np.ones(V_S.shape[0])
     limit_report = {"enabled": bool(limit_relief), "rounds": 0, "crossings": [], "iterations": [],
-                    "limited_vertices": 0, "smallest_factor": 1.0}
+                    "limited_vertices": 0, "smallest_factor": 1.0, "crossings_before_dropping_texture_handles": 0}
     F_S_solved = F_S
     while True:
         say("stitch")
@@ -564,24 +572,32 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         times["stitch"] += time.perf_counter() - t
         if not limit_relief or crossing.shape[0] == 0 or limit_report["rounds"] == RELIEF_LIMIT_ROUNDS:
             break
-        # Relief deeper than the room the base leaves it (a concave crease whose sides' offsets
-        # meet): halve it around the crossing faces and solve again from where this solve ended.
-        crossed = crossing.ravel()
-        crossed = crossed[crossed >= texture_faces[0]] - texture_faces[0]
-        cut = _limited_relief(weights, planar, F_S[crossed], offsets)
-        if np.array_equal(cut, weights):  # no relief there to cut (a flat texture crossing)
-            break
-        weights = cut
-        limit_report["rounds"] += 1
-        limit_report["crossings"].append(int(crossing.shape[0]))
-        limit_report["iterations"].append(int(result.iterations))
-        say(f"relief limit: {crossing.shape[0]} crossing face pairs; halving the relief around them "
-            f"(round {limit_report['rounds']} of {RELIEF_LIMIT_ROUNDS})")
         t = time.perf_counter()
+        if own_ring.size < ring.size:
+            # First let go of the texture handles, which hold the displacement mapping (what
+            # crosses in a crease), and solve again with the relief as asked.
+            matched, ring = np.concatenate([patch_matched, own_ring]), own_ring
+            limit_report["crossings_before_dropping_texture_handles"] = int(crossing.shape[0])
+            say(f"relief limit: {crossing.shape[0]} crossing face pairs; solving again without the texture handles")
+        else:
+            # Relief deeper than the room the base leaves it (a concave crease whose sides'
+            # offsets meet): halve it around the crossing faces and solve again from where this
+            # solve ended.
+            crossed = crossing.ravel()
+            crossed = crossed[crossed >= texture_faces[0]] - texture_faces[0]
+            cut = _limited_relief(weights, planar, F_S[crossed], offsets)
+            if np.array_equal(cut, weights):  # no relief there to cut (a flat texture crossing)
+                break
+            weights = cut
+            limit_report["rounds"] += 1
+            limit_report["crossings"].append(int(crossing.shape[0]))
+            limit_report["iterations"].append(int(result.iterations))
+            say(f"relief limit: {crossing.shape[0]} crossing face pairs; halving the relief around them "
+                f"(round {limit_report['rounds']} of {RELIEF_LIMIT_ROUNDS})")
         V_S_limited = source(weights)
         limited = build_problem(V_S_limited, F_S_solved, b_S, V_I[glued], matched,
-                                handle_targets(V_S_limited, None if heights is None else weights * heights), lam,
-                                base_surface=surface)
+                                handle_targets(V_S_limited, None if heights is None else weights * heights, ring),
+                                lam, base_surface=surface)
         problem = dataclasses.replace(limited, guard=problem.guard)
         result = solve(problem, result.vertices)
         times["solve"] += time.perf_counter() - t
