@@ -138,8 +138,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", outline: str = "patch", falloff: float = 0.0,
              scale_by: str = "area", seam_handles: bool = False, texture_rate: float = 5.0,
-             fold_guard: bool = True, limit_relief: bool = True, hold_relief: bool = False, relax_seam: bool = True, bend: bool = True,
-             correspondence: str = "balanced", solver: str = "gn",
+             fold_guard: bool = True, limit_relief: bool = True, hold_relief: bool = False,
+             relax_seam: bool = True, bend: bool = True, correspondence: str = "balanced", solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
              progress=None) -> TransferResult:
     """Transfer a geometric texture onto a patch of a base mesh (Algorithm 1).
@@ -158,19 +158,19 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         ``r``: percent of patch vertices used as handles, ``m = floor(n_P r / 100)``.
     texture_rate : float
         A height map only, not in the paper, 5 by default (0: the patch's handles alone, as
-        in the paper): percent of the texture's interior
-        vertices (off its first ring, drawn with ``seed``) also held as handles, each at its
-        own displacement-mapped place (eq. 1 through the correspondence). Handles on the
-        patch alone are few where the base is coarse under a fine texture (16 handles for
-        3961 texture vertices on Fertility's top at 96²), and between them the relief drifts
-        above the one asked. There ``texture_rate=5`` (209 handles) brings the relief gain from
-        1.15 to 1.02 with the terrain and from 1.11 to 1.06 with gravel, and the largest
-        distance from the base from 1.27-1.48 to 1.12-1.14 x the relief asked; on the demo
-        patch the gain stays at 0.99-1.00 and the distance falls from 1.10-1.19 to 1.05-1.06;
-        the ear tip, whose excess relief is mostly the texture's stretch, moves less (gravel
-        1.25 to 1.22) (``benchmarks/relief_resolution.py``). The more handles, the nearer the result
-        to the displacement mapping; where that crosses itself (a crease), the relief limit
-        lets go of the texture handles before it cuts any relief
+        in the paper): percent of the texture's interior vertices (off its first ring, drawn
+        with ``seed``) also held as handles, each at its own displacement-mapped place (eq. 1
+        through the correspondence). Handles on the patch alone are few where the base is
+        coarse under a fine texture (16 handles for 3961 texture vertices on Fertility's top
+        at 96²), and between them the relief drifts above the one asked. There
+        ``texture_rate=5`` (209 handles) brings the relief gain from 1.15 to 1.02 with the
+        terrain and from 1.11 to 1.06 with gravel, and the largest distance from the base
+        from 1.27-1.48 to 1.12-1.14 x the relief asked; on the demo patch the gain stays at
+        0.99-1.00 and the distance falls from 1.10-1.19 to 1.05-1.06; the ear tip, whose
+        excess relief is mostly the texture's stretch, moves less (gravel 1.25 to 1.22)
+        (``benchmarks/relief_resolution.py``). The more handles, the nearer the result to the
+        displacement mapping; where that crosses itself (a crease), the relief limit lets go
+        of the texture handles before it cuts any relief
         (``report["relief_limit"]["crossings_before_dropping_texture_handles"]``).
     lam : float, optional
         λ (default 1 for MVE, 10 for NCC and LAP, §6.4).
