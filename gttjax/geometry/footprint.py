@@ -372,9 +372,9 @@ def footprint_mesh(heights01, footprint: str, boundary_fractions, outline=None):
     transition; then the rings are rebuilt with as many rings as the outline's longest and
     shortest edges need (``by_edges``), then wider (``_ATTEMPTS``). The first try whose
     smallest angle reaches ``_ACCEPT_ANGLE`` is taken, else the best-shaped one; a
-    :class:`TextureError` if every try inverts a triangle or has no room on the map. Rings by the counts alone come
-    first: where they work they keep more of the pixel grid (by the edges, the quality.py
-    patches lost 2-14% of their texture vertices at 96²).
+    :class:`TextureError` if every try inverts a triangle or has no room on the map. Rings by
+    the counts alone come first: where they work they keep more of the pixel grid (by the
+    edges, the quality.py patches lost 2-14% of their texture vertices at 96²).
     """
     best, best_angle, failure, refusal = None, -1.0, None, None
     for by_edges, widen in _ATTEMPTS:
@@ -415,14 +415,10 @@ _ACCEPT_ANGLE = 10.0
 
 def _smallest_flat_angle(V, F) -> float:
     """Smallest corner angle (degrees) of the triangles ``F`` of ``V``'s ``x, y``."""
-    P = V[:, :2][F]
-    a, b, c = (np.linalg.norm(P[:, (k + 1) % 3] - P[:, (k + 2) % 3], axis=1) for k in range(3))
-    # The smallest angle is opposite the shortest side.
-    lo = np.minimum(np.minimum(a, b), c)
-    area2 = np.abs((P[:, 1, 0] - P[:, 0, 0]) * (P[:, 2, 1] - P[:, 0, 1]) - (P[:, 1, 1] - P[:, 0, 1]) * (P[:, 2, 0] - P[:, 0, 0]))
-    hi = np.maximum(np.maximum(a, b), c)
-    mid = a + b + c - lo - hi
-    return float(np.degrees(np.arcsin(np.clip(area2 / (mid * hi), 0.0, 1.0))).min())
+    from ..quality import smallest_angles
+
+    flat = np.column_stack([V[:, :2], np.zeros(V.shape[0])])
+    return float(np.degrees(smallest_angles(flat[F]).min()))
 
 
 class _Inverted(Exception):
@@ -489,10 +485,10 @@ def _footprint_mesh_once(heights01, footprint: str, boundary_fractions, widen: f
             raise TextureError(f"the outline must have one point per boundary fraction, shape ({n_o}, 2)")
         perimeter = float(np.linalg.norm(np.roll(outline, -1, axis=0) - outline, axis=1).sum())
 
-    # Rings from the outer spacing to the grid's, at most doubling (or halving) each time, also
-    # where the outline's edges are longest or shortest;
-    # their widths add up to the inset of the inner grid, which fixes the inner ring's size,
-    # which fixes the rings: a fixed point reached in a few rounds.
+    # Rings from the outer spacing to the grid's, at most doubling (or halving) each time (with
+    # ``by_edges`` also where the outline's edges are longest or shortest); their widths add up
+    # to the inset of the inner grid, which fixes the inner ring's size, which fixes the rings:
+    # a fixed point reached in a few rounds.
     if outline is None:
         edges = np.diff(np.append(s_out, 1.0)) * perimeter
     else:
