@@ -397,8 +397,20 @@ def mve_model(problem: GTTProblem) -> MVEModel:
     A = weight_matrix(topo, w)
     A_u, A_f = problem.split_columns(A)
     lls = DirichletLeastSquares(A_u, problem.handle_rows, problem.lam)
-    rows, handle_mask = pad_to_bucket(problem.handle_rows)
-    targets, _ = pad_to_bucket(problem.handle_targets)
+    # Handles by row where each unknown is a handle at most once (the pipeline's): the handle
+    # term is elementwise and a solve's shapes depend on the texture alone, so a sweep over
+    # rates, seeds or patches compiles once (with a handle bucket of its own, each new count
+    # compiled the whole Gauss-Newton anew: 3-5 s apiece on a 24² texture).
+    by_row = np.unique(problem.handle_rows).size == problem.handle_rows.size
+    if by_row:
+        rows = np.arange(L.n_rows)
+        handle_mask = np.zeros(L.n_rows, dtype=bool)
+        handle_mask[problem.handle_rows] = True
+        targets = np.zeros((L.n_rows, 3))
+        targets[problem.handle_rows] = problem.handle_targets
+    else:
+        rows, handle_mask = pad_to_bucket(problem.handle_rows)
+        targets, _ = pad_to_bucket(problem.handle_targets)
     system = mv.MVESystem(
         rings=topo.rings,
         reverse_slot=jnp.asarray(L.reverse_slot),
@@ -410,6 +422,7 @@ def mve_model(problem: GTTProblem) -> MVEModel:
         handle_mask=jnp.asarray(handle_mask),
         lam=jnp.asarray(problem.lam, dtype=jnp.float64),
         barrier=fold_barrier(problem),
+        handles_by_row=by_row,
     )
     rhs = A @ np.asarray(src) - A_f @ problem.fixed_positions
     return MVEModel(problem, system, lls, rhs)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -214,9 +215,74 @@ def test_second_solve_in_the_same_bucket_does_not_recompile():
     assert fold_barrier(a).faces.shape == fold_barrier(b).faces.shape
     solve_mve(a)
     before = COMPILE_STATS["count"]
-    res = solve_mve(b)
+    out = {}
+    assert _count_lowerings(lambda: out.update(res=solve_mve(b))) == 0
     assert COMPILE_STATS["count"] == before
-    assert res.timings["compile"] == 0.0
+    assert out["res"].timings["compile"] == 0.0
+
+
+_LOWERINGS = {"on": False, "count": 0}
+
+
+def _on_event(event, seconds, **kwargs):
+    if _LOWERINGS["on"] and event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+        _LOWERINGS["count"] += 1
+
+
+jax.monitoring.register_event_duration_secs_listener(_on_event)
+
+
+def _count_lowerings(fn):
+    """How many programs JAX lowers (traces anew for XLA) while ``fn()`` runs."""
+    _LOWERINGS.update(on=True, count=0)
+    try:
+        fn()
+    finally:
+        _LOWERINGS["on"] = False
+    return _LOWERINGS["count"]
+
+
+def test_another_handle_count_on_the_same_texture_does_not_recompile():
+    # 5% and 40% handles on one 32² texture: the handles are laid out by row, so the solve's
+    # shapes are the texture's alone (with a handle bucket of its own each count compiled anew).
+    # Counted by JAX's own lowering events: the solver loop is jitted by optimistix/equinox,
+    # which COMPILE_STATS (our ahead-of-time cache) does not see.
+    _, a = _problem(n=32, seed=6, rate=5.0)
+    _, b = _problem(n=32, seed=7, rate=40.0)
+    assert a.handle_rows.size < b.handle_rows.size / 4
+    solve_mve(a)
+    lowered = _count_lowerings(lambda: solve_mve(b))
+    assert lowered == 0
+
+
+def test_handles_by_row_give_the_gathered_layouts_energy_gradient_and_steps():
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from gttjax.geometry.dirichlet import pad_to_bucket
+    from gttjax.models import initial_guess, mve_model
+    from gttjax.solvers import mve_system as mv
+
+    _, prob = _problem(n=20, seed=8, rate=30.0)
+    model = mve_model(prob)
+    by_row = model.system
+    assert by_row.handles_by_row and by_row.handle_rows.shape[0] == prob.layout.n_rows
+    rows, mask = pad_to_bucket(prob.handle_rows)
+    targets, _ = pad_to_bucket(prob.handle_targets)
+    gathered = dataclasses.replace(by_row, handle_rows=jnp.asarray(rows), handle_targets=jnp.asarray(targets),
+                                   handle_mask=jnp.asarray(mask), handles_by_row=False)
+    x = jnp.asarray(prob.layout.pad_unknowns(initial_guess(model, "linearized")))
+    x = x + 0.01 * jnp.asarray(np.random.default_rng(0).standard_normal(x.shape))
+    lin_a, grad_a, energies_a = mv.linearize(x, by_row, "full")
+    lin_b, grad_b, energies_b = mv.linearize(x, gathered, "full")
+    assert energies_a[1] > 0
+    np.testing.assert_allclose(np.asarray(energies_a), np.asarray(energies_b), rtol=1e-13)
+    np.testing.assert_allclose(np.asarray(grad_a), np.asarray(grad_b), rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(np.asarray(lin_a.cdiag), np.asarray(lin_b.cdiag))
+    v = jnp.asarray(np.random.default_rng(1).standard_normal(x.shape))
+    np.testing.assert_allclose(np.asarray(mv.handle_tangent(v, by_row))[np.asarray(prob.handle_rows)],
+                               np.asarray(mv.handle_tangent(v, gathered))[: prob.handle_rows.size], rtol=1e-15)
 
 
 def test_factorisation_backends_agree_and_are_chosen_as_documented(monkeypatch):

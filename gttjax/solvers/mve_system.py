@@ -105,22 +105,38 @@ class MVESystem(eqx.Module):
     handle_mask: Bool[Array, " m"]
     lam: Float[Array, ""]
     barrier: FoldBarrier
+    # Handles by row: slot ``k`` is unknown row ``k`` (``m`` = rows; ``handle_rows`` is
+    # ``arange``, ``handle_mask`` marks the handles): the handle term is then elementwise, no
+    # gather or scatter, and its shapes do not depend on how many handles there are.
+    handles_by_row: bool = eqx.field(default=False, static=True)
 
 
 def full_vertices(x, system: MVESystem):
     return jnp.concatenate([x, system.fixed])
 
 
+def _at_handles(a, system: MVESystem):
+    """The rows of ``a`` (unknown rows) at the handle slots."""
+    return a if system.handles_by_row else a[system.handle_rows]
+
+
+def _from_handles(v, system: MVESystem, rows: int):
+    """The handle slots' values ``v`` summed into unknown rows (the transpose of :func:`_at_handles`)."""
+    if system.handles_by_row:
+        return v
+    return jnp.zeros((rows,) + v.shape[1:], v.dtype).at[system.handle_rows].add(v)
+
+
 def handle_tangent(dx, system: MVESystem):
     """``sqrt(2λ) S dx``: the handle rows' part of the stacked residual's JVP (padding handles 0)."""
-    return jnp.sqrt(2.0 * system.lam) * jnp.where(system.handle_mask[:, None], dx[system.handle_rows], 0.0)
+    return jnp.sqrt(2.0 * system.lam) * jnp.where(system.handle_mask[:, None], _at_handles(dx, system), 0.0)
 
 
 def _residuals_and_folded(x, system: MVESystem):
     V = full_vertices(x, system)
     r = mve_residual(V, system.rings, system.w, system.b)
     r = jnp.where(system.rings.row_mask[:, None], r, x)
-    c = jnp.where(system.handle_mask[:, None], x[system.handle_rows] - system.handle_targets, 0.0)
+    c = jnp.where(system.handle_mask[:, None], _at_handles(x, system) - system.handle_targets, 0.0)
     q, folded = _barrier_parts(V, system.barrier)
     return (r, jnp.sqrt(2.0 * system.lam) * c, q), folded
 
@@ -151,8 +167,8 @@ def energy_terms(x, system: MVESystem):
 
 def constraint_diagonal(x, system: MVESystem):
     """``2λ diag(SᵀS)`` per unknown row."""
-    ones = jnp.where(system.handle_mask, 2.0 * system.lam, 0.0)
-    return jnp.zeros(x.shape[0], x.dtype).at[system.handle_rows].add(ones)
+    ones = jnp.where(system.handle_mask, 2.0 * system.lam, 0.0).astype(x.dtype)
+    return _from_handles(ones, system, x.shape[0])
 
 
 class Linearization(eqx.Module):
@@ -198,7 +214,7 @@ def linearize(x, system: MVESystem, jacobian: str, assembly: str = "analytic"):
     Jq = _barrier_jacobian(V, system.barrier)
     (r, c, q), folded = _residuals_and_folded(x, system)
     if jacobian == "full":
-        grad_c = jnp.zeros_like(x).at[system.handle_rows].add(jnp.sqrt(2.0 * system.lam) * c)
+        grad_c = _from_handles(jnp.sqrt(2.0 * system.lam) * c, system, x.shape[0])
         grad = J.rmv(r, Jt) + grad_c + Jq.rmv(q, x.shape[0])
     else:
         _, pullback = jax.vjp(lambda y: residuals(y, system), x)
