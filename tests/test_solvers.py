@@ -285,6 +285,42 @@ def test_handles_by_row_give_the_gathered_layouts_energy_gradient_and_steps():
                                np.asarray(mv.handle_tangent(v, gathered))[: prob.handle_rows.size], rtol=1e-15)
 
 
+@pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="reads the resident memory from /proc")
+def test_superlu_factors_made_in_other_threads_give_their_memory_back():
+    # SciPy registers SuperLU's allocations per thread (scipy/scipy#15921): a factor made in one
+    # thread and freed in another leaked all of it (the preconditioner refreshes run in XLA's
+    # callback threads: 12 GB on one rough transfer). 8 factors of a 14.7k-row matrix made in
+    # short-lived threads and dropped here: 125 MB kept before, none now.
+    import gc
+    import threading
+
+    from gttjax.solvers.cholesky import SparseCholesky
+
+    def resident_mb():
+        return int(Path("/proc/self/statm").read_text().split()[1]) * 4096 / 2**20
+
+    m = 70
+    L1 = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(m, m))
+    L = sp.kronsum(L1, L1) + 0.01 * sp.eye(m * m)
+    K = sp.kron(np.array([[2.0, 0.5, 0.3], [0.5, 2.0, 0.2], [0.3, 0.2, 2.0]]), L).tocsc()
+    b = np.ones(K.shape[0])
+
+    def factor_in_a_thread():
+        box = []
+        t = threading.Thread(target=lambda: box.append(SparseCholesky(K, backend="superlu", block=3)))
+        t.start()
+        t.join()
+        assert np.abs(K @ box[0].solve(b) - b).max() < 1e-8
+        box.clear()
+        gc.collect()
+
+    factor_in_a_thread()
+    before = resident_mb()
+    for _ in range(8):
+        factor_in_a_thread()
+    assert resident_mb() - before < 40
+
+
 def test_factorisation_backends_agree_and_are_chosen_as_documented(monkeypatch):
     import scipy.sparse as sp
 

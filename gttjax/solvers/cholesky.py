@@ -44,6 +44,8 @@ kept. CHOLMOD (cvxopt) factors in double only.
 from __future__ import annotations
 
 import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.sparse as sp
@@ -57,6 +59,48 @@ PRECISIONS = ("double", "single")
 # A single-precision factor is kept when it inverts a probe to this relative error (CG then
 # needs 2 iterations to 1e-8 where the double factor needs 1: benchmarks/factorization.py).
 SINGLE_PROBE_TOL = 0.05
+
+
+# SciPy keeps SuperLU's allocations in a per-thread register: a factor made in one thread and
+# freed in another never returns its memory (scipy/scipy#15921, open in SciPy 1.17.1). The
+# preconditioner refreshes factor inside XLA's callback threads and the last reference goes
+# wherever it goes: a rough solve that refreshed at every step grew by ~40 MB per refresh, to
+# 12 GB on one 64² transfer. Every SuperLU factor is therefore made on one long-lived thread
+# and handed back to it to be freed (:class:`_OwnedSuperLU`); its solves may run anywhere.
+_SUPERLU_LOCK = threading.Lock()
+_SUPERLU_THREAD: list = []
+
+
+def _superlu_thread() -> ThreadPoolExecutor:
+    with _SUPERLU_LOCK:
+        if not _SUPERLU_THREAD:
+            _SUPERLU_THREAD.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="gttjax-superlu"))
+        return _SUPERLU_THREAD[0]
+
+
+class _OwnedSuperLU:
+    """A SciPy ``SuperLU`` factor made on :func:`_superlu_thread`, and freed there."""
+
+    __slots__ = ("_lu",)
+
+    def __init__(self, lu):
+        self._lu = lu
+
+    def solve(self, B):
+        return self._lu.solve(B)
+
+    def __del__(self):
+        box = [self._lu]  # the only reference left once the slot is cleared
+        self._lu = None
+        try:
+            _superlu_thread().submit(box.clear)
+        except RuntimeError:  # interpreter shutdown: the executor takes no more work
+            pass
+
+
+def _owned_splu(A, **options) -> _OwnedSuperLU:
+    """``scipy.sparse.linalg.splu(A, **options)`` on the SuperLU thread (its errors re-raised here)."""
+    return _superlu_thread().submit(lambda: _OwnedSuperLU(spla.splu(A, **options))).result()
 
 
 def available_backends() -> tuple[str, ...]:
@@ -166,8 +210,8 @@ class SparseCholesky:
 
     # -- SuperLU (SciPy): LU with a symmetric ordering and no pivoting (A is SPD) ---------
     def _splu(self, A):
-        return spla.splu(A, permc_spec="MMD_AT_PLUS_A" if self._perm is None else "NATURAL", diag_pivot_thresh=0.0,
-                         options={"SymmetricMode": True})
+        return _owned_splu(A, permc_spec="MMD_AT_PLUS_A" if self._perm is None else "NATURAL", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
 
     def _factor_superlu(self, A):
         try:
