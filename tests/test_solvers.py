@@ -285,19 +285,36 @@ def test_handles_by_row_give_the_gathered_layouts_energy_gradient_and_steps():
                                np.asarray(mv.handle_tangent(v, gathered))[: prob.handle_rows.size], rtol=1e-15)
 
 
-@pytest.mark.skipif(not Path("/proc/self/statm").exists(), reason="reads the resident memory from /proc")
+def _malloc_in_use():
+    """Bytes the C heap has handed out and not had back (glibc's mallinfo2, every arena and
+    mmapped chunk), or None where that is not available. Unlike the resident size it does not
+    count freed memory the allocator keeps."""
+    import ctypes
+    import ctypes.util
+
+    class MallInfo2(ctypes.Structure):
+        _fields_ = [(name, ctypes.c_size_t) for name in ("arena", "ordblks", "smblks", "hblks", "hblkhd",
+                                                         "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"))
+        libc.mallinfo2.restype = MallInfo2
+    except (OSError, AttributeError, TypeError):
+        return None
+    info = libc.mallinfo2()
+    return info.uordblks + info.hblkhd
+
+
+@pytest.mark.skipif(_malloc_in_use() is None, reason="needs glibc's mallinfo2 to count the C heap")
 def test_superlu_factors_made_in_other_threads_give_their_memory_back():
     # SciPy registers SuperLU's allocations per thread (scipy/scipy#15921): a factor made in one
     # thread and freed in another leaked all of it (the preconditioner refreshes run in XLA's
     # callback threads: 12 GB on one rough transfer). 8 factors of a 14.7k-row matrix made in
-    # short-lived threads and dropped here: 125 MB kept before, none now.
+    # short-lived threads and dropped here: 125 MB of resident memory kept before, none now.
     import gc
     import threading
 
     from gttjax.solvers.cholesky import SparseCholesky
-
-    def resident_mb():
-        return int(Path("/proc/self/statm").read_text().split()[1]) * 4096 / 2**20
 
     m = 70
     L1 = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(m, m))
@@ -315,10 +332,10 @@ def test_superlu_factors_made_in_other_threads_give_their_memory_back():
         gc.collect()
 
     factor_in_a_thread()
-    before = resident_mb()
+    before = _malloc_in_use()
     for _ in range(8):
         factor_in_a_thread()
-    assert resident_mb() - before < 40
+    assert (_malloc_in_use() - before) / 2**20 < 40
 
 
 def test_factorisation_backends_agree_and_are_chosen_as_documented(monkeypatch):
