@@ -44,8 +44,8 @@ kept. CHOLMOD (cvxopt) factors in double only.
 from __future__ import annotations
 
 import os
+import queue
 import threading
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import scipy.sparse as sp
@@ -67,19 +67,46 @@ SINGLE_PROBE_TOL = 0.05
 # wherever it goes: a rough solve that refreshed at every step grew by ~40 MB per refresh, to
 # 12 GB on one 64² transfer. Every SuperLU factor is therefore made on one long-lived thread
 # and handed back to it to be freed (:class:`_OwnedSuperLU`); its solves may run anywhere.
-_SUPERLU_LOCK = threading.Lock()
+# Factorisations from concurrent solves queue for that thread (they are serialised).
+_SUPERLU_TASKS: queue.SimpleQueue = queue.SimpleQueue()
+_SUPERLU_START = threading.Lock()
 _SUPERLU_THREAD: list = []
 
 
-def _superlu_thread() -> ThreadPoolExecutor:
-    with _SUPERLU_LOCK:
+def _superlu_worker():
+    while True:
+        task = _SUPERLU_TASKS.get()
+        task()
+        del task  # (a release's last reference goes here, on this thread)
+
+
+def _on_superlu_thread(fn):
+    """``fn()`` run on the SuperLU thread (started on first use); its result, or its error
+    re-raised here."""
+    with _SUPERLU_START:
         if not _SUPERLU_THREAD:
-            _SUPERLU_THREAD.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="gttjax-superlu"))
-        return _SUPERLU_THREAD[0]
+            thread = threading.Thread(target=_superlu_worker, name="gttjax-superlu", daemon=True)
+            thread.start()
+            _SUPERLU_THREAD.append(thread)
+    done, out = threading.Event(), {}
+
+    def task():
+        try:
+            out["value"] = fn()
+        except BaseException as exc:  # handed to the caller, raised there
+            out["error"] = exc
+        finally:
+            done.set()
+
+    _SUPERLU_TASKS.put(task)
+    done.wait()
+    if "error" in out:
+        raise out.pop("error")
+    return out.pop("value")
 
 
 class _OwnedSuperLU:
-    """A SciPy ``SuperLU`` factor made on :func:`_superlu_thread`, and freed there."""
+    """A SciPy ``SuperLU`` factor made on the SuperLU thread, and freed there."""
 
     __slots__ = ("_lu",)
 
@@ -90,17 +117,16 @@ class _OwnedSuperLU:
         return self._lu.solve(B)
 
     def __del__(self):
+        # SimpleQueue.put takes no lock that this thread could already hold, so this is safe
+        # wherever the collector runs it (the Python docs say so for __del__ methods).
         box = [self._lu]  # the only reference left once the slot is cleared
         self._lu = None
-        try:
-            _superlu_thread().submit(box.clear)
-        except RuntimeError:  # interpreter shutdown: the executor takes no more work
-            pass
+        _SUPERLU_TASKS.put(box.clear)
 
 
 def _owned_splu(A, **options) -> _OwnedSuperLU:
-    """``scipy.sparse.linalg.splu(A, **options)`` on the SuperLU thread (its errors re-raised here)."""
-    return _superlu_thread().submit(lambda: _OwnedSuperLU(spla.splu(A, **options))).result()
+    """``scipy.sparse.linalg.splu(A, **options)`` made on the SuperLU thread."""
+    return _on_superlu_thread(lambda: _OwnedSuperLU(spla.splu(A, **options)))
 
 
 def available_backends() -> tuple[str, ...]:
