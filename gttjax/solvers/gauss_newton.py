@@ -50,10 +50,8 @@ their centroid, so a rigid motion never changes the result. :func:`solve` stops 
 
 but the first two only count after a step whose linear solve was accurate (CG reached
 ``confirm_rtol``): a short step from a truncated inner solve says nothing about the
-minimiser. When one of them is met after an inexact step, the next step is solved to
-``accurate_rtol`` (CG, or a fresh factor if CG cannot get there) and the test is made again;
-where that step shows the inexact one was short and the test is no longer met, the steps after
-go back to the forcing term.
+minimiser. When one of them is met after an inexact step, the next steps are solved to
+``accurate_rtol`` (CG, or a fresh factor if CG cannot get there) and the test is made again.
 A non-finite energy is a failure ("non_finite"), never a convergence. With a model Jacobian
 (``jacobian="frozen"`` or ``"block-diagonal"``) the steps' fixed point is not the minimiser:
 a step or energy stop there also needs the decrease an exact Gauss-Newton step would still
@@ -448,9 +446,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
       ``length`` was under ``stol`` and ``E`` fell by under ``sqrt(stol)`` relative);
       ``E = 0`` always stops. With ``confirm_rtol`` set, ``etol`` and ``stol`` only count
       when the solve of that step reached ``confirm_rtol``; when met after an inexact solve,
-      the next solve goes to ``accurate_rtol`` (at most ``2 refresh_after`` CG iterations, then
-      a refreshed factor) and the test is made again (where it is no longer met, the solves
-      after go back to the forcing term). With ``check_gap`` (for a model Jacobian
+      later solves go to ``accurate_rtol`` (at most ``2 refresh_after`` CG iterations, then a
+      refreshed factor) and the test is made again. With ``check_gap`` (for a model Jacobian
       that is not the exact one), a stop on ``etol`` or ``stol`` where an exact Gauss-Newton
       step would still lower ``E`` by more than ``etol E`` (``½ ∇Eᵀ M⁻¹ ∇E``, ``M`` the
       preconditioner) is "stalled" (reason 5): the solve stops there, not converged.
@@ -524,12 +521,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
         accurate = state.accurate
         if self.confirm_rtol is not None:
             confirmed = met & state.exact_enough
-            # Accurate solves only while a test is met and awaits confirmation: where the
-            # accurate step shows the inexact one was short (the test no longer met), the
-            # forcing term takes over again. Kept on for good, a barrier-stiff guarded solve
-            # refreshed its factor at every later step (camelhead, a 28% disk with 64² gravel:
-            # 40 refreshes in a row, 1.2 s each, 284 s for the transfer).
-            accurate = met
+            accurate = accurate | met
         else:
             confirmed = met
         stop = exact | grad_ok | confirmed
