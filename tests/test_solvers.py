@@ -310,7 +310,8 @@ def test_superlu_factors_made_in_other_threads_give_their_memory_back():
     # SciPy registers SuperLU's allocations per thread (scipy/scipy#15921): a factor made in one
     # thread and freed in another leaked all of it (the preconditioner refreshes run in XLA's
     # callback threads: 12 GB on one rough transfer). 8 factors of a 14.7k-row matrix made in
-    # short-lived threads and dropped here: 125 MB of resident memory kept before, none now.
+    # short-lived threads and dropped here: the former cholesky.py kept 1.2 GB of C heap, this one
+    # under the bound.
     import gc
     import threading
 
