@@ -116,12 +116,13 @@ class _OwnedSuperLU:
     def solve(self, B):
         return self._lu.solve(B)
 
-    def __del__(self):
+    def __del__(self, _tasks=_SUPERLU_TASKS):
         # SimpleQueue.put takes no lock that this thread could already hold, so this is safe
-        # wherever the collector runs it (the Python docs say so for __del__ methods).
+        # wherever the collector runs it (the Python docs say so for __del__ methods). The
+        # queue is bound here: at interpreter exit the module's globals may already be None.
         box = [self._lu]  # the only reference left once the slot is cleared
         self._lu = None
-        _SUPERLU_TASKS.put(box.clear)
+        _tasks.put(box.clear)
 
 
 def _owned_splu(A, **options) -> _OwnedSuperLU:
