@@ -590,6 +590,55 @@ def test_cg_goes_on_past_a_loose_tolerance_while_within_min_steps():
     assert k_capped == 4 and capped < loose
 
 
+@pytest.mark.parametrize("eager", [True, False])
+def test_after_a_failed_accurate_solve_later_accurate_solves_factor_first(eager):
+    # An accurate solve (a stopping test awaits confirmation) that CG cannot finish with the
+    # factor it has factors again and solves once more; the CG iterations of both attempts are
+    # counted. From then on every accurate solve factors first (on the fold barrier each failed
+    # CG run cost more than the factorisation: Fertility at 1.15M vertices, 128² gravel); with
+    # eager_refresh=False the next one tries the older factor again first.
+    import dataclasses
+
+    import equinox as eqx
+    import jax.numpy as jnp
+    import lineax as lx
+    import optimistix as optx
+
+    from gttjax.models import initial_guess, mve_model
+    from gttjax.solvers import gauss_newton as gn
+    from gttjax.solvers import preconditioner
+
+    prob = _rough_cylinder(32, 0.3)
+    model = mve_model(prob)
+    system = model.system
+    y0 = jnp.asarray(prob.layout.pad_unknowns(initial_guess(model, "linearized")))
+    fn = gn.residual_with_block_jvp("full", "analytic")
+
+    def f_info(y):
+        r, lin, _ = jax.linearize(lambda v: fn(v, system), y, has_aux=True)
+        return optx.FunctionInfo.ResidualJac(r, lx.FunctionLinearOperator(lin, jax.eval_shape(lambda: y)))
+
+    cap = 8  # 2 refresh_after: an accurate attempt's CG budget before it factors again
+    with preconditioner.registered(model.lls.factor.solve, prob.n_unknown) as token:
+        opt = gn.make_solver("gn", tol=1e-8, length=1.0, token=token, system=system,
+                             colours=prob.layout.column_colours, refresh_after=cap // 2)
+        descent = dataclasses.replace(opt.descent, eager_refresh=eager)
+        state = eqx.tree_at(lambda s: s.accurate, descent.init(y0, None), jnp.array(True))
+        first = descent.query(y0, f_info(y0), state)
+        # The flat-texture factor cannot reach accurate_rtol in 4 iterations on this steep gravel.
+        assert int(first.refreshes) == 1 and int(first.cg_steps) > cap
+        assert bool(first.eager) == eager and bool(first.refresh) == eager
+        y1 = y0 - 0.5 * first.newton
+        second = descent.query(y1, f_info(y1), first)
+        assert int(second.refreshes) == 2
+        if eager:
+            assert int(second.cg_steps) <= cap  # factored first: one attempt, no failed one
+        else:
+            assert int(second.cg_steps) > cap  # the older factor was tried again, and failed
+        for t in (int(first.token), int(second.token)):
+            preconditioner.discard(t)
+
+
 def test_a_refresh_that_would_not_fit_in_memory_is_refused_and_the_solve_still_converges(monkeypatch):
     # The 3n x 3n factor of a preconditioner refresh needs memory; when it would not fit, the
     # host refuses it (hands the factor in use back) and the solve goes on with more CG.

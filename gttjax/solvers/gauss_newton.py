@@ -51,7 +51,10 @@ their centroid, so a rigid motion never changes the result. :func:`solve` stops 
 but the first two only count after a step whose linear solve was accurate (CG reached
 ``confirm_rtol``): a short step from a truncated inner solve says nothing about the
 minimiser. When one of them is met after an inexact step, the next steps are solved to
-``accurate_rtol`` (CG, or a fresh factor if CG cannot get there) and the test is made again.
+``accurate_rtol`` (CG, or a fresh factor if CG cannot get there) and the test is made again;
+once CG could not get there with the factor it had, every later accurate solve factors first
+(on the fold barrier the Gauss-Newton matrix moves too much from step to step for an older
+factor, and each failed CG run cost more than the factorisation).
 A non-finite energy is a failure ("non_finite"), never a convergence. With a model Jacobian
 (``jacobian="frozen"`` or ``"block-diagonal"``) the steps' fixed point is not the minimiser:
 a step or energy stop there also needs the decrease an exact Gauss-Newton step would still
@@ -414,9 +417,10 @@ class _DescentState(eqx.Module):
     refresh: Any  # factor the Gauss-Newton matrix before the next solve
     accurate: Any  # solve to accurate_rtol (a stopping test was met after an inexact solve)
     exact_enough: Any  # the last solve reached confirm_rtol
-    cg_steps: Any  # CG iterations of the last solve
+    cg_steps: Any  # CG iterations of the last solve (a failed attempt before a refresh included)
     refreshes: Any  # preconditioner refreshes so far
     unrefreshable: Any  # a refresh was refused (the factor would not fit in memory): no more tries
+    eager: Any  # an accurate solve failed with the factor it had: refresh before each accurate solve
 
 
 def _energy(f_info):
@@ -447,7 +451,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
       ``E = 0`` always stops. With ``confirm_rtol`` set, ``etol`` and ``stol`` only count
       when the solve of that step reached ``confirm_rtol``; when met after an inexact solve,
       later solves go to ``accurate_rtol`` (at most ``2 refresh_after`` CG iterations, then a
-      refreshed factor) and the test is made again. With ``check_gap`` (for a model Jacobian
+      refreshed factor; after the first such refresh, a refreshed factor first) and the test
+      is made again. With ``check_gap`` (for a model Jacobian
       that is not the exact one), a stop on ``etol`` or ``stol`` where an exact Gauss-Newton
       step would still lower ``E`` by more than ``etol E`` (``½ ∇Eᵀ M⁻¹ ∇E``, ``M`` the
       preconditioner) is "stalled" (reason 5): the solve stops there, not converged.
@@ -470,6 +475,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
     refresh: bool = eqx.field(default=False, static=True)
     refresh_after: int = eqx.field(default=30, static=True)
     refresh_first: bool = eqx.field(default=False, static=True)
+    eager_refresh: bool = eqx.field(default=True, static=True)
 
     def init(self, y, f_info_struct):
         f = jnp.array(False)
@@ -477,7 +483,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
         token = jnp.asarray(getattr(self.linear_solver, "token", 0))
         return _DescentState(y, optx.RESULTS.successful, f, zero, jnp.array(True), jnp.array(jnp.inf),
                              jnp.array(0.0), jnp.array(jnp.inf), token, jnp.array(self.refresh_first), f,
-                             jnp.array(True), zero, zero, f)
+                             jnp.array(True), zero, zero, f, f)
 
     def _solve(self, operator, f_info, token, rtol, max_steps, flat=True):
         solver = self.linear_solver
@@ -545,7 +551,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
             return _DescentState(newton=jax.tree.map(jnp.zeros_like, y), result=optx.RESULTS.successful,
                                  small=jnp.array(True), reason=reason, token=state.token, refresh=state.refresh,
                                  exact_enough=state.exact_enough, cg_steps=jnp.array(0),
-                                 refreshes=state.refreshes, unrefreshable=state.unrefreshable, **common)
+                                 refreshes=state.refreshes, unrefreshable=state.unrefreshable, eager=state.eager,
+                                 **common)
 
         def newton_solve():
             operator = f_info.jac
@@ -559,7 +566,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
             if not self.refresh:
                 newton, result, its, rel = self._solve(operator, f_info, state.token, rtol, max_steps)
                 token, refreshes, refresh_next = state.token, state.refreshes, jnp.array(False)
-                off = state.unrefreshable
+                off, eager, spent = state.unrefreshable, state.eager, its
             else:
                 full_steps = max_steps
                 max_steps = jnp.where(accurate, max(2 * self.refresh_after, 1), max_steps)
@@ -570,7 +577,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
                 # host hands the same token back: it would not fit in memory) ends the
                 # refreshes of this solve, and CG gets its full max_steps instead.
                 def attempt(carry):
-                    _, token, refresh_now, refreshes, off, _ = carry
+                    _, token, refresh_now, refreshes, off, _, spent = carry
                     refresh_now = refresh_now & ~off
                     new = jax.lax.cond(refresh_now, lambda: self.model.factor(operator, y, token), lambda: token)
                     refused = refresh_now & (new == token)
@@ -580,15 +587,22 @@ class InexactNewtonDescent(optx.NewtonDescent):
                     out = self._solve(operator, f_info, new, rtol, jnp.where(off, full_steps, max_steps),
                                       flat=refreshes == 0)
                     again = accurate & ~(out[3] <= self.accurate_rtol) & ~done & ~off
-                    return again, new, again, refreshes, off, out
+                    return again, new, again, refreshes, off, out, spent + out[2]
 
                 dummy = jax.eval_shape(lambda: self._solve(operator, f_info, state.token, rtol, max_steps))
                 dummy = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), dummy)
-                _, token, _, refreshes, off, out = jax.lax.while_loop(
+                _, token, _, refreshes, off, out, spent = jax.lax.while_loop(
                     lambda c: c[0], attempt,
-                    (jnp.array(True), state.token, state.refresh, state.refreshes, state.unrefreshable, dummy))
+                    (jnp.array(True), state.token, state.refresh, state.refreshes, state.unrefreshable, dummy,
+                     jnp.zeros_like(dummy[2])))
                 newton, result, its, rel = out
-                refresh_next = (its > self.refresh_after) & ~off
+                # An accurate solve that CG could not finish with the factor it had (it factored
+                # again after up to 2 refresh_after iterations): the Gauss-Newton matrix moves too
+                # much from step to step for an older factor (the fold barrier's rows), so every
+                # later accurate solve factors first instead of paying for a failed CG run.
+                failed = accurate & ~state.refresh & (refreshes > state.refreshes)
+                eager = (state.eager | failed) if self.eager_refresh else state.eager
+                refresh_next = ((its > self.refresh_after) | eager) & ~off
             if self.model is not None and self.model.jacobian != "full":
                 # A model step may point uphill: take the preconditioned gradient instead,
                 # which descends for any SPD preconditioner (and is no accurate step).
@@ -597,8 +611,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
                 rel = jnp.where(uphill, jnp.inf, rel)
             exact_enough = jnp.array(True) if self.confirm_rtol is None else rel <= self.confirm_rtol
             return _DescentState(newton=newton, result=result, small=jnp.array(False), reason=jnp.array(0),
-                                 token=token, refresh=refresh_next, exact_enough=exact_enough, cg_steps=its,
-                                 refreshes=refreshes, unrefreshable=off, **common)
+                                 token=token, refresh=refresh_next, exact_enough=exact_enough, cg_steps=spent,
+                                 refreshes=refreshes, unrefreshable=off, eager=eager, **common)
 
         return jax.lax.cond(stop, stopped, newton_solve)
 
