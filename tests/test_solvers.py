@@ -339,6 +339,23 @@ def test_superlu_factors_made_in_other_threads_give_their_memory_back():
     assert (_malloc_in_use() - before) / 2**20 < 40
 
 
+def test_a_process_that_factored_with_superlu_exits_cleanly():
+    # A SuperLU factor still alive at exit was freed on the main thread during the interpreter's
+    # teardown (its own thread, a daemon, is stopped by then), which SciPy's per-thread register
+    # does not survive: the script exited with status 120 after "TypeError: an integer is
+    # required" on flushing stdout. Now they are freed on their thread at exit.
+    import subprocess
+    import sys
+
+    script = ("import numpy as np, scipy.sparse as sp\n"
+              "from gttjax.solvers.cholesky import SparseCholesky\n"
+              "f = SparseCholesky(sp.eye(100, format='csc') * 2.0, backend='superlu')\n"
+              "print(f.solve(np.ones(100))[0])\n")
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, (run.returncode, run.stderr)
+    assert run.stdout.strip() == "0.5" and "Exception ignored" not in run.stderr, run.stderr
+
+
 def test_factorisation_backends_agree_and_are_chosen_as_documented(monkeypatch):
     import scipy.sparse as sp
 

@@ -43,9 +43,11 @@ kept. CHOLMOD (cvxopt) factors in double only.
 
 from __future__ import annotations
 
+import atexit
 import os
 import queue
 import threading
+import weakref
 
 import numpy as np
 import scipy.sparse as sp
@@ -71,6 +73,7 @@ SINGLE_PROBE_TOL = 0.05
 _SUPERLU_TASKS: queue.SimpleQueue = queue.SimpleQueue()
 _SUPERLU_START = threading.Lock()
 _SUPERLU_THREAD: list = []
+_LIVE_SUPERLU: weakref.WeakSet = weakref.WeakSet()  # every _OwnedSuperLU not yet released
 
 
 def _superlu_worker():
@@ -108,10 +111,11 @@ def _on_superlu_thread(fn):
 class _OwnedSuperLU:
     """A SciPy ``SuperLU`` factor made on the SuperLU thread, and freed there."""
 
-    __slots__ = ("_lu",)
+    __slots__ = ("_lu", "__weakref__")
 
     def __init__(self, lu):
         self._lu = lu
+        _LIVE_SUPERLU.add(self)
 
     def solve(self, B):
         return self._lu.solve(B)
@@ -119,10 +123,31 @@ class _OwnedSuperLU:
     def __del__(self, _tasks=_SUPERLU_TASKS):
         # SimpleQueue.put takes no lock that this thread could already hold, so this is safe
         # wherever the collector runs it (the Python docs say so for __del__ methods). The
-        # queue is bound here: at interpreter exit the module's globals may already be None.
+        # queue is bound as a default: at interpreter exit the module's globals may be None.
+        if self._lu is None:  # released at exit (_release_at_exit)
+            return
         box = [self._lu]  # the only reference left once the slot is cleared
         self._lu = None
         _tasks.put(box.clear)
+
+
+def _release_at_exit():
+    """Free every live SuperLU factor on the SuperLU thread before the interpreter shuts down.
+
+    Left to the interpreter's teardown, a factor was freed on the main thread (the SuperLU
+    thread is a daemon, stopped by then), which SciPy's per-thread allocation register does
+    not survive: a script that had factored with SuperLU exited with status 120 after
+    "TypeError: an integer is required" on flushing stdout."""
+    if not _SUPERLU_THREAD:
+        return
+    held = []
+    for owned in list(_LIVE_SUPERLU):
+        held.append(owned._lu)
+        owned._lu = None
+    _on_superlu_thread(held.clear)
+
+
+atexit.register(_release_at_exit)
 
 
 def _owned_splu(A, **options) -> _OwnedSuperLU:
