@@ -451,8 +451,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
       ``E = 0`` always stops. With ``confirm_rtol`` set, ``etol`` and ``stol`` only count
       when the solve of that step reached ``confirm_rtol``; when met after an inexact solve,
       later solves go to ``accurate_rtol`` (at most ``2 refresh_after`` CG iterations, then a
-      refreshed factor; after the first such refresh, a refreshed factor first) and the test
-      is made again. With ``check_gap`` (for a model Jacobian
+      refreshed factor; after the first such refresh, a refreshed factor first, unless
+      ``eager_refresh=False``) and the test is made again. With ``check_gap`` (for a model Jacobian
       that is not the exact one), a stop on ``etol`` or ``stol`` where an exact Gauss-Newton
       step would still lower ``E`` by more than ``etol E`` (``½ ∇Eᵀ M⁻¹ ∇E``, ``M`` the
       preconditioner) is "stalled" (reason 5): the solve stops there, not converged.
