@@ -17,7 +17,9 @@ What it asks: is a relief gain above 1 the texture's stretch on the base (which
 ``hold_relief`` compensates, relief_diagnosis.py), or the base's coarseness at the texture's
 scale (a few patch vertices under thousands of texture vertices)? A second table holds, on
 the bundled meshes, 1% and 5% of the texture's vertices at their displacement-mapped place
-as well (``texture_rate``): handles the coarse patch lacks.
+as well (``texture_rate``): handles the coarse patch lacks; and 10%, 20% and 40%, which hold
+the result ever nearer the displacement mapping (eq. 1): how much of the excess relief more
+such handles remove, and what they cost in iterations and time.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ CASES = [
     ("spot (demo patch)", "spot.obj", DEMO_CENTER, ("abs", DEMO_RADIUS), (0, 1)),
 ]
 TEXTURES = ("gravel (bundled)", "terrain (USGS DEM)")
-TEXTURE_RATES = (0.0, 1.0, 5.0)
+TEXTURE_RATES = (0.0, 1.0, 5.0, 10.0, 20.0, 40.0)
 
 
 def main():
