@@ -642,7 +642,7 @@ def test_after_a_failed_accurate_solve_later_accurate_solves_factor_first(eager)
         descent = dataclasses.replace(opt.descent, eager_refresh=eager)
         state = eqx.tree_at(lambda s: s.accurate, descent.init(y0, None), jnp.array(True))
         first = descent.query(y0, f_info(y0), state)
-        # The flat-texture factor cannot reach accurate_rtol in 4 iterations on this steep gravel.
+        # The flat-texture factor cannot reach accurate_rtol in `cap` iterations on this steep gravel.
         assert int(first.refreshes) == 1 and int(first.cg_steps) > cap
         assert bool(first.eager) == eager and bool(first.refresh) == eager
         y1 = y0 - 0.5 * first.newton
