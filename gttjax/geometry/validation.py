@@ -112,7 +112,8 @@ def validated_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarra
     n = V.shape[0]
     # One integer per face (exact while n³ fits in int64) sorts far faster than rows.
     keys = (canon[:, 0] * n + canon[:, 1]) * n + canon[:, 2] if n < 2_000_000 else canon
-    sorted_keys = np.sort(keys, axis=0) if keys.ndim == 1 else keys[np.lexsort(keys.T[::-1])]
+    # (Stable: faster on a mesh's face order, as in _Edges.)
+    sorted_keys = np.sort(keys, kind="stable") if keys.ndim == 1 else keys[np.lexsort(keys.T[::-1])]
     repeat = sorted_keys[1:] == sorted_keys[:-1]
     if (repeat if repeat.ndim == 1 else repeat.all(axis=1)).any():  # only then find which (a slower sort)
         _, first, counts = np.unique(keys, axis=0 if keys.ndim == 2 else None, return_index=True, return_counts=True)
@@ -142,9 +143,10 @@ class _Edges:
         self.src = F.ravel()
         self.dst = F[:, [1, 2, 0]].ravel()
         und = np.minimum(self.src, self.dst).astype(np.int64) * nv + np.maximum(self.src, self.dst)
-        # Not a stable sort (a third faster): which of an edge's two half-edges comes first
-        # matters to no check.
-        self.order = np.argsort(und)
+        # A stable sort: NumPy's is a radix/timsort that takes the runs of a mesh's face order
+        # (2.7x faster than the default quicksort at 1.15M vertices, 3.5M half-edges: 0.22 s
+        # against 0.58 s; with the faces shuffled 0.67 s against 0.77 s).
+        self.order = np.argsort(und, kind="stable")
         su = und[self.order]
         starts = np.flatnonzero(np.concatenate([[True], su[1:] != su[:-1]])) if su.size else np.zeros(0, np.int64)
         self.counts = np.diff(np.append(starts, su.size))
@@ -179,24 +181,29 @@ def _check_vertex_fans(F: np.ndarray, nv: int, used: np.ndarray, edges: _Edges |
     Corners (face, vertex) are joined across each interior edge to the corner of the same
     vertex in the face on the other side; the joined groups are the fans, so a vertex is
     manifold when its corners form one group. Vectorised (``igl.is_vertex_manifold`` walks
-    the fans one vertex at a time: 3.4 s on 1.5M faces, this about 1 s).
+    the fans one vertex at a time: 3.4 s on 1.5M faces, this about 0.35 s on 2.3M faces).
     """
-    from scipy.sparse import coo_matrix
+    from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import connected_components
 
     e = _Edges(F, nv) if edges is None else edges
     m = F.shape[0]
     src = e.src
     h1, h2 = e.h1, e.h2  # the two half-edges of an interior edge
-    # Half-edge h = 3f + k runs from corner 3f + k to corner 3f + (k + 1) % 3; its twin runs
-    # the other way, so start joins end and end joins start.
+    # Half-edge h = 3f + k leaves corner 3f + k; its twin enters that vertex, in the face on the
+    # other side, at the twin's end corner. Each corner points to that one corner across its
+    # outgoing edge (none on a boundary edge): a graph of at most one edge per row, built as
+    # CSR without a sort, whose weak components are the fans.
     def end(h):
-        return h - h % 3 + (h % 3 + 1) % 3
+        return h + np.where(h % 3 == 2, -2, 1)
 
-    a = np.concatenate([h1, end(h1)])
-    b = np.concatenate([end(h2), h2])
-    graph = coo_matrix((np.ones(a.size, dtype=np.int8), (a, b)), shape=(3 * m, 3 * m))
-    n_fans, label = connected_components(graph, directed=False)
+    nxt = np.full(3 * m, -1, dtype=np.int64)
+    nxt[h1], nxt[h2] = end(h2), end(h1)
+    has = nxt >= 0
+    indptr = np.zeros(3 * m + 1, dtype=np.int64)
+    np.cumsum(has, out=indptr[1:])
+    graph = csr_matrix((np.ones(int(indptr[-1]), dtype=np.int8), nxt[has], indptr), shape=(3 * m, 3 * m))
+    n_fans, label = connected_components(graph, directed=True, connection="weak")
     first = np.full(n_fans, -1, dtype=np.int64)
     first[label[::-1]] = np.arange(3 * m)[::-1]
     fans = np.bincount(src[first], minlength=nv)
