@@ -465,6 +465,83 @@ def test_vertex_blocked_matrices_factor_in_nested_dissection_order(monkeypatch):
     assert np.abs(X2 - X).max() < 1e-10 * np.abs(X).max()
 
 
+@pytest.mark.parametrize("precision", ["double", "single"])
+def test_a_refactored_factor_is_the_fresh_factor_of_its_matrix_and_consumes_the_old_one(precision):
+    # A preconditioner refresh factors a matrix of one pattern again: refactored() reuses the
+    # analysis (CHOLMOD's symbolic factor, refilled in place; SuperLU's nested-dissection
+    # order) and must give the very factor a fresh SparseCholesky gives, bit for bit.
+    import scipy.sparse as sp
+
+    from gttjax.errors import GTTError
+    from gttjax.solvers import cholesky
+
+    L = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(30, 30))
+    G = (sp.kron(L, sp.eye(30)) + sp.kron(sp.eye(30), L)).tocsc()  # a 30 x 30 grid: 2700 rows
+    rng = np.random.default_rng(3)
+
+    def matrix(seed):
+        C = np.random.default_rng(seed).standard_normal((3, 3))
+        return (sp.kron(C @ C.T + 3 * np.eye(3), G) + sp.eye(3 * G.shape[0])).tocsc()
+
+    A, A2 = matrix(0), matrix(1)
+    B = rng.standard_normal((A.shape[0], 2))
+    for backend in cholesky.available_backends():
+        old = cholesky.SparseCholesky(A, backend=backend, precision=precision, block=3)
+        new = old.refactored(A2, precision=precision, block=3)
+        fresh = cholesky.SparseCholesky(A2, backend=backend, precision=precision, block=3)
+        assert new.reused and not fresh.reused and new.backend == backend
+        assert new.precision == fresh.precision
+        assert np.array_equal(new.solve(B), fresh.solve(B)), backend  # bit for bit
+        assert np.abs(A2 @ new.solve(B) - B).max() < (1e-4 if new.precision == "single" else 1e-10) * np.abs(B).max()
+        with pytest.raises(GTTError, match="consumed"):
+            old.solve(B)
+        # Another pattern (a coupling dropped): a fresh factorisation, correct.
+        D = (A2 + sp.diags(np.ones(A2.shape[0] - 1), 1) * 0.1 + sp.diags(np.ones(A2.shape[0] - 1), -1) * 0.1).tocsc()
+        other = new.refactored(D, precision=precision, block=3)
+        assert not other.reused
+        assert np.abs(D @ other.solve(B) - B).max() < (1e-4 if other.precision == "single" else 1e-10) * np.abs(B).max()
+        # A matrix given with unsorted indices and duplicates has the same pattern, once canonical.
+        C = sp.coo_matrix(A)
+        dup = sp.csc_matrix((np.concatenate([0.5 * C.data, 0.5 * C.data]),
+                             (np.concatenate([C.row, C.row]), np.concatenate([C.col, C.col]))), shape=A.shape)
+        again = cholesky.SparseCholesky(A, backend=backend, precision=precision, block=3).refactored(dup, precision,
+                                                                                                     block=3)
+        assert again.reused
+        assert np.abs(A @ again.solve(B) - B).max() < (1e-4 if again.precision == "single" else 1e-10) * np.abs(B).max()
+
+
+def test_refreshes_reuse_the_analysis_of_the_factor_they_replace_and_give_the_same_solve(monkeypatch):
+    # A rough solve refreshes its preconditioner several times; every refresh after the first
+    # refactors the factor it replaces (the pinned flat-texture factor is never touched), and
+    # the solve is the one fresh factorisations give, bit for bit.
+    from gttjax.solvers import cholesky, preconditioner
+
+    prob = _rough_cylinder(32, 0.3)  # steep gravel: 2 refreshes within 20 iterations
+    calls = []
+    real = cholesky.SparseCholesky.refactored
+
+    def spy(self, A, *args, **kwargs):
+        out = real(self, A, *args, **kwargs)
+        calls.append(out.reused)
+        return out
+
+    monkeypatch.setattr(cholesky.SparseCholesky, "refactored", spy)
+    held = set(preconditioner._factors)
+    reused = solve_mve(prob, tol=1e-8, max_iterations=20)
+    refreshes = reused.history["preconditioner_refreshes"]
+    assert refreshes >= 2 and calls == [True] * (refreshes - 1)
+    assert set(preconditioner._factors) == held  # the last factor released too
+
+    def fresh(self, A, precision="double", block=1):
+        self._consume()
+        return cholesky.SparseCholesky(A, backend=self.backend, precision=precision, block=block)
+
+    monkeypatch.setattr(cholesky.SparseCholesky, "refactored", fresh)
+    plain = solve_mve(prob, tol=1e-8, max_iterations=20)
+    assert plain.history["preconditioner_refreshes"] == refreshes
+    assert np.array_equal(np.asarray(plain.vertices), np.asarray(reused.vertices))
+
+
 def test_two_solves_in_two_threads_match_the_solves_one_after_the_other():
     # The preconditioners of jitted solves are named by tokens, not kept in a shared slot.
     import threading

@@ -222,6 +222,16 @@ def nested_dissection(A: sp.spmatrix, block: int = 1) -> np.ndarray | None:
     return (order[:, None] + n * np.arange(block)[None, :]).ravel()
 
 
+def _canonical_csc(A) -> sp.csc_matrix:
+    """``A`` as a float64 CSC matrix with sorted indices and no duplicates (its pattern then
+    names the matrix's structure, for :meth:`SparseCholesky.refactored`)."""
+    A = sp.csc_matrix(A, dtype=np.float64)
+    if not A.has_canonical_format:
+        A = A.copy()  # (sum_duplicates works in place, and the arrays may be the caller's)
+        A.sum_duplicates()
+    return A
+
+
 class SparseCholesky:
     """A factorisation of a symmetric positive definite SciPy matrix; ``solve`` applies ``A⁻¹``.
 
@@ -238,10 +248,11 @@ class SparseCholesky:
         :func:`nested_dissection`'s order. Only the ordering uses it.
     """
 
-    def __init__(self, A: sp.spmatrix, backend: str | None = "auto", precision: str = "double", block: int = 1):
+    def __init__(self, A: sp.spmatrix, backend: str | None = "auto", precision: str = "double", block: int = 1,
+                 *, _analysis: dict | None = None):
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-        A = sp.csc_matrix(A, dtype=np.float64)
+        A = _canonical_csc(A)
         if A.shape[0] != A.shape[1]:
             raise ValueError(f"Cholesky needs a square matrix, got {A.shape}")
         if not np.isfinite(A.data).all():
@@ -250,15 +261,56 @@ class SparseCholesky:
         self.backend = resolve_backend(backend)
         self.precision = "double"
         self.probe_error = None  # a kept single-precision factor's probe error
+        self.reused = _analysis is not None  # whether an earlier factor's analysis was reused
+        self._pattern = (A.indptr, A.indices)
         self._perm = None
+        self._symbolic = None  # CHOLMOD: the cvxopt matrix and its lower-triangle mask
         if self.backend == "superlu":
             # CHOLMOD orders for itself; SuperLU gets the nested-dissection order, if any.
-            self._perm = nested_dissection(A, block)
+            self._perm = _analysis["perm"] if _analysis is not None else nested_dissection(A, block)
             if self._perm is not None:
                 A = A[self._perm][:, self._perm].tocsc()
         if precision == "single" and self.backend == "superlu" and self._factor_superlu_single(A):
             return
-        getattr(self, f"_factor_{self.backend}")(A)
+        if self.backend == "cholmod":
+            self._factor_cholmod(A, _analysis)
+        else:
+            self._factor_superlu(A)
+
+    def refactored(self, A: sp.spmatrix, precision: str = "double", block: int = 1) -> "SparseCholesky":
+        """A factor of ``A`` on this one's backend, reusing its analysis where ``A`` has its
+        sparsity pattern. **This factor is consumed**: ``solve`` raises on it afterwards.
+
+        A preconditioner refresh factors a matrix of one pattern again and again (the
+        Gauss-Newton matrix at a new point). With the same pattern CHOLMOD refactors in place,
+        its symbolic analysis and the cvxopt matrix refilled instead of made anew (about 0.13 s
+        of 0.52 s at 37k rows and 2.5M nonzeros), and SuperLU keeps the nested-dissection order
+        (about 0.15 s there; the old factor is freed first, so that two are never held at once).
+        The factor is the one a fresh :class:`SparseCholesky` of ``A`` would be, bit for bit
+        (both orderings are deterministic functions of the pattern). A matrix of another
+        pattern gets a fresh factorisation.
+        """
+        C = _canonical_csc(A)
+        same = (self._alive() and C.shape == (self.n, self.n)
+                and np.array_equal(C.indptr, self._pattern[0]) and np.array_equal(C.indices, self._pattern[1]))
+        analysis = None
+        if same:
+            analysis = {"perm": self._perm, "symbolic": self._symbolic, "factor": self._f}
+            if self.backend == "cholmod" and self._symbolic is None:
+                analysis = None
+        try:
+            if self.backend == "superlu" or analysis is None:
+                self._consume()  # (a CHOLMOD factor reused is refilled in place instead)
+            return SparseCholesky(C, backend=self.backend, precision=precision, block=block, _analysis=analysis)
+        finally:
+            self._consume()
+
+    def _alive(self) -> bool:
+        return getattr(self, "_f", None) is not None
+
+    def _consume(self):
+        self._f = None
+        self._symbolic = None
 
     # -- SuperLU (SciPy): LU with a symmetric ordering and no pivoting (A is SPD) ---------
     def _splu(self, A):
@@ -296,24 +348,37 @@ class SparseCholesky:
         return True
 
     # -- CHOLMOD (cvxopt): supernodal Cholesky --------------------------------------------
-    def _factor_cholmod(self, A):
-        from cvxopt import cholmod, spmatrix
+    def _factor_cholmod(self, A, reuse=None):
+        from cvxopt import cholmod, matrix, spmatrix
 
-        A = A.tocoo()
-        lower = A.row >= A.col
         self._cholmod = cholmod
-        self._A = spmatrix(A.data[lower], A.row[lower].astype(int), A.col[lower].astype(int), A.shape)
+        if reuse is not None:
+            # The same pattern: the lower triangle's values, in the cvxopt matrix's own
+            # (column-major, rows sorted: a canonical CSC's) order, and the factor refilled.
+            cm, lower = reuse["symbolic"]
+            cm.V = matrix(A.data[lower])
+            f = reuse["factor"]
+        else:
+            rows = A.indices
+            cols = np.repeat(np.arange(A.shape[1]), np.diff(A.indptr))
+            lower = rows >= cols
+            cm = spmatrix(A.data[lower], rows[lower].astype(int), cols[lower].astype(int), A.shape)
+            f = None
         opts = cholmod.options
         saved = dict(opts)
         opts["supernodal"] = 2
         try:
-            self._f = cholmod.symbolic(self._A, uplo="L")
-            cholmod.numeric(self._A, self._f)
+            if f is None:
+                f = cholmod.symbolic(cm, uplo="L")
+            cholmod.numeric(cm, f)
         except ArithmeticError as exc:
             raise GTTError(f"sparse Cholesky failed: the matrix is not positive definite ({exc})") from exc
         finally:
             opts.clear()
             opts.update(saved)
+        self._f = f
+        # Kept for refactored() when cvxopt holds exactly the lower triangle's entries.
+        self._symbolic = (cm, lower) if len(cm.V) == int(lower.sum()) else None
 
     def _solve_cholmod(self, B):
         from cvxopt import matrix
@@ -324,6 +389,8 @@ class SparseCholesky:
 
     def solve(self, B) -> np.ndarray:
         """``A⁻¹ B`` for ``B`` of shape ``(n,)`` or ``(n, k)``."""
+        if not self._alive():
+            raise GTTError("this factor was consumed by refactored(); solve with the factor it returned")
         B = np.asarray(B, dtype=np.float64)
         flat = B.reshape(self.n, -1)
         if self._perm is None:

@@ -295,25 +295,38 @@ def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, 
                                 precision="double"):
     """Host side of :meth:`GaussNewtonModel.factor`: assemble and factor (in ``precision``,
     :class:`~gttjax.solvers.cholesky.SparseCholesky`), drop the factor it replaces first (so
-    that two factors are never held at once). When the factor would not fit in memory
-    (:func:`refresh_bytes`), the preconditioner in use is kept: its own token is handed back,
-    which tells :class:`InexactNewtonDescent` to stop asking."""
+    that two factors are never held at once). A refreshed factor it replaces lends its
+    analysis (:meth:`~gttjax.solvers.cholesky.SparseCholesky.refactored`: the matrix's pattern
+    is the same from point to point); the pinned starting factor is left as it is. When the
+    factor would not fit in memory (:func:`refresh_bytes`), the preconditioner in use is kept:
+    its own token is handed back, which tells :class:`InexactNewtonDescent` to stop asking."""
     n = int(np.asarray(row_mask).sum())
     lin = mv.Linearization(BlockSparseJacobian(blocks, nbr, rev, unknown), None, FaceJacobian(grads, faces), cdiag)
     M = gauss_newton_matrix(lin, n)
     avail = available_memory()
     if avail is not None and refresh_bytes(M.shape[0], M.nnz) > REFRESH_MEMORY_SHARE * avail:
         return int(previous)  # refused: the descent goes on with this factor
-    preconditioner.discard(previous)
-    factor = SparseCholesky(M, precision=precision, block=3)
+    replaced = getattr(preconditioner.take(previous), "factor", None)
+    if replaced is not None:
+        factor = replaced.refactored(M, precision=precision, block=3)
+    else:
+        factor = SparseCholesky(M, precision=precision, block=3)
+    return _BlockSolve(factor, n), n
 
-    def apply_inverse(R):
-        # R: (n, 3k), k right-hand sides in (n, 3) layout -> coordinate-major (3n, k) and back.
-        k = R.shape[1] // 3
+
+class _BlockSolve:
+    """A refresh's factor as the preconditioner registry applies it: ``R`` of shape ``(n, 3k)``
+    (k right-hand sides, each ``(n, 3)``) to the factor's coordinate-major ``(3n, k)`` and back."""
+
+    __slots__ = ("factor", "n")
+
+    def __init__(self, factor: SparseCholesky, n: int):
+        self.factor, self.n = factor, n
+
+    def __call__(self, R):
+        n, k = self.n, R.shape[1] // 3
         B = np.ascontiguousarray(R.reshape(n, k, 3).transpose(2, 0, 1).reshape(3 * n, k))
-        return factor.solve(B).reshape(3, n, k).transpose(1, 2, 0).reshape(n, 3 * k)
-
-    return apply_inverse, n
+        return self.factor.solve(B).reshape(3, n, k).transpose(1, 2, 0).reshape(n, 3 * k)
 
 
 # One host function per precision (stable objects: the compiled step that calls back into

@@ -67,6 +67,17 @@ def discard(token: int) -> None:
             del _factors[int(token)]
 
 
+def take(token: int) -> Callable | None:
+    """:func:`discard` ``token``, and return its solve function (``None`` where it is pinned or
+    unknown: nothing was released)."""
+    with _lock:
+        entry = _factors.get(int(token))
+        if entry is None or entry[2]:
+            return None
+        del _factors[int(token)]
+    return entry[0]
+
+
 @contextmanager
 def registered(solve: Callable, n: int):
     """``with registered(factor.solve, n) as token:`` — a JAX token for :func:`apply`."""
