@@ -29,8 +29,13 @@ def face_normals(V, F) -> np.ndarray:
 def corner_angle(P, Q, R) -> np.ndarray:
     """The angle at ``P`` (radians) of the triangles ``PQR``; points ``(..., 3)``, any leading shape."""
     u, w = Q - P, R - P
-    # atan2 of |u x w| and u.w is accurate for tiny and for near-straight angles alike.
-    return np.arctan2(np.linalg.norm(np.cross(u, w), axis=-1), np.sum(u * w, axis=-1))
+    u0, u1, u2 = u[..., 0], u[..., 1], u[..., 2]
+    w0, w1, w2 = w[..., 0], w[..., 1], w[..., 2]
+    # atan2 of |u x w| and u.w is accurate for tiny and for near-straight angles alike (the
+    # cross product written out: np.cross's axis handling cost the seam relaxation's many
+    # small calls more than the arithmetic).
+    c0, c1, c2 = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+    return np.arctan2(np.sqrt(c0 * c0 + c1 * c1 + c2 * c2), u0 * w0 + u1 * w1 + u2 * w2)
 
 
 def smallest_angles(P) -> np.ndarray:
@@ -112,9 +117,12 @@ def _segments_cross_triangles(P, Q, A, B, C, tol) -> np.ndarray:
 def _candidate_pairs(V, F, query) -> np.ndarray:
     """Face pairs ``(a, b)``, ``a < b``, one of them in ``query``, whose bounding boxes overlap.
 
-    Faces are binned by bounding radius into octaves, one KD-tree of centroids per bin, so a
-    few large base faces next to many small texture faces do not inflate every search
-    radius; each pair of bins is searched at once in C (``sparse_distance_matrix``).
+    Faces are binned by bounding radius into octaves, KD-trees of centroids per bin (its
+    query faces, its others), so a few large base faces next to many small texture faces do
+    not inflate every search radius; each pair of trees is searched at once in C
+    (``query_pairs``, ``sparse_distance_matrix``), and each pair of faces in one search only
+    (the Fertility output's check at 1.15M vertices: 0.33 s against 0.43 s when query faces
+    met each other twice).
     """
     Pq = V[F[query]]
     q_lo, q_hi = Pq.min(axis=(0, 1)), Pq.max(axis=(0, 1))
@@ -137,25 +145,38 @@ def _candidate_pairs(V, F, query) -> np.ndarray:
     in_query = np.zeros(F.shape[0], dtype=bool)
     in_query[query] = True
     in_query = in_query[reach]
+    # Per bin, its query faces and its other faces, a tree of each: every unordered pair is
+    # searched once (query-query pairs within a bin by query_pairs, across bins i < j only).
     bins = [np.flatnonzero(level == lv) for lv in np.unique(level)]
     q_bins = [b[in_query[b]] for b in bins]
-    trees = [cKDTree(centre[b]) for b in bins]
+    o_bins = [b[~in_query[b]] for b in bins]
+    q_trees = [cKDTree(centre[b]) if b.size else None for b in q_bins]
+    o_trees = [cKDTree(centre[b]) if b.size else None for b in o_bins]
     pairs = []
+
+    def add(qb, members, local_pairs):
+        if local_pairs.size:
+            pairs.append(np.stack([reach[qb[local_pairs[:, 0]]], reach[members[local_pairs[:, 1]]]], axis=1))
+
+    def across(tree_a, a, tree_b, b):
+        hits = tree_a.sparse_distance_matrix(tree_b, radius[a].max() + radius[b].max(), output_type="ndarray")
+        add(a, b, np.stack([hits["i"], hits["j"]], axis=1) if hits.size else np.zeros((0, 2), np.int64))
+
     for i, qb in enumerate(q_bins):
         if qb.size == 0:
             continue
-        q_tree = cKDTree(centre[qb])
-        for j, members in enumerate(bins):
-            search = radius[qb].max() + radius[members].max()
-            hits = q_tree.sparse_distance_matrix(trees[j], search, output_type="ndarray")
-            if hits.size:
-                pairs.append(np.stack([reach[qb[hits["i"]]], reach[members[hits["j"]]]], axis=1))
+        if qb.size > 1:
+            add(qb, qb, q_trees[i].query_pairs(2 * radius[qb].max(), output_type="ndarray"))
+        for j in range(len(bins)):
+            if j > i and q_bins[j].size:
+                across(q_trees[i], qb, q_trees[j], q_bins[j])
+            if o_bins[j].size:
+                across(q_trees[i], qb, o_trees[j], o_bins[j])
     if not pairs:
         return np.zeros((0, 2), dtype=np.int64)
     pairs = np.concatenate(pairs)
     a, b = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
-    key = np.sort((a * F.shape[0] + b)[a != b])  # 1-D keys sort far faster than rows
-    key = key[np.concatenate([[True], key[1:] != key[:-1]])] if key.size else key
+    key = np.sort(a * F.shape[0] + b)  # 1-D keys sort far faster than rows (each pair is there once)
     pairs = np.stack([key // F.shape[0], key % F.shape[0]], axis=1)
     local = np.searchsorted(reach, pairs)  # every paired face is one of reach (ascending)
     a, b = local[:, 0], local[:, 1]

@@ -59,6 +59,30 @@ def test_self_intersections_crossing_touching_and_apart():
     assert self_intersecting_pairs(V, F, faces=[3]).size == 0
 
 
+@pytest.mark.parametrize("subset", [False, True])
+def test_candidate_pairs_are_every_box_overlap_with_a_query_face(subset):
+    # The broad phase bins faces by size and searches each pair of bins once (query faces
+    # against query faces within a bin, across bins, and against the others): it must find
+    # exactly the face pairs whose bounding boxes overlap, one of them a query face, each once.
+    from gttjax.quality import _candidate_pairs
+
+    rng = np.random.default_rng(5)
+    m = 300
+    centres = rng.uniform(0, 1, (m, 3))
+    sizes = np.exp(rng.uniform(np.log(0.005), np.log(0.2), m))  # several octaves of face size
+    V = (centres[:, None, :] + sizes[:, None, None] * rng.normal(size=(m, 3, 3))).reshape(-1, 3)
+    F = np.arange(3 * m).reshape(m, 3)
+    query = np.sort(rng.choice(m, 80, replace=False)) if subset else np.arange(m)
+    lo, hi = V[F].min(axis=1), V[F].max(axis=1)
+    overlap = np.all((lo[:, None] <= hi[None]) & (lo[None] <= hi[:, None]), axis=2)
+    in_query = np.isin(np.arange(m), query)
+    a, b = np.nonzero(np.triu(overlap, 1) & (in_query[:, None] | in_query[None]))
+    expected = np.stack([a, b], axis=1)
+    got = _candidate_pairs(V, F, query)
+    assert expected.shape[0] > 100
+    assert np.array_equal(got, expected)
+
+
 def test_self_intersection_check_is_fast_on_50k_faces():
     # Smoke check of the complexity (not a benchmark): a 160x160 grid, 50k faces, bent.
     x, y = np.meshgrid(np.linspace(0, 1, 160), np.linspace(0, 1, 160))

@@ -186,7 +186,8 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
     flipped = 0
     on_boundary = np.zeros(n, dtype=bool)
     on_boundary[np.asarray(boundary, dtype=np.int64)] = True
-    edges = {(min(a, b), max(a, b)) for a, b in np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]).tolist()}
+    pairs = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    edges = set(zip(pairs.min(axis=1).tolist(), pairs.max(axis=1).tolist()))
     for _ in range(2):
         # Flips (a sliver at a corner of the boundary is a matter of connectivity) over the
         # faces with a free vertex, then smoothing of the free vertices.
