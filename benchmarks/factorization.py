@@ -11,7 +11,8 @@ Gauss-Newton matrix ``JᵀJ + 2λ SᵀS`` of a rough texture (the bundled gravel
 cylinder, at the linearized start), coordinates coupled, with gttjax's own ways: SuperLU in
 double precision and its own minimum-degree order (the refresh until commit 0aa4c42), in
 double with METIS's nested-dissection order of the vertex graph, in single precision with
-that order (the ``gn`` default since), and CHOLMOD (double). "CG its" is how many iterations
+that order (the ``gn`` default since), and CHOLMOD (double) in its own AMD order and in
+METIS's (which gttjax gives it for these matrices). "CG its" is how many iterations
 preconditioned CG then needs to solve that matrix to 1e-8 (relative 2-norm residual). A third
 table solves those rough problems whole (``solve_mve``, ``gn``, SuperLU) with the refresh in
 each precision, which is what ``gauss_newton.REFRESH_PRECISION`` was chosen on.
@@ -106,7 +107,8 @@ def _gn_ways():
             "superlu, single, METIS order (gn)": lambda M: SparseCholesky(M, backend="superlu", precision="single",
                                                                            block=3)}
     if "cholmod" in available_backends():
-        ways["cholmod, double"] = lambda M: SparseCholesky(M, backend="cholmod", block=3)
+        ways["cholmod, double, its own AMD order"] = lambda M: SparseCholesky(M, backend="cholmod", block=1)
+        ways["cholmod, double, METIS order (gn)"] = lambda M: SparseCholesky(M, backend="cholmod", block=3)
     return ways
 
 
@@ -137,8 +139,18 @@ def gn_rows(sizes, repeats):
             t_f, f = median_time(factor, reps)
             t_s, x = median_time(lambda: f.solve(b), 3)
             err = np.abs(M0 @ x - b).max() / np.abs(b).max()
-            rows.append([f"{n}² gravel", M0.shape[0], f"{M0.nnz:,}", name, f.precision, fmt(t_f), fmt(t_s),
-                         f"{err:.0e}", _pcg_iterations(M0, f.solve, b)])
+            its = _pcg_iterations(M0, f.solve, b)
+            held = [f]
+
+            def refactor():
+                # What a later refresh does: the same pattern, new values, the analysis reused.
+                count[0] += 1
+                held[0] = held[0].refactored(M0 * (1.0 + 1e-9 * count[0]), precision=f.precision,
+                                             block=1 if "minimum degree" in name or "AMD" in name else 3)
+                return held[0]
+            t_r, _ = median_time(refactor, reps)
+            rows.append([f"{n}² gravel", M0.shape[0], f"{M0.nnz:,}", name, f.precision, fmt(t_f), fmt(t_r), fmt(t_s),
+                         f"{err:.0e}", its])
             print(rows[-1], flush=True)
     return rows
 
@@ -217,8 +229,9 @@ def main():
     print(text)
     gn_text = ""
     if args.gn_sizes:
-        gn_text = table(["texture", "rows", "non-zeros", "factorisation", "precision kept", "factor (s)", "solve (s)",
-                         "residual", "CG its to 1e-8"], gn_rows(args.gn_sizes, args.repeats))
+        gn_text = table(["texture", "rows", "non-zeros", "factorisation", "precision kept", "factor (s)",
+                         "refactored, same pattern (s)", "solve (s)", "residual", "CG its to 1e-8"],
+                        gn_rows(args.gn_sizes, args.repeats))
         print(gn_text)
         solve_text = table(["texture", "refresh precision", "solve (s)", "GN iterations", "CG iterations",
                             "refreshes", "energy"], solve_rows(args.gn_sizes, args.repeats))
@@ -226,7 +239,9 @@ def main():
         gn_text = ("\nThe Gauss-Newton matrix of a rough texture, what a preconditioner refresh factors (3n x 3n, "
                    "gravel on the quarter cylinder at the linearized start; SuperLU in double above 150²: one "
                    "factorisation). A refresh factors a later iterate's matrix; there, end to end, single precision "
-                   "was the faster (`gttjax.solvers.gauss_newton.REFRESH_PRECISION`), though not at this start:"
+                   "was the faster (`gttjax.solvers.gauss_newton.REFRESH_PRECISION`), though not at this start. "
+                   "*Refactored*: `SparseCholesky.refactored` on a matrix of the same pattern, as every refresh "
+                   "after a solve's first does (CHOLMOD's symbolic analysis, SuperLU's order reused):"
                    f"\n\n{gn_text}\n\nThe whole rough solve (`solve_mve`, `gn`, tol 1e-8, SuperLU, median of "
                    f"{args.repeats}, warm) with its refresh in each precision:\n\n{solve_text}\n")
     threads = os.environ.get("OMP_NUM_THREADS", "unset")

@@ -23,7 +23,10 @@ module included) and pypardiso (Intel MKL, proprietary licence).
 
 SuperLU orders a matrix of 3-vectors coupled vertex to vertex (``block=3``: the Gauss-Newton
 matrix of MVE) by METIS's nested dissection of the vertex graph (``pymetis``, MIT; METIS itself
-is Apache-2.0), and everything else by its own minimum degree. ``benchmarks/factorization.py``
+is Apache-2.0), and everything else by its own minimum degree; CHOLMOD is given the same order
+for those matrices (it keeps its own AMD order where that would fill less), and orders the rest
+itself. A preconditioner refresh after the first reuses the analysis of the factor it replaces
+(:meth:`SparseCholesky.refactored`). ``benchmarks/factorization.py`` times both. ``benchmarks/factorization.py``
 (2 cores, the Gauss-Newton matrix of the quarter-cylinder gravel): in double precision 3.23 s
 against 8.01 s at 150², 8.84 s against 15.8 s at 200². On a scalar 20k-row matrix METIS's order
 factored slower (0.37 s against 0.25 s), so it is not used there.
@@ -273,7 +276,11 @@ class SparseCholesky:
         if precision == "single" and self.backend == "superlu" and self._factor_superlu_single(A):
             return
         if self.backend == "cholmod":
-            self._factor_cholmod(A, _analysis)
+            # CHOLMOD takes the nested-dissection order too (and keeps its own AMD order where
+            # that fills less): the Gauss-Newton matrix at 37k rows factored in 0.29 s against
+            # 0.36 s, at 66k rows (150² gravel) 0.54 s against 0.86 s.
+            order = None if _analysis is not None else nested_dissection(A, block)
+            self._factor_cholmod(A, _analysis, order)
         else:
             self._factor_superlu(A)
 
@@ -348,7 +355,7 @@ class SparseCholesky:
         return True
 
     # -- CHOLMOD (cvxopt): supernodal Cholesky --------------------------------------------
-    def _factor_cholmod(self, A, reuse=None):
+    def _factor_cholmod(self, A, reuse=None, order=None):
         from cvxopt import cholmod, matrix, spmatrix
 
         self._cholmod = cholmod
@@ -369,7 +376,8 @@ class SparseCholesky:
         opts["supernodal"] = 2
         try:
             if f is None:
-                f = cholmod.symbolic(cm, uplo="L")
+                p = None if order is None else matrix(np.asarray(order, dtype=np.int64).tolist(), tc="i")
+                f = cholmod.symbolic(cm, p=p, uplo="L") if p is not None else cholmod.symbolic(cm, uplo="L")
             cholmod.numeric(cm, f)
         except ArithmeticError as exc:
             raise GTTError(f"sparse Cholesky failed: the matrix is not positive definite ({exc})") from exc
