@@ -15,29 +15,33 @@ backend     library                                      licence                
 ``backend="auto"`` (the default everywhere) takes ``cholmod`` when cvxopt is importable and
 ``superlu`` otherwise; the environment variable ``GTTJAX_FACTORIZATION`` (``superlu`` or
 ``cholmod``) overrides it. gttjax itself depends only on permissively licensed packages;
-installing the GPL extra is the user's choice. On 2 cores at 300² the CHOLMOD factor is 3.8-4.7x
-faster (0.56-0.76 s against 2.6-2.9 s over two runs) and its solves are as fast as SuperLU's: see
-``benchmarks/factorization.py``, which also measures qdldl (Apache-2.0; slower than SuperLU
-here), cholespy and sparsax (BSD-3 wrappers whose wheels bundle CHOLMOD, GPL Supernodal
-module included) and pypardiso (Intel MKL, proprietary licence).
+installing the GPL extra is the user's choice. On 2 cores at 300² the CHOLMOD factor is 4-6x
+faster (0.51 s against 3.01 s in the latest run of ``benchmarks/factorization.py``, 3.8-4.7x in
+two earlier ones) and its solves are as fast as SuperLU's; that script also measures qdldl
+(Apache-2.0; slower than SuperLU here), cholespy and sparsax (BSD-3 wrappers whose wheels bundle
+CHOLMOD, GPL Supernodal module included) and pypardiso (Intel MKL, proprietary licence).
 
 SuperLU orders a matrix of 3-vectors coupled vertex to vertex (``block=3``: the Gauss-Newton
 matrix of MVE) by METIS's nested dissection of the vertex graph (``pymetis``, MIT; METIS itself
 is Apache-2.0), and everything else by its own minimum degree; CHOLMOD is given the same order
-for those matrices (it keeps its own AMD order where that would fill less), and orders the rest
-itself. A preconditioner refresh after the first reuses the analysis of the factor it replaces
-(:meth:`SparseCholesky.refactored`). ``benchmarks/factorization.py`` times both. ``benchmarks/factorization.py``
-(2 cores, the Gauss-Newton matrix of the quarter-cylinder gravel): in double precision 3.23 s
-against 8.01 s at 150², 8.84 s against 15.8 s at 200². On a scalar 20k-row matrix METIS's order
-factored slower (0.37 s against 0.25 s), so it is not used there.
+for those matrices (it keeps its own AMD order where that would fill less) and orders the rest
+itself. A preconditioner refresh after a solve's first reuses the analysis of the factor it
+replaces (:meth:`SparseCholesky.refactored`). ``benchmarks/factorization.py`` on the
+Gauss-Newton matrix of the quarter-cylinder gravel (2 cores, latest run): SuperLU in double
+3.26 s in METIS's order against 5.75 s in its own at 150², 8.21 s against 13.9 s at 200²;
+CHOLMOD 1.18 s against 1.33 s in its own AMD order at 150² (2.38 s against 2.64 s at 200²), and
+refactored 0.51 s against 0.90 s (1.11 s against 2.06 s). On a scalar 20k-row matrix METIS's
+order made SuperLU slower (0.37 s against 0.25 s), so it is not used there.
 
 A factor that only preconditions an iterative solve need not be exact: ``precision="single"``
 factors in float32 with SuperLU (half the memory) and solves in float32, returning float64.
-Its speed depends on the matrix: in ``benchmarks/factorization.py`` it factored those
-Gauss-Newton matrices slower than double (4.44 s against 3.23 s at 150²) and the flat-texture
-matrix of a 300² texture 4x slower (10.4 s against 2.53 s), yet the whole rough solves with
-their refresh in single were the faster (6.87 s against 7.45 s at 150², 15.7 s against 20.3 s
-at 200²; see ``gauss_newton.REFRESH_PRECISION``). It is checked on a probe — ``z`` from a fixed
+Its speed depends on the matrix and has varied from run to run of
+``benchmarks/factorization.py``: an earlier run factored those Gauss-Newton matrices slower in
+single than in double (4.44 s against 3.23 s at 150²) and the flat-texture matrix of a 300²
+texture 4x slower (10.4 s against 2.53 s), the latest faster (2.39 s against 3.26 s; 1.46 s
+against 3.01 s); the whole rough solves with their refresh in single were the faster in both
+(latest: 6.74 s against 7.49 s at 150², 9.83 s against 13.6 s at 200²; see
+``gauss_newton.REFRESH_PRECISION``). It is checked on a probe — ``z`` from a fixed
 seed, ``x = A⁻¹(A z)`` — and factored again in double precision when ``||x - z|| / ||z||``
 exceeds :data:`SINGLE_PROBE_TOL` (a preconditioner that far from ``A⁻¹`` would cost more CG
 iterations than it saves) or when the float32 elimination fails. ``precision`` says which was

@@ -276,12 +276,14 @@ REFRESH_MEMORY_SHARE = 0.5
 # The precision a refresh of "gn" factors in (GaussNewtonModel.precision; "gn-direct", the exact
 # reference, factors in double). Single (SuperLU in float32; CHOLMOD stays double), measured end
 # to end with SuperLU by benchmarks/factorization.py (2 cores, quarter-cylinder gravel, warm):
-# 6.87 s against 7.45 s at 150², 15.7 s against 20.3 s at 200², same iterations, CG counts and
-# energy. Factored alone at that problem's linearized start, not where the refresh happens,
-# float32 was slower instead (4.44 s against 3.23 s at 150², 19.1 s against 8.84 s at 200²), and
-# the flat-texture matrix of a smooth 300² texture factored 4x slower in float32 (10.4 s against
-# 2.53 s): a float32 elimination can meet subnormal numbers, which the CPU computes slowly (a
-# guess, not proven). The probe keeps a float32 factor only where it is a good preconditioner;
+# 6.87 s against 7.45 s at 150², 15.7 s against 20.3 s at 200² (latest run: 6.74 s against
+# 7.49 s, 9.83 s against 13.6 s), same iterations, CG counts and energy. Factored alone at that
+# problem's linearized start, not where the refresh happens, float32 was slower in an earlier
+# run (4.44 s against 3.23 s at 150², 19.1 s against 8.84 s at 200²; the latest: faster, 2.39 s
+# against 3.26 s, 4.98 s against 8.21 s), and the flat-texture matrix of a smooth 300² texture
+# factored 4x slower in float32 there (10.4 s against 2.53 s; the latest 1.46 s against 3.01
+# s): a float32 elimination can meet subnormal numbers, which the CPU computes slowly (a guess,
+# not proven). The probe keeps a float32 factor only where it is a good preconditioner;
 # it does not time it. So the flat factor stays double, and this choice rests on whole solves.
 REFRESH_PRECISION = "single"
 
