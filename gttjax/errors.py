@@ -21,6 +21,7 @@ __all__ = [
     "QualityError",
     "ArgumentError",
     "ResourceError",
+    "FactorizationError",
 ]
 
 
@@ -74,3 +75,7 @@ class ArgumentError(GTTError, ValueError):
 
 class ResourceError(GTTError, MemoryError):
     """A job would exceed a stated size limit or the memory this machine has available."""
+
+
+class FactorizationError(GTTError, ArithmeticError):
+    """A sparse factorisation failed: the matrix is singular or not positive definite."""

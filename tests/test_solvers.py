@@ -542,6 +542,42 @@ def test_refreshes_reuse_the_analysis_of_the_factor_they_replace_and_give_the_sa
     assert np.array_equal(np.asarray(plain.vertices), np.asarray(reused.vertices))
 
 
+def test_a_refresh_whose_matrix_does_not_factor_factors_it_shifted(monkeypatch):
+    # A Gauss-Newton matrix that is nearly singular at some iterate can meet a non-positive
+    # pivot (it ended a transfer with an error from inside the compiled step). The refresh is a
+    # preconditioner only: it factors M + μ diag(M) for the first shift that factors, and says
+    # so with a FactorizationError only when none does.
+    import scipy.sparse as sp
+
+    from gttjax.errors import FactorizationError
+    from gttjax.solvers import cholesky, gauss_newton
+
+    L = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(40, 40))
+    M = (sp.kron(sp.eye(3), sp.kron(L, sp.eye(40)) + sp.kron(sp.eye(40), L)) + 1e-3 * sp.eye(4800)).tocsc()
+    real = cholesky.SparseCholesky.__init__
+    seen = []
+
+    def picky(self, A, *args, **kwargs):
+        shift = float(A.diagonal()[0] - M.diagonal()[0])
+        seen.append(shift)
+        if shift <= 0:  # the unshifted matrix "does not factor"
+            raise FactorizationError("sparse Cholesky failed: the matrix is not positive definite (7)")
+        real(self, A, *args, **kwargs)
+
+    monkeypatch.setattr(cholesky.SparseCholesky, "__init__", picky)
+    f = gauss_newton.refresh_factor(M)
+    assert len(seen) == 2 and seen[0] == 0 and seen[1] == pytest.approx(1e-10 * M.diagonal()[0])
+    b = np.random.default_rng(0).standard_normal(M.shape[0])
+    assert np.abs(M @ f.solve(b) - b).max() < 1e-6 * np.abs(b).max()  # the shift is far below M's scale
+
+    def never(self, A, *args, **kwargs):
+        raise FactorizationError("sparse Cholesky failed: the matrix is not positive definite (7)")
+
+    monkeypatch.setattr(cholesky.SparseCholesky, "__init__", never)
+    with pytest.raises(FactorizationError, match="does not factor even shifted by 0.0001 x its diagonal"):
+        gauss_newton.refresh_factor(M)
+
+
 def test_two_solves_in_two_threads_match_the_solves_one_after_the_other():
     # The preconditioners of jitted solves are named by tokens, not kept in a shared slot.
     import threading

@@ -60,7 +60,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import GTTError
+from ..errors import FactorizationError, GTTError
 
 BACKENDS = ("superlu", "cholmod")
 ENV = "GTTJAX_FACTORIZATION"
@@ -332,7 +332,7 @@ class SparseCholesky:
         try:
             self._f = self._splu(A)
         except RuntimeError as exc:
-            raise GTTError(f"sparse factorisation failed: the matrix is singular ({exc})") from exc
+            raise FactorizationError(f"sparse factorisation failed: the matrix is singular ({exc})") from exc
 
     def _solve_superlu(self, B):
         if self.precision == "single":
@@ -384,7 +384,7 @@ class SparseCholesky:
                 f = cholmod.symbolic(cm, p=p, uplo="L") if p is not None else cholmod.symbolic(cm, uplo="L")
             cholmod.numeric(cm, f)
         except ArithmeticError as exc:
-            raise GTTError(f"sparse Cholesky failed: the matrix is not positive definite ({exc})") from exc
+            raise FactorizationError(f"sparse Cholesky failed: the matrix is not positive definite ({exc})") from exc
         finally:
             opts.clear()
             opts.update(saved)

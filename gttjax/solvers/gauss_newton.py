@@ -81,6 +81,7 @@ import optimistix as optx
 import scipy.sparse as sp
 
 from .._memory import available_memory
+from ..errors import FactorizationError
 from ..geometry.topology import column_colouring
 from ..jacobians.blocks import jacobian_blocks
 from ..jacobians.operator import BlockSparseJacobian, FaceJacobian
@@ -309,11 +310,39 @@ def _factor_gauss_newton_matrix(blocks, nbr, rev, unknown, grads, faces, cdiag, 
     if avail is not None and refresh_bytes(M.shape[0], M.nnz) > REFRESH_MEMORY_SHARE * avail:
         return int(previous)  # refused: the descent goes on with this factor
     replaced = getattr(preconditioner.take(previous), "factor", None)
-    if replaced is not None:
-        factor = replaced.refactored(M, precision=precision, block=3)
-    else:
-        factor = SparseCholesky(M, precision=precision, block=3)
-    return _BlockSolve(factor, n), n
+    return _BlockSolve(refresh_factor(M, replaced, precision), n), n
+
+
+# Diagonal shifts a refresh tries, in turn, when the Gauss-Newton matrix itself does not factor.
+REFRESH_SHIFTS = (1e-10, 1e-8, 1e-6, 1e-4)
+
+
+def refresh_factor(M, replaced=None, precision="double") -> SparseCholesky:
+    """The factor of a preconditioner refresh: ``M`` (``replaced``'s analysis reused, if any).
+
+    ``M = JᵀJ + 2λSᵀS`` is positive semi-definite in exact arithmetic, but at an iterate where
+    it is nearly singular a factorisation can meet a non-positive pivot (measured: the fold-
+    guarded solve of bricks on Fertility's patch at ``tol=1e-10``, CHOLMOD, before and after
+    the refresh reused its analysis): that ended the whole transfer with an error from inside
+    the compiled step. A refresh only preconditions CG, whose operator stays the exact one, so
+    it then factors ``M + μ diag(M)`` for the first ``μ`` of :data:`REFRESH_SHIFTS` that
+    factors, and raises :class:`~gttjax.errors.FactorizationError` only when none does.
+    """
+    try:
+        if replaced is not None:
+            return replaced.refactored(M, precision=precision, block=3)
+        return SparseCholesky(M, precision=precision, block=3)
+    except FactorizationError as exc:
+        failure = exc
+    d = M.diagonal()
+    scale = sp.diags(np.maximum(d, np.finfo(np.float64).tiny * max(float(d.max(initial=0.0)), 1.0)))
+    for mu in REFRESH_SHIFTS:
+        try:
+            return SparseCholesky((M + mu * scale).tocsc(), precision=precision, block=3)
+        except FactorizationError:
+            continue
+    raise FactorizationError(f"preconditioner refresh: the Gauss-Newton matrix does not factor even shifted "
+                             f"by {REFRESH_SHIFTS[-1]:g} x its diagonal ({failure})") from failure
 
 
 class _BlockSolve:
