@@ -281,8 +281,7 @@ class SparseCholesky:
             return
         if self.backend == "cholmod":
             # CHOLMOD takes the nested-dissection order too (and keeps its own AMD order where
-            # that fills less): the Gauss-Newton matrix at 37k rows factored in 0.29 s against
-            # 0.36 s, at 66k rows (150² gravel) 0.54 s against 0.86 s.
+            # that fills less): see the module's figures.
             order = None if _analysis is not None else nested_dissection(A, block)
             self._factor_cholmod(A, _analysis, order)
         else:
@@ -294,9 +293,10 @@ class SparseCholesky:
 
         A preconditioner refresh factors a matrix of one pattern again and again (the
         Gauss-Newton matrix at a new point). With the same pattern CHOLMOD refactors in place,
-        its symbolic analysis and the cvxopt matrix refilled instead of made anew (about 0.13 s
-        of 0.52 s at 37k rows and 2.5M nonzeros), and SuperLU keeps the nested-dissection order
-        (about 0.15 s there; the old factor is freed first, so that two are never held at once).
+        its symbolic analysis and the cvxopt matrix refilled instead of made anew, and SuperLU
+        keeps the nested-dissection order (the old factor is freed first, so that two are never
+        held at once); ``benchmarks/factorization.py`` times both (150² gravel, 66k rows:
+        CHOLMOD 0.51 s against 1.18 s fresh, SuperLU in single 1.83 s against 2.39 s).
         The factor is the one a fresh :class:`SparseCholesky` of ``A`` would be, bit for bit
         (both orderings are deterministic functions of the pattern). A matrix of another
         pattern gets a fresh factorisation.
