@@ -143,9 +143,9 @@ class _Edges:
         self.src = F.ravel()
         self.dst = F[:, [1, 2, 0]].ravel()
         und = np.minimum(self.src, self.dst).astype(np.int64) * nv + np.maximum(self.src, self.dst)
-        # A stable sort: NumPy's is a radix/timsort that takes the runs of a mesh's face order
-        # (2.7x faster than the default quicksort at 1.15M vertices, 3.5M half-edges: 0.22 s
-        # against 0.58 s; with the faces shuffled 0.67 s against 0.77 s).
+        # A stable sort: NumPy's (timsort for 64-bit keys) takes the runs of a mesh's face order
+        # (one-off timing at 1.15M vertices, 3.5M half-edges: 0.22 s against 0.58 s for the
+        # default introsort; with the faces shuffled 0.67 s against 0.77 s).
         self.order = np.argsort(und, kind="stable")
         su = und[self.order]
         starts = np.flatnonzero(np.concatenate([[True], su[1:] != su[:-1]])) if su.size else np.zeros(0, np.int64)
