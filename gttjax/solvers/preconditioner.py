@@ -61,15 +61,12 @@ def release(token: int) -> None:
 
 def discard(token: int) -> None:
     """Release ``token`` unless it is pinned (a :func:`registered` factor) or unknown."""
-    with _lock:
-        entry = _factors.get(int(token))
-        if entry is not None and not entry[2]:
-            del _factors[int(token)]
+    take(token)
 
 
 def take(token: int) -> Callable | None:
-    """:func:`discard` ``token``, and return its solve function (``None`` where it is pinned or
-    unknown: nothing was released)."""
+    """Release ``token`` unless it is pinned or unknown (as :func:`discard`), and return its
+    solve function (``None`` where nothing was released)."""
     with _lock:
         entry = _factors.get(int(token))
         if entry is None or entry[2]:
