@@ -470,6 +470,8 @@ def test_a_refactored_factor_is_the_fresh_factor_of_its_matrix_and_consumes_the_
     # A preconditioner refresh factors a matrix of one pattern again: refactored() reuses the
     # analysis (CHOLMOD's symbolic factor, refilled in place; SuperLU's nested-dissection
     # order) and must give the very factor a fresh SparseCholesky gives, bit for bit.
+    import weakref
+
     import scipy.sparse as sp
 
     from gttjax.errors import GTTError
@@ -485,9 +487,25 @@ def test_a_refactored_factor_is_the_fresh_factor_of_its_matrix_and_consumes_the_
 
     A, A2 = matrix(0), matrix(1)
     B = rng.standard_normal((A.shape[0], 2))
+    real_splu = cholesky._owned_splu
     for backend in cholesky.available_backends():
         old = cholesky.SparseCholesky(A, backend=backend, precision=precision, block=3)
-        new = old.refactored(A2, precision=precision, block=3)
+        if backend == "superlu":
+            # SuperLU's old factor is freed before the new one is made (two are never held).
+            gone = weakref.ref(old._f)
+            alive_at_factor = []
+
+            def spy(M, **options):
+                alive_at_factor.append(gone() is not None)
+                return real_splu(M, **options)
+
+            cholesky._owned_splu = spy
+        try:
+            new = old.refactored(A2, precision=precision, block=3)
+        finally:
+            cholesky._owned_splu = real_splu
+        if backend == "superlu":
+            assert alive_at_factor and not any(alive_at_factor)
         fresh = cholesky.SparseCholesky(A2, backend=backend, precision=precision, block=3)
         assert new.reused and not fresh.reused and new.backend == backend
         assert new.precision == fresh.precision

@@ -305,13 +305,13 @@ class SparseCholesky:
         same = (self._alive() and C.shape == (self.n, self.n)
                 and np.array_equal(C.indptr, self._pattern[0]) and np.array_equal(C.indices, self._pattern[1]))
         analysis = None
-        if same:
-            analysis = {"perm": self._perm, "symbolic": self._symbolic, "factor": self._f}
-            if self.backend == "cholmod" and self._symbolic is None:
-                analysis = None
+        if same and self.backend == "superlu":
+            analysis = {"perm": self._perm}  # (no reference to the old factor: it is freed below)
+        elif same and self._symbolic is not None:
+            analysis = {"symbolic": self._symbolic, "factor": self._f}  # refilled in place
+        if analysis is None or self.backend == "superlu":
+            self._consume()  # the old factor goes before the new one is made
         try:
-            if self.backend == "superlu" or analysis is None:
-                self._consume()  # (a CHOLMOD factor reused is refilled in place instead)
             return SparseCholesky(C, backend=self.backend, precision=precision, block=block, _analysis=analysis)
         finally:
             self._consume()
@@ -381,6 +381,7 @@ class SparseCholesky:
         try:
             if f is None:
                 p = None if order is None else matrix(np.asarray(order, dtype=np.int64).tolist(), tc="i")
+                # (cvxopt refuses p=None, hence two calls)
                 f = cholmod.symbolic(cm, p=p, uplo="L") if p is not None else cholmod.symbolic(cm, uplo="L")
             cholmod.numeric(cm, f)
         except ArithmeticError as exc:
