@@ -121,8 +121,8 @@ def _candidate_pairs(V, F, query) -> np.ndarray:
     query faces, its others), so a few large base faces next to many small texture faces do
     not inflate every search radius; each pair of trees is searched at once in C
     (``query_pairs``, ``sparse_distance_matrix``), and each pair of faces in one search only
-    (the Fertility output's check at 1.15M vertices: 0.33 s against 0.43 s when query faces
-    met each other twice).
+    (the Fertility output's check at 1.15M vertices, one-off timing: 0.33 s against 0.43 s
+    when query faces met each other twice).
     """
     Pq = V[F[query]]
     q_lo, q_hi = Pq.min(axis=(0, 1)), Pq.max(axis=(0, 1))
