@@ -86,6 +86,77 @@ def test_assembled_gauss_newton_matrix_includes_the_barrier(guarded):
     assert np.abs(np.asarray(without.matvec(jnp.asarray(prob.layout.pad_unknowns(v))))[:n] - ours).max() > 0
 
 
+_barrier_model = jax.jit(lambda x, system: mv.barrier_model(mv.full_vertices(x, system), system.barrier))
+_fold_jvp = jax.jit(lambda x, system, v: jax.jvp(
+    lambda y: mv.fold_measure(mv.full_vertices(y, system), system.barrier), (x,), (v,)))
+
+
+def test_barrier_model_has_the_curvature_that_gauss_newton_leaves_out(guarded):
+    # A careful step's model of each guarded face's term φ(d) = ½ q(d)²: the fold measure and
+    # its gradient, and the part of φ'' that the linearised q misses (φ'' = q'² + q q''), so
+    # that the Gauss-Newton rows (q' ∇d) plus it make the whole curvature of φ along ∇d.
+    prob, system, x = guarded
+    bm = _barrier_model(x, system)
+    b = system.barrier
+    v = np.zeros(x.shape)
+    v[: prob.n_unknown] = np.random.default_rng(7).standard_normal((prob.n_unknown, 3))
+    v = jnp.asarray(v)
+    d, dd = _fold_jvp(x, system, v)
+    np.testing.assert_array_equal(bm.d, d)
+    np.testing.assert_allclose(bm.grad_d.mv(v), dd, rtol=1e-12, atol=1e-12 * float(jnp.abs(dd).max()))
+    w, t = float(b.weight), float(b.threshold)
+    active = np.asarray(b.mask & ~b.soft & (d < t) & (d > 0))
+    assert active.sum() > 10 and np.all(np.asarray(bm.hard)[np.asarray(b.mask & ~b.soft)])
+
+    def phi(s):
+        return 0.5 * (w * (t / s - 1.0)) ** 2
+
+    curvature = jax.vmap(jax.grad(jax.grad(phi)))(d)
+    gauss_newton = (w * t / d**2) ** 2  # q'(d)²: the Jacobian rows q' ∇d squared
+    Jq = mv.linearize_jit(x, system, jacobian="full")[0].Jq
+    np.testing.assert_allclose(np.asarray(Jq.mv(v))[active],
+                               (-(w * t / d**2) * dd)[active], rtol=1e-10)
+    missing = np.asarray(bm.missing)
+    np.testing.assert_allclose((gauss_newton + missing)[active], np.asarray(curvature)[active], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(mv.barrier_curvature(d, b))[active], np.asarray(curvature)[active],
+                               rtol=1e-12)
+    assert np.all(missing[active] > 0) and np.all(missing[~active] == 0)
+
+
+def test_normal_cg_adds_the_careful_steps_term_only_where_asked():
+    # NormalPCG with extra = (G, e, on) solves (AᵀA + Gᵀ diag(e) G) x = Aᵀb when on, and the
+    # plain normal equations, bit for bit as without it, when off.
+    import lineax as lx
+
+    from gttjax.jacobians.operator import FaceJacobian
+    from gttjax.solvers import preconditioner
+    from gttjax.solvers.gauss_newton import NormalPCG
+
+    rng = np.random.default_rng(8)
+    n, m = 6, 30
+    A = rng.standard_normal((m, 3 * n))
+    b = jnp.asarray(rng.standard_normal(m))
+    op = lx.FunctionLinearOperator(lambda y: jnp.asarray(A) @ y.ravel(), jax.ShapeDtypeStruct((n, 3), jnp.float64))
+    faces = jnp.asarray([[0, 1, 2], [2, 3, 4], [1, 4, 5], [5, 0, 3]])
+    G = FaceJacobian(jnp.asarray(rng.standard_normal((4, 3, 3))), faces)
+    e = jnp.asarray([3.0, 0.0, 50.0, 0.5])
+    Gd = np.zeros((4, 3 * n))
+    for f in range(4):
+        for c in range(3):
+            Gd[f, 3 * int(faces[f, c]):3 * int(faces[f, c]) + 3] = np.asarray(G.grads[f, c])
+    with preconditioner.registered(lambda r: r, n) as token:
+        plain = NormalPCG(rtol=1e-13, max_steps=200, token=token)
+        x0 = lx.linear_solve(op, b, plain).value
+        x_off = lx.linear_solve(op, b, NormalPCG(rtol=1e-13, max_steps=200, token=token,
+                                                 extra=(G, e, jnp.array(False)))).value
+        x_on = lx.linear_solve(op, b, NormalPCG(rtol=1e-13, max_steps=200, token=token,
+                                                extra=(G, e, jnp.array(True)))).value
+    np.testing.assert_array_equal(x_off, x0)
+    want = np.linalg.solve(A.T @ A + Gd.T @ np.diag(np.asarray(e)) @ Gd, A.T @ np.asarray(b))
+    np.testing.assert_allclose(np.asarray(x_on).ravel(), want, rtol=1e-9, atol=1e-11)
+    assert np.abs(np.asarray(x_on) - np.asarray(x0)).max() > 1e-3
+
+
 def test_a_folded_face_makes_the_energy_infinite_and_a_folded_start_is_refused(guarded):
     prob, system, x = guarded
     L = prob.layout
@@ -169,6 +240,53 @@ def test_optimistix_solvers_do_not_step_through_the_barrier(bunny_back_guarded, 
     result = solve_mve(problem, init=start, solver=solver, max_iterations=8)
     assert np.isfinite(result.energy) and result.energy < solve_mve(problem, init=start, max_iterations=0).energy
     assert folded_faces(problem, result.vertices).size == 0
+
+
+def test_a_stop_right_after_a_step_cut_far_short_waits_for_a_careful_step(monkeypatch):
+    # Bricks (64²) on the bunny's back, guarded, with SuperLU (the default backend; the path of
+    # a guarded solve depends on the factor's rounding): the line search cuts steps far short
+    # here (faces above the barrier's threshold, where its Gauss-Newton model is flat, would
+    # fold at the full step). The rule before stopped on the energy test right after a step cut
+    # to 1/64, 1.4e-3 above the minimum that a solve continued from there reaches (measured);
+    # such a stop now waits for a careful step (the barrier's whole curvature, faces that would
+    # fold stiffened), and the solve ends at that minimum (measured 1.6e-8 above it).
+    from gttjax.solvers import cholesky
+    from gttjax.solvers.gauss_newton import CUT
+
+    monkeypatch.setenv(cholesky.ENV, "superlu")
+    V, F = gttjax.load_mesh(DATA / "bunny.off")
+    patch = geodesic_disk_patch(V, F, 3310, 0.2 * np.ptp(V, axis=0).max())
+    bricks = np.load(DATA / "brick_64.npy").astype(np.float64)
+    result = transfer((V, F), patch, bricks, resolution=64)
+    h, q = result.solve.history, result.quality
+    assert result.report["fold_guard"]["used"] and result.report["converged"]
+    assert q["flipped_faces"] == 0 and q["self_intersections"] == 0 and q["ok"], q["problems"]
+    assert len(h["careful"]) == len(h["alpha"]) == result.solve.iterations
+    assert any(h["careful"]), "no careful step: this case no longer stops after a cut step (check the path)"
+    # Every careful step came right after a step cut below CUT, and no stop comes right after
+    # such a step unless that step was a careful one.
+    for k, careful in enumerate(h["careful"]):
+        if careful:
+            assert k > 0 and h["alpha"][k - 1] < CUT
+    assert h["alpha"][-1] >= CUT or h["careful"][-1]
+    further = solve_mve(result.problem, init=result.solve.vertices, tol=1e-8, max_iterations=100)
+    assert further.converged and further.energy <= result.solve.energy
+    assert result.solve.energy - further.energy < 1e-5 * further.energy
+
+
+def test_careful_steps_leave_a_solve_without_a_guard_bit_for_bit_as_it_was(monkeypatch):
+    # The careful step's machinery is in every compiled Gauss-Newton step, but a problem
+    # without a guard never takes one: its solve is the same, bit for bit, with it switched off.
+    from gttjax.solvers import gauss_newton
+
+    P = cylinder_problem(24, rate=20)
+    prob = build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids, P.handle_targets)
+    on = solve_mve(prob, tol=1e-8)
+    monkeypatch.setattr(gauss_newton, "BARRIER_ROUNDS", 0)
+    off = solve_mve(prob, tol=1e-8)
+    assert on.converged and not any(on.history["careful"])
+    np.testing.assert_array_equal(on.vertices, off.vertices)
+    assert on.history["energy"] == off.history["energy"]
 
 
 def test_guard_changes_nothing_where_the_papers_energy_does_not_fold():

@@ -55,6 +55,19 @@ minimiser. When one of them is met after an inexact step, the next steps are sol
 once CG could not get there with the factor it had, every later accurate solve factors first
 (on the fold barrier the Gauss-Newton matrix moves too much from step to step for an older
 factor, and each failed CG run cost more than the factorisation).
+On the fold guard's barrier the line search often cuts a step far short (a few faces that the
+Gauss-Newton model sees no barrier on, above its threshold, would fold at the full step), and
+a step cut to 1/128 lowers the energy so little that the energy test would stop on it well
+above the minimiser (``benchmarks/stopping.py``). So on a guarded problem a test met right
+after a step cut below ``CUT`` does not count, and the next step is a careful one: its
+Gauss-Newton matrix gets the barrier's whole curvature along each face's fold measure
+(:class:`~gttjax.solvers.mve_system.BarrierModel`: ``φ''``, not only ``q'²``), and when its
+full step would still take a guarded face below half its distance to folding, it is solved
+again (up to ``BARRIER_ROUNDS`` times) with those faces stiffened by the barrier's curvature
+where they should stop. A test met after a careful step counts, cut or not. The gradient, and
+so the minimiser, stay those of the energy; only the step's model is stiffer. The history's
+``careful`` and ``stiffened_faces`` say which moves were careful and how many faces they
+stiffened.
 A non-finite energy is a failure ("non_finite"), never a convergence. With a model Jacobian
 (``jacobian="frozen"`` or ``"block-diagonal"``) the steps' fixed point is not the minimiser:
 a step or energy stop there also needs the decrease an exact Gauss-Newton step would still
@@ -68,6 +81,7 @@ history and progress per iteration.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
 from typing import Any
@@ -151,6 +165,7 @@ class NormalPCG(lx.AbstractLinearSolver):
     truncated_ok: bool = False
     min_steps: int = 0
     min_rtol: float = 0.0
+    extra: Any = None  # (FaceJacobian G, weights e, on): AᵀA + Gᵀ diag(e) G where on (InexactNewtonDescent)
 
     def init(self, operator, options):
         lin = lx.linearise(operator)
@@ -159,7 +174,15 @@ class NormalPCG(lx.AbstractLinearSolver):
     def compute(self, state, vector, options):
         lin, lin_t = state
         b = lin_t.mv(vector)
-        return _token_pcg(lambda v: lin_t.mv(lin.mv(v)), b, self.token, self.rtol, self.max_steps, self.truncated_ok,
+
+        def matvec(v):
+            out = lin_t.mv(lin.mv(v))
+            if self.extra is None:
+                return out
+            G, e, on = self.extra
+            return jax.lax.cond(on, lambda: out + G.rmv(e * G.mv(v), v.shape[0]), lambda: out)
+
+        return _token_pcg(matvec, b, self.token, self.rtol, self.max_steps, self.truncated_ok,
                           self.min_steps, self.min_rtol)
 
     def transpose(self, state, options):
@@ -448,6 +471,11 @@ ROUNDOFF_ULPS = 1000.0
 REASON_NAMES = ("", "exact", "gradient", "step", "energy", "stalled")
 
 
+# The careful step after a stop that a cut step would have made (InexactNewtonDescent): up to
+# BARRIER_ROUNDS re-solves with stiffened faces, for a stop after a step cut below CUT.
+BARRIER_ROUNDS = 3
+CUT = 0.125
+
 class _DescentState(eqx.Module):
     newton: Any  # the last Gauss-Newton step solved (the full step; -newton is the move)
     result: optx.RESULTS
@@ -465,6 +493,9 @@ class _DescentState(eqx.Module):
     refreshes: Any  # preconditioner refreshes so far
     unrefreshable: Any  # a refresh was refused (the factor would not fit in memory): no more tries
     eager: Any  # an accurate solve failed with the factor it had: refresh before each accurate solve
+    previous: Any  # the point of the last query (how far the line search cut the step from it)
+    stiff: Any  # the last step was a careful one (the barrier's full curvature, stiffened faces)
+    stiffened: Any  # faces stiffened in the last step, summed over its re-solves
 
 
 def _energy(f_info):
@@ -520,6 +551,10 @@ class InexactNewtonDescent(optx.NewtonDescent):
     refresh_after: int = eqx.field(default=30, static=True)
     refresh_first: bool = eqx.field(default=False, static=True)
     eager_refresh: bool = eqx.field(default=True, static=True)
+    barrier_rounds: int = eqx.field(default=0, static=True)
+    collapse: float = 0.5
+    kappa_growth: float = 4.0
+    cut: float = CUT
 
     def init(self, y, f_info_struct):
         f = jnp.array(False)
@@ -527,9 +562,16 @@ class InexactNewtonDescent(optx.NewtonDescent):
         token = jnp.asarray(getattr(self.linear_solver, "token", 0))
         return _DescentState(y, optx.RESULTS.successful, f, zero, jnp.array(True), jnp.array(jnp.inf),
                              jnp.array(0.0), jnp.array(jnp.inf), token, jnp.array(self.refresh_first), f,
-                             jnp.array(True), zero, zero, f, f)
+                             jnp.array(True), zero, zero, f, f, y, f, zero)
 
-    def _solve(self, operator, f_info, token, rtol, max_steps, flat=True):
+    def _collapsing(self, y, newton, bm: mv.BarrierModel):
+        """Guarded faces the full step ``y - newton`` would take below ``collapse`` of their
+        distance to folding (of ``min(d, threshold)``; a non-finite step counts as folding)."""
+        barrier = self.model.system.barrier
+        d1 = mv.fold_measure(mv.full_vertices(jax.tree.map(lambda a, b: a - b, y, newton), self.model.system), barrier)
+        return bm.hard & ~(d1 >= self.collapse * jnp.minimum(bm.d, barrier.threshold))
+
+    def _solve(self, operator, f_info, token, rtol, max_steps, flat=True, extra=None):
         solver = self.linear_solver
         if isinstance(solver, NormalPCG):
             # min_steps only with the starting (flat-texture) factor: after a refresh each CG
@@ -537,6 +579,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
             min_steps = jnp.where(flat, solver.min_steps, 0)
             solver = eqx.tree_at(lambda s: (s.token, s.rtol, s.max_steps, s.min_steps), solver,
                                  (token, rtol, max_steps, min_steps))
+            if extra is not None:
+                solver = dataclasses.replace(solver, extra=extra)
         sol = lx.linear_solve(operator, f_info.residual, solver, throw=False)
         # (Another lineax solver, e.g. a direct one in a test: taken as exact.)
         its = sol.stats.get("num_steps", jnp.array(0))
@@ -574,6 +618,22 @@ class InexactNewtonDescent(optx.NewtonDescent):
             accurate = accurate | met
         else:
             confirmed = met
+        stiffen = jnp.array(False)
+        if self.barrier_rounds:
+            # A step the line search cut far short (alpha < cut) on the fold barrier lowers the
+            # energy little because it is short, not because the point is a minimiser: a stop
+            # there is not confirmed. The next step is a careful one instead (the barrier's
+            # missing curvature, stiffened faces: below), and a test met after it counts.
+            moved = jnp.sqrt(tree_dot(jax.tree.map(lambda a, b: a - b, y, state.previous),
+                                      jax.tree.map(lambda a, b: a - b, y, state.previous)))
+            full = jnp.sqrt(tree_dot(state.newton, state.newton))
+            alpha = jnp.where(full > 0, moved / jnp.where(full > 0, full, 1.0), 1.0)
+            guarded = self.model.system.barrier.weight > 0
+            stiffen = confirmed & guarded & ~state.stiff & (alpha < self.cut)
+            confirmed = confirmed & ~stiffen
+            # After a stiffened step that lowered the energy by more than the tests allow, the
+            # solve goes on with inexact steps again.
+            accurate = accurate & ~(state.stiff & ~met)
         stop = exact | grad_ok | confirmed
         reason = jnp.where(exact, 1, jnp.where(grad_ok, 2, jnp.where(step_ok, 3, 4)))
         if self.check_gap and self.etol is not None:
@@ -596,12 +656,18 @@ class InexactNewtonDescent(optx.NewtonDescent):
                                  small=jnp.array(True), reason=reason, token=state.token, refresh=state.refresh,
                                  exact_enough=state.exact_enough, cg_steps=jnp.array(0),
                                  refreshes=state.refreshes, unrefreshable=state.unrefreshable, eager=state.eager,
+                                 previous=y, stiff=jnp.array(False), stiffened=jnp.zeros_like(state.stiffened),
                                  **common)
 
         def newton_solve():
             operator = f_info.jac
             if self.model is not None and self.model.jacobian != "full":
                 operator = self.model.operator(y)
+            extra = None
+            if self.barrier_rounds:
+                bm = mv.barrier_model(mv.full_vertices(y, self.model.system), self.model.system.barrier)
+                kappa = jnp.zeros_like(bm.d)
+                extra = (bm.grad_d, bm.missing, stiffen)
             rtol = getattr(self.linear_solver, "rtol", 0.0)
             if self.forcing:
                 rtol = jnp.clip(jnp.sqrt(gnorm / g0), self.eta_min, self.eta_max)
@@ -629,7 +695,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
                     off = off | refused
                     refreshes = refreshes + done.astype(refreshes.dtype)
                     out = self._solve(operator, f_info, new, rtol, jnp.where(off, full_steps, max_steps),
-                                      flat=refreshes == 0)
+                                      flat=refreshes == 0, extra=extra)
                     again = accurate & ~(out[3] <= self.accurate_rtol) & ~done & ~off
                     return again, new, again, refreshes, off, out, spent + out[2]
 
@@ -647,6 +713,35 @@ class InexactNewtonDescent(optx.NewtonDescent):
                 failed = accurate & ~state.refresh & (refreshes > state.refreshes)
                 eager = (state.eager | failed) if self.eager_refresh else state.eager
                 refresh_next = ((its > self.refresh_after) | eager) & ~off
+            stiffened = jnp.array(0)
+            if self.barrier_rounds:
+                # A careful step that would fold a guarded face (or take it below ``collapse`` of
+                # its distance to folding) is solved again with that face stiffened: the curvature
+                # the barrier has where the face should stop, growing by kappa_growth per round.
+                # The line search would otherwise cut the whole step for a few faces, which the
+                # Gauss-Newton model of the barrier cannot see while they are above the threshold.
+                barrier = self.model.system.barrier
+                target = jnp.maximum(self.collapse * jnp.minimum(bm.d, barrier.threshold),
+                                     jnp.finfo(bm.d.dtype).tiny)
+                floor = mv.barrier_curvature(target, barrier)  # φ'' where the face should stop
+
+                def more(c):
+                    k, _, flags, *_ = c
+                    return (k < self.barrier_rounds) & jnp.any(flags)
+
+                def again(c):
+                    k, kappa, flags, newton, result, its, rel, spent, count = c
+                    kappa = jnp.where(flags, jnp.maximum(self.kappa_growth * kappa, floor), kappa)
+                    newton, result, its, rel = self._solve(operator, f_info, token, rtol, max_steps,
+                                                           flat=refreshes == 0,
+                                                           extra=(bm.grad_d, bm.missing + kappa, True))
+                    count = count + jnp.sum(flags)
+                    return (k + 1, kappa, self._collapsing(y, newton, bm), newton, result, its, rel,
+                            spent + its, count)
+
+                flags = stiffen & self._collapsing(y, newton, bm)
+                _, kappa, _, newton, result, its, rel, spent, stiffened = jax.lax.while_loop(
+                    more, again, (0, kappa, flags, newton, result, its, rel, spent, jnp.array(0)))
             if self.model is not None and self.model.jacobian != "full":
                 # A model step may point uphill: take the preconditioned gradient instead,
                 # which descends for any SPD preconditioner (and is no accurate step).
@@ -656,7 +751,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
             exact_enough = jnp.array(True) if self.confirm_rtol is None else rel <= self.confirm_rtol
             return _DescentState(newton=newton, result=result, small=jnp.array(False), reason=jnp.array(0),
                                  token=token, refresh=refresh_next, exact_enough=exact_enough, cg_steps=spent,
-                                 refreshes=refreshes, unrefreshable=off, eager=eager, **common)
+                                 refreshes=refreshes, unrefreshable=off, eager=eager, previous=y, stiff=stiffen,
+                                 stiffened=stiffened, **common)
 
         return jax.lax.cond(stop, stopped, newton_solve)
 
@@ -726,7 +822,7 @@ def make_solver(name: str, *, tol: float, length: float, token, system: mv.MVESy
             confirm_rtol=f64(confirm_rtol), check_gap=jacobian != "full",
             model=GaussNewtonModel(system, colours, jacobian, assembly, "double" if direct else REFRESH_PRECISION),
             refresh=True,
-            refresh_after=0 if direct else refresh_after, refresh_first=direct)
+            refresh_after=0 if direct else refresh_after, refresh_first=direct, barrier_rounds=BARRIER_ROUNDS)
         return ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=descent)
     if name == "optimistix-lm":
         linear_solver = NormalPCG(rtol=confirm_rtol, max_steps=cg_max_steps, token=token)
@@ -763,7 +859,7 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
     y = jnp.where(real, jnp.asarray(x0) - centre, 0.0)
     length = rms_radius(np.asarray(x0)[:n]) * np.sqrt(max(n, 1))
     keys = ("energy", "reconstruction", "constraint", "barrier")
-    hist = {k: [] for k in keys + ("step", "alpha", "cg_iterations")}
+    hist = {k: [] for k in keys + ("step", "alpha", "cg_iterations", "careful", "stiffened_faces")}
 
     def record(terms):
         R, G, B = (float(v) for v in terms)
@@ -789,6 +885,7 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
             converged, reason, max_iterations = True, "exact", 0
         if max_iterations > 0:
             moves, rejected, pending_cg = -1, 0, 0  # the first accepted "step" is the start itself
+            pending_careful = (False, 0)
             for _ in range((max_iterations + 1) * (opt.max_backtracks + 2 if ours else 4)):
                 y, state, done, result, terms = _step(fn, opt, y, system, state)
                 if int(state.num_steps_since_acceptance) == 0:
@@ -797,13 +894,18 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
                         E = record(terms)
                         hist["alpha"].append(0.5 ** rejected)
                         hist["cg_iterations"].append(pending_cg)
+                        hist["careful"].append(pending_careful[0])
+                        hist["stiffened_faces"].append(pending_careful[1])
                         ds = state.descent_state
                         hist["step"].append(float(ds.rel_step) if ours else float("nan"))
                         if progress is not None:
                             progress(f"Gauss-Newton {moves}: J = {E:.6e}, step {hist['step'][-1]:.2e}, "
-                                     f"CG {pending_cg}, alpha {0.5 ** rejected:g}")
+                                     f"CG {pending_cg}, alpha {0.5 ** rejected:g}"
+                                     + (", careful" if pending_careful[0] else ""))
                     rejected = 0
                     pending_cg = int(state.descent_state.cg_steps) if ours else 0
+                    if ours:
+                        pending_careful = (bool(state.descent_state.stiff), int(state.descent_state.stiffened))
                 else:
                     rejected += 1
                 if bool(done):

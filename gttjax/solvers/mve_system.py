@@ -92,6 +92,49 @@ def barrier_residual(V, barrier: FoldBarrier):
     return _barrier_parts(V, barrier)[0]
 
 
+class BarrierModel(eqx.Module):
+    """What a Gauss-Newton step's model of the fold barrier leaves out, per face.
+
+    ``B = Σ_f φ_f(d_f)`` with ``φ_f = ½ q_f²``. Gauss-Newton linearises ``q_f``: its model of
+    ``φ_f`` has the curvature ``(q_f')²`` along ``∇d_f``, which on the barrier
+    ``q = w (t/d - 1)`` is a third of ``φ''`` as ``d → 0``, and zero on a face above the
+    threshold however close a step would take it to folding. ``missing = q q''`` is the rest of
+    ``φ''`` (``φ'' = q'² + q q''``; the curvature of ``d`` itself stays out, so the model stays
+    convex): :class:`~gttjax.solvers.gauss_newton.InexactNewtonDescent` adds it, and extra
+    curvature on faces its step would fold, as ``∇dᵀ diag(·) ∇d`` to the Gauss-Newton matrix of
+    a step that has to be more careful (the gradient, Armijo's slope and the tests do not
+    change).
+    """
+
+    d: Float[Array, " nf"]  # fold measure per face
+    grad_d: FaceJacobian  # ∂d_f / ∂ corners
+    missing: Float[Array, " nf"]  # q q'' (0 on unguarded, soft and inactive faces)
+    hard: Bool[Array, " nf"]  # guarded by the barrier itself (not a soft face)
+
+
+def barrier_model(V, barrier: FoldBarrier) -> BarrierModel:
+    """:class:`BarrierModel` of ``barrier`` at ``V`` (every term zero when its weight is 0)."""
+    def one(P, n, inv_area):
+        return jnp.dot(jnp.cross(P[1] - P[0], P[2] - P[0]), n) * inv_area
+
+    P = V[barrier.faces]
+    d = jax.vmap(one)(P, barrier.normals, barrier.inv_area)
+    grads = jax.vmap(jax.grad(one))(P, barrier.normals, barrier.inv_area)
+    w, t = barrier.weight, barrier.threshold
+    hard = barrier.mask & ~barrier.soft & (w > 0)
+    on = hard & (d < t) & (d > 0)
+    safe = jnp.where(on, d, t)
+    # q = w (t/d - 1), q'' = 2 w t / d³ (soft faces' penalty is linear in d: nothing missing).
+    missing = jnp.where(on, w * (t / safe - 1.0) * 2.0 * w * t / safe**3, 0.0)
+    return BarrierModel(d, FaceJacobian(grads, barrier.faces), missing, hard)
+
+
+def barrier_curvature(d, barrier: FoldBarrier):
+    """``φ''(d)`` of a hard face's barrier term at fold measure ``d`` (``0 < d < threshold``)."""
+    w, t = barrier.weight, barrier.threshold
+    return (w * t / d**2) ** 2 + w * (t / d - 1.0) * 2.0 * w * t / d**3
+
+
 class MVESystem(eqx.Module):
     """Everything the MVE energy needs besides the unknowns (a pytree of arrays)."""
 

@@ -33,8 +33,9 @@ class SolveResult:
         Outer iterations (Gauss-Newton steps, NCC re-aimings; 1 for a linear solve).
     history : dict of lists
         Per iterate (the initial guess first): ``energy`` (J), ``reconstruction`` (R(V)),
-        ``constraint`` (λ g(V)), and where defined ``step`` (relative step), ``cg_iterations``
-        and ``alpha`` (line-search step).
+        ``constraint`` (λ g(V)), and where defined ``step`` (relative step), ``cg_iterations``,
+        ``alpha`` (line-search step) and, per Gauss-Newton move, ``careful`` and
+        ``stiffened_faces`` (a careful step on the fold barrier: :mod:`gttjax.solvers.gauss_newton`).
     timings : dict
         Seconds: ``setup`` (preprocessing, factorisations), ``compile`` (XLA compilation),
         ``solve`` (the iterations), ``total``.
