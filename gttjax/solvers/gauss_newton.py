@@ -527,8 +527,13 @@ class InexactNewtonDescent(optx.NewtonDescent):
       when the solve of that step reached ``confirm_rtol``; when met after an inexact solve,
       later solves go to ``accurate_rtol`` (at most ``2 refresh_after`` CG iterations, then a
       refreshed factor; after the first such refresh, a refreshed factor first, unless
-      ``eager_refresh=False``) and the test is made again. With ``check_gap`` (for a model Jacobian
-      that is not the exact one), a stop on ``etol`` or ``stol`` where an exact Gauss-Newton
+      ``eager_refresh=False``) and the test is made again. With ``barrier_rounds > 0``, on a
+      problem with a fold guard, a test met right after a step the line search cut below
+      ``cut`` does not count, and the next step is a careful one (the module notes: the
+      barrier's whole curvature, and up to ``barrier_rounds`` re-solves with the faces that the
+      full step would take below ``collapse`` of their distance to folding stiffened, by
+      ``kappa_growth`` per round); a test met after a careful step counts. With ``check_gap``
+      (for a model Jacobian that is not the exact one), a stop on ``etol`` or ``stol`` where an exact Gauss-Newton
       step would still lower ``E`` by more than ``etol E`` (``½ ∇Eᵀ M⁻¹ ∇E``, ``M`` the
       preconditioner) is "stalled" (reason 5): the solve stops there, not converged.
 
