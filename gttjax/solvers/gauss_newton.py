@@ -679,7 +679,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
             rtol = jnp.where(accurate, self.accurate_rtol, rtol)
             max_steps = getattr(self.linear_solver, "max_steps", 0)
             if not self.refresh:
-                newton, result, its, rel = self._solve(operator, f_info, state.token, rtol, max_steps)
+                newton, result, its, rel = self._solve(operator, f_info, state.token, rtol, max_steps, extra=extra)
                 token, refreshes, refresh_next = state.token, state.refreshes, jnp.array(False)
                 off, eager, spent = state.unrefreshable, state.eager, its
             else:
