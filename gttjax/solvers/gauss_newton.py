@@ -629,8 +629,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
             # energy little because it is short, not because the point is a minimiser: a stop
             # there is not confirmed. The next step is a careful one instead (the barrier's
             # missing curvature, stiffened faces: below), and a test met after it counts.
-            moved = jnp.sqrt(tree_dot(jax.tree.map(lambda a, b: a - b, y, state.previous),
-                                      jax.tree.map(lambda a, b: a - b, y, state.previous)))
+            dy = jax.tree.map(lambda a, b: a - b, y, state.previous)
+            moved = jnp.sqrt(tree_dot(dy, dy))
             full = jnp.sqrt(tree_dot(state.newton, state.newton))
             alpha = jnp.where(full > 0, moved / jnp.where(full > 0, full, 1.0), 1.0)
             guarded = self.model.system.barrier.weight > 0
@@ -671,7 +671,6 @@ class InexactNewtonDescent(optx.NewtonDescent):
             extra = None
             if self.barrier_rounds:
                 bm = mv.barrier_model(mv.full_vertices(y, self.model.system), self.model.system.barrier)
-                kappa = jnp.zeros_like(bm.d)
                 extra = (bm.grad_d, bm.missing, stiffen)
             rtol = getattr(self.linear_solver, "rtol", 0.0)
             if self.forcing:
@@ -745,8 +744,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
                             spent + its, count)
 
                 flags = stiffen & self._collapsing(y, newton, bm)
-                _, kappa, _, newton, result, its, rel, spent, stiffened = jax.lax.while_loop(
-                    more, again, (0, kappa, flags, newton, result, its, rel, spent, jnp.array(0)))
+                _, _, _, newton, result, its, rel, spent, stiffened = jax.lax.while_loop(
+                    more, again, (0, jnp.zeros_like(bm.d), flags, newton, result, its, rel, spent, jnp.array(0)))
             if self.model is not None and self.model.jacobian != "full":
                 # A model step may point uphill: take the preconditioned gradient instead,
                 # which descends for any SPD preconditioner (and is no accurate step).

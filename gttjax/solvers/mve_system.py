@@ -117,9 +117,8 @@ def barrier_model(V, barrier: FoldBarrier) -> BarrierModel:
     def one(P, n, inv_area):
         return jnp.dot(jnp.cross(P[1] - P[0], P[2] - P[0]), n) * inv_area
 
-    P = V[barrier.faces]
-    d = jax.vmap(one)(P, barrier.normals, barrier.inv_area)
-    grads = jax.vmap(jax.grad(one))(P, barrier.normals, barrier.inv_area)
+    d = fold_measure(V, barrier)  # the barrier's own d (its gradient, per face, from ``one``)
+    grads = jax.vmap(jax.grad(one))(V[barrier.faces], barrier.normals, barrier.inv_area)
     w, t = barrier.weight, barrier.threshold
     hard = barrier.mask & ~barrier.soft & (w > 0)
     on = hard & (d < t) & (d > 0)
