@@ -787,6 +787,55 @@ def test_after_a_failed_accurate_solve_later_accurate_solves_factor_first(eager)
             preconditioner.discard(t)
 
 
+@pytest.mark.parametrize("predict", [True, False])
+def test_an_accurate_solve_that_the_factor_in_use_would_fail_factors_first(predict, monkeypatch):
+    # The rate of the last solve with a factor (log of its relative residual per CG iteration)
+    # predicts how many iterations an accurate solve with it needs. Where that is more than the
+    # accurate budget (2 refresh_after), the solve factors first instead of paying for a failed
+    # CG run and then factoring anyway (measured on Spot with 200² gravel: 60 failed iterations,
+    # a quarter of the transfer). With the prediction off, the same query fails first.
+    import dataclasses
+
+    import equinox as eqx
+    import jax.numpy as jnp
+    import lineax as lx
+    import optimistix as optx
+
+    from gttjax.models import initial_guess, mve_model
+    from gttjax.solvers import gauss_newton as gn
+    from gttjax.solvers import preconditioner
+
+    if not predict:
+        monkeypatch.setattr(gn, "PREDICTED_FAILURE", 1e9)
+    prob = _rough_cylinder(32, 0.3)
+    model = mve_model(prob)
+    system = model.system
+    y0 = jnp.asarray(prob.layout.pad_unknowns(initial_guess(model, "linearized")))
+    fn = gn.residual_with_block_jvp("full", "analytic")
+    r, lin, _ = jax.linearize(lambda v: fn(v, system), y0, has_aux=True)
+    info = optx.FunctionInfo.ResidualJac(r, lx.FunctionLinearOperator(lin, jax.eval_shape(lambda: y0)))
+
+    cap = 8  # 2 refresh_after
+    with preconditioner.registered(model.lls.factor.solve, prob.n_unknown) as token:
+        opt = gn.make_solver("gn", tol=1e-8, length=1.0, token=token, system=system,
+                             colours=prob.layout.column_colours, refresh_after=cap // 2)
+        descent = dataclasses.replace(opt.descent, eager_refresh=False)
+        inexact = descent.query(y0, info, descent.init(y0, None))
+        # The inexact solve (the forcing term's rtol, the flat-texture factor) measured its rate.
+        assert int(inexact.refreshes) == 0 and float(inexact.rate) < 0
+        assert np.log(descent.accurate_rtol) / float(inexact.rate) > cap  # a predicted failure
+        state = eqx.tree_at(lambda s: (s.accurate, s.refresh), inexact, (jnp.array(True), jnp.array(False)))
+        accurate = descent.query(y0, info, state)
+        assert int(accurate.refreshes) == 1
+        if predict:
+            assert int(accurate.cg_steps) <= cap  # factored first: one attempt, no failed one
+        else:
+            assert int(accurate.cg_steps) > cap  # the flat factor was tried first, and failed
+        # Either way the step is the accurate one.
+        assert bool(accurate.exact_enough)
+        preconditioner.discard(int(accurate.token))
+
+
 def test_a_refresh_that_would_not_fit_in_memory_is_refused_and_the_solve_still_converges(monkeypatch):
     # The 3n x 3n factor of a preconditioner refresh needs memory; when it would not fit, the
     # host refuses it (hands the factor in use back) and the solve goes on with more CG.

@@ -54,7 +54,12 @@ minimiser. When one of them is met after an inexact step, the next steps are sol
 ``accurate_rtol`` (CG, or a fresh factor if CG cannot get there) and the test is made again;
 once CG could not get there with the factor it had, every later accurate solve factors first
 (on the fold barrier the Gauss-Newton matrix moves too much from step to step for an older
-factor, and each failed CG run cost more than the factorisation).
+factor, and each failed CG run cost more than the factorisation). An accurate solve factors
+first at once where CG would fail it at the rate of the last solve with the factor in use
+(``log(rel) / iterations``; more than ``PREDICTED_FAILURE`` x its budget of ``2
+refresh_after`` iterations needed): on a rough texture the flat-texture factor's first
+accurate solve otherwise spends its whole budget and then factors anyway (Spot with 200²
+gravel, ``benchmarks/pipeline.py``).
 On the fold guard's barrier the line search often cuts a step far short (a few faces that the
 Gauss-Newton model sees no barrier on, above its threshold, would fold at the full step), and
 a step cut to 1/128 lowers the energy so little that the energy test would stop on it well
@@ -476,6 +481,10 @@ REASON_NAMES = ("", "exact", "gradient", "step", "energy", "stalled")
 BARRIER_ROUNDS = 3
 CUT = 0.125
 
+# An accurate solve whose factor's last solve converged so slowly that it would need more than
+# PREDICTED_FAILURE x its CG budget (2 refresh_after) factors first (InexactNewtonDescent).
+PREDICTED_FAILURE = 1.0
+
 class _DescentState(eqx.Module):
     newton: Any  # the last Gauss-Newton step solved (the full step; -newton is the move)
     result: optx.RESULTS
@@ -496,6 +505,14 @@ class _DescentState(eqx.Module):
     previous: Any  # the point of the last query (how far the line search cut the step from it)
     stiff: Any  # the last step was a careful one (the barrier's full curvature, stiffened faces)
     stiffened: Any  # faces stiffened in the last step, summed over its re-solves
+    rate: Any  # log(relative residual) per CG iteration of the last solve, with `token` (0: unknown)
+
+
+def _rate(rel, its):
+    """CG's convergence rate, ``log(rel) / its``, of a solve that reached relative residual ``rel``
+    in ``its`` iterations (0, unknown, where either gives no rate)."""
+    ok = (its > 0) & (rel > 0) & (rel < 1) & jnp.isfinite(rel)
+    return jnp.where(ok, jnp.log(jnp.where(ok, rel, 0.5)) / jnp.maximum(its, 1), 0.0)
 
 
 def _energy(f_info):
@@ -526,7 +543,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
       ``E = 0`` always stops. With ``confirm_rtol`` set, ``etol`` and ``stol`` only count
       when the solve of that step reached ``confirm_rtol``; when met after an inexact solve,
       later solves go to ``accurate_rtol`` (at most ``2 refresh_after`` CG iterations, then a
-      refreshed factor; after the first such refresh, a refreshed factor first, unless
+      refreshed factor; a refreshed factor first where the last solve's rate predicts more
+      than ``PREDICTED_FAILURE`` x that budget, and after the first such refresh, unless
       ``eager_refresh=False``) and the test is made again. With ``barrier_rounds > 0``, on a
       problem with a fold guard, a test met right after a step the line search cut below
       ``cut`` does not count, and the next step is a careful one (the module notes: the
@@ -567,7 +585,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
         token = jnp.asarray(getattr(self.linear_solver, "token", 0))
         return _DescentState(y, optx.RESULTS.successful, f, zero, jnp.array(True), jnp.array(jnp.inf),
                              jnp.array(0.0), jnp.array(jnp.inf), token, jnp.array(self.refresh_first), f,
-                             jnp.array(True), zero, zero, f, f, y, f, zero)
+                             jnp.array(True), zero, zero, f, f, y, f, zero, jnp.array(0.0))
 
     def _collapsing(self, y, newton, bm: mv.BarrierModel):
         """Guarded faces the full step ``y - newton`` would take below ``collapse`` of their
@@ -662,6 +680,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
                                  exact_enough=state.exact_enough, cg_steps=jnp.array(0),
                                  refreshes=state.refreshes, unrefreshable=state.unrefreshable, eager=state.eager,
                                  previous=y, stiff=jnp.array(False), stiffened=jnp.zeros_like(state.stiffened),
+                                 rate=state.rate,
                                  **common)
 
         def newton_solve():
@@ -705,10 +724,15 @@ class InexactNewtonDescent(optx.NewtonDescent):
 
                 dummy = jax.eval_shape(lambda: self._solve(operator, f_info, state.token, rtol, max_steps))
                 dummy = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), dummy)
+                # An accurate solve that the factor in use is predicted to fail (at the rate of its
+                # last solve, CG would need more than the accurate budget) factors first: a failed
+                # attempt would cost that budget and then factor anyway.
+                doomed = accurate & (state.rate < 0) & (
+                    jnp.log(self.accurate_rtol) < state.rate * (PREDICTED_FAILURE * max(2 * self.refresh_after, 1)))
                 _, token, _, refreshes, off, out, spent = jax.lax.while_loop(
                     lambda c: c[0], attempt,
-                    (jnp.array(True), state.token, state.refresh, state.refreshes, state.unrefreshable, dummy,
-                     jnp.zeros_like(dummy[2])))
+                    (jnp.array(True), state.token, state.refresh | doomed, state.refreshes, state.unrefreshable,
+                     dummy, jnp.zeros_like(dummy[2])))
                 newton, result, its, rel = out
                 # An accurate solve that CG could not finish with the factor it had (it factored
                 # again after up to 2 refresh_after iterations): the Gauss-Newton matrix moves too
@@ -756,7 +780,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
             return _DescentState(newton=newton, result=result, small=jnp.array(False), reason=jnp.array(0),
                                  token=token, refresh=refresh_next, exact_enough=exact_enough, cg_steps=spent,
                                  refreshes=refreshes, unrefreshable=off, eager=eager, previous=y, stiff=stiffen,
-                                 stiffened=stiffened, **common)
+                                 stiffened=stiffened, rate=_rate(rel, its), **common)
 
         return jax.lax.cond(stop, stopped, newton_solve)
 
