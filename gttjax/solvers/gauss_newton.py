@@ -482,7 +482,8 @@ BARRIER_ROUNDS = 3
 CUT = 0.125
 
 # An accurate solve whose factor's last solve converged so slowly that it would need more than
-# PREDICTED_FAILURE x its CG budget (2 refresh_after) factors first (InexactNewtonDescent).
+# PREDICTED_FAILURE x its CG budget (2 refresh_after) factors first (InexactNewtonDescent; read
+# when a solver is made, as BARRIER_ROUNDS: inf turns it off).
 PREDICTED_FAILURE = 1.0
 
 class _DescentState(eqx.Module):
@@ -578,6 +579,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
     collapse: float = 0.5
     kappa_growth: float = 4.0
     cut: float = CUT
+    predicted_failure: float = PREDICTED_FAILURE
 
     def init(self, y, f_info_struct):
         f = jnp.array(False)
@@ -728,7 +730,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
                 # last solve, CG would need more than the accurate budget) factors first: a failed
                 # attempt would cost that budget and then factor anyway.
                 doomed = accurate & (state.rate < 0) & (
-                    jnp.log(self.accurate_rtol) < state.rate * (PREDICTED_FAILURE * max(2 * self.refresh_after, 1)))
+                    jnp.log(self.accurate_rtol) < state.rate * (self.predicted_failure * max(2 * self.refresh_after, 1)))
                 _, token, _, refreshes, off, out, spent = jax.lax.while_loop(
                     lambda c: c[0], attempt,
                     (jnp.array(True), state.token, state.refresh | doomed, state.refreshes, state.unrefreshable,
@@ -850,7 +852,8 @@ def make_solver(name: str, *, tol: float, length: float, token, system: mv.MVESy
             confirm_rtol=f64(confirm_rtol), check_gap=jacobian != "full",
             model=GaussNewtonModel(system, colours, jacobian, assembly, "double" if direct else REFRESH_PRECISION),
             refresh=True,
-            refresh_after=0 if direct else refresh_after, refresh_first=direct, barrier_rounds=BARRIER_ROUNDS)
+            refresh_after=0 if direct else refresh_after, refresh_first=direct, barrier_rounds=BARRIER_ROUNDS,
+            predicted_failure=PREDICTED_FAILURE)
         return ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=descent)
     if name == "optimistix-lm":
         linear_solver = NormalPCG(rtol=confirm_rtol, max_steps=cg_max_steps, token=token)
