@@ -836,6 +836,43 @@ def test_an_accurate_solve_that_the_factor_in_use_would_fail_factors_first(predi
         preconditioner.discard(int(accurate.token))
 
 
+def test_a_test_that_no_accurate_solve_can_confirm_ends_the_solve_unconfirmed(monkeypatch):
+    # A preconditioner too poor for CG to reach confirm_rtol even with a fresh factor (here the
+    # refresh factors only the Gauss-Newton matrix's diagonal): at the minimiser the energy test
+    # is met at every point but never confirmed. Before, the solve went on factoring at every
+    # point (until the line search found no decrease, or max_iterations); it now stops after
+    # UNCONFIRMED_POINTS such points and says it did not converge ("unconfirmed"), at the energy
+    # of a good solve.
+    import scipy.sparse as sp
+
+    from gttjax.solvers import gauss_newton as gn
+
+    prob = _rough_cylinder(24, 0.3)
+    good = solve_mve(prob, tol=1e-8)
+    assert good.converged and good.history["preconditioner_refreshes"] >= 1
+
+    class Jacobi:
+        def __init__(self, M):
+            self.d = M.diagonal()
+
+        def solve(self, B):
+            return B / self.d[:, None]
+
+    monkeypatch.setattr(gn, "refresh_factor", lambda M, replaced=None, precision="double": Jacobi(sp.csr_matrix(M)))
+    poor = solve_mve(prob, tol=1e-8, max_iterations=60)
+    assert not poor.converged and poor.reason == "unconfirmed"
+    assert poor.iterations < 40
+    assert abs(poor.energy - good.energy) <= 1e-6 * good.energy
+    # Off (a limit out of reach), the same solve goes on factoring at every point until the line
+    # search finds no decrease (measured: 44 moves and 31 refreshes against 30 and 16) or the
+    # iteration limit, and says no more than that.
+    monkeypatch.setattr(gn, "UNCONFIRMED_POINTS", 10**9)
+    crawl = solve_mve(prob, tol=1e-8, max_iterations=60)
+    assert crawl.reason in ("line_search", "max_iterations") and not crawl.converged
+    assert crawl.iterations > poor.iterations
+    assert crawl.history["preconditioner_refreshes"] > poor.history["preconditioner_refreshes"]
+
+
 def test_a_refresh_that_would_not_fit_in_memory_is_refused_and_the_solve_still_converges(monkeypatch):
     # The 3n x 3n factor of a preconditioner refresh needs memory; when it would not fit, the
     # host refuses it (hands the factor in use back) and the solve goes on with more CG.

@@ -59,7 +59,10 @@ first at once where CG would fail it at the rate of the last solve with the fact
 (``log(rel) / iterations``; more than ``PREDICTED_FAILURE`` x its budget of ``2
 refresh_after`` iterations needed): on a rough texture the flat-texture factor's first
 accurate solve otherwise spends its whole budget and then factors anyway (Spot with 200²
-gravel, ``benchmarks/pipeline.py``).
+gravel, ``benchmarks/pipeline.py``). Where no accurate solve can confirm a test (CG's budget and
+a fresh factor fall short of ``confirm_rtol``: a poor preconditioner, or round-off at the
+minimiser), a test met at ``UNCONFIRMED_POINTS`` points in a row ends the solve
+"unconfirmed", not converged, instead of factoring at every point until ``max_iterations``.
 On the fold guard's barrier the line search often cuts a step far short (a few faces that the
 Gauss-Newton model sees no barrier on, above its threshold, would fold at the full step), and
 a step cut to 1/128 lowers the energy so little that the energy test would stop on it well
@@ -473,7 +476,7 @@ class GaussNewtonModel(eqx.Module):
 # A residual within this many ulps of the coordinates per row is a zero (see the module notes).
 ROUNDOFF_ULPS = 1000.0
 
-REASON_NAMES = ("", "exact", "gradient", "step", "energy", "stalled")
+REASON_NAMES = ("", "exact", "gradient", "step", "energy", "stalled", "unconfirmed")
 
 
 # The careful step after a stop that a cut step would have made (InexactNewtonDescent): up to
@@ -485,6 +488,10 @@ CUT = 0.125
 # PREDICTED_FAILURE x its CG budget (2 refresh_after) factors first (InexactNewtonDescent; read
 # when a solver is made, as BARRIER_ROUNDS: inf turns it off).
 PREDICTED_FAILURE = 1.0
+
+# A test met at this many points in a row, each after an accurate solve that missed confirm_rtol,
+# ends the solve "unconfirmed" (not converged; InexactNewtonDescent; read when a solver is made).
+UNCONFIRMED_POINTS = 3
 
 class _DescentState(eqx.Module):
     newton: Any  # the last Gauss-Newton step solved (the full step; -newton is the move)
@@ -507,6 +514,7 @@ class _DescentState(eqx.Module):
     stiff: Any  # the last step was a careful one (the barrier's full curvature, stiffened faces)
     stiffened: Any  # faces stiffened in the last step, summed over its re-solves
     rate: Any  # log(relative residual) per CG iteration of the last solve, with `token` (0: unknown)
+    misses: Any  # consecutive points that met a test after an accurate solve that missed confirm_rtol
 
 
 def _rate(rel, its):
@@ -554,7 +562,9 @@ class InexactNewtonDescent(optx.NewtonDescent):
       ``kappa_growth`` per round); a test met after a careful step counts. With ``check_gap``
       (for a model Jacobian that is not the exact one), a stop on ``etol`` or ``stol`` where an exact Gauss-Newton
       step would still lower ``E`` by more than ``etol E`` (``½ ∇Eᵀ M⁻¹ ∇E``, ``M`` the
-      preconditioner) is "stalled" (reason 5): the solve stops there, not converged.
+      preconditioner) is "stalled" (reason 5): the solve stops there, not converged. A test met
+      at ``unconfirmed_points`` points in a row, each after an accurate solve that missed
+      ``confirm_rtol``, is "unconfirmed" (reason 6): the solve stops there, not converged.
 
     All tests are invariant under a rigid motion of the problem.
     """
@@ -580,6 +590,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
     kappa_growth: float = 4.0
     cut: float = CUT
     predicted_failure: float = PREDICTED_FAILURE
+    unconfirmed_points: int = eqx.field(default=UNCONFIRMED_POINTS, static=True)
 
     def init(self, y, f_info_struct):
         f = jnp.array(False)
@@ -587,7 +598,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
         token = jnp.asarray(getattr(self.linear_solver, "token", 0))
         return _DescentState(y, optx.RESULTS.successful, f, zero, jnp.array(True), jnp.array(jnp.inf),
                              jnp.array(0.0), jnp.array(jnp.inf), token, jnp.array(self.refresh_first), f,
-                             jnp.array(True), zero, zero, f, f, y, f, zero, jnp.array(0.0))
+                             jnp.array(True), zero, zero, f, f, y, f, zero, jnp.array(0.0), zero)
 
     def _collapsing(self, y, newton, bm: mv.BarrierModel):
         """Guarded faces the full step ``y - newton`` would take below ``collapse`` of their
@@ -638,11 +649,17 @@ class InexactNewtonDescent(optx.NewtonDescent):
             energy_ok = drop <= self.etol * E
         met = (step_ok | energy_ok) & ~state.first
         accurate = state.accurate
+        misses = jnp.zeros_like(state.misses)
+        unconfirmed = jnp.array(False)
         if self.confirm_rtol is not None:
             confirmed = met & state.exact_enough
             accurate = accurate | met
-        else:
-            confirmed = met
+            # A test met again and again after accurate solves that could not reach confirm_rtol
+            # (CG's budget and a fresh factor were not enough: a poor preconditioner, or round-off
+            # at the minimiser): the energy no longer falls, and no step can confirm it. Stop there,
+            # not converged, instead of factoring at every point until max_steps.
+            misses = jnp.where(met & state.accurate & ~state.exact_enough, state.misses + 1, 0)
+            unconfirmed = misses >= self.unconfirmed_points
         stiffen = jnp.array(False)
         if self.barrier_rounds:
             # A step the line search cut far short (alpha < cut) on the fold barrier lowers the
@@ -659,8 +676,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
             # After a stiffened step that lowered the energy by more than the tests allow, the
             # solve goes on with inexact steps again.
             accurate = accurate & ~(state.stiff & ~met)
-        stop = exact | grad_ok | confirmed
-        reason = jnp.where(exact, 1, jnp.where(grad_ok, 2, jnp.where(step_ok, 3, 4)))
+        stop = exact | grad_ok | confirmed | unconfirmed
+        reason = jnp.where(exact, 1, jnp.where(grad_ok, 2, jnp.where(confirmed, jnp.where(step_ok, 3, 4), 6)))
         if self.check_gap and self.etol is not None:
             # The steps of a model Jacobian (frozen, block-diagonal) can stop lowering the
             # energy short of the minimiser: their fixed point (J̃ᵀr = 0) is no stationary point
@@ -674,7 +691,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
             by_test = confirmed & ~exact & ~grad_ok
             short = jax.lax.cond(by_test, gap, lambda: jnp.zeros((), E.dtype)) > self.etol * E
             reason = jnp.where(by_test & short, 5, reason)
-        common = dict(first=jnp.array(False), energy=E, g0=g0, rel_step=rel_step, accurate=accurate)
+        common = dict(first=jnp.array(False), energy=E, g0=g0, rel_step=rel_step, accurate=accurate, misses=misses)
 
         def stopped():
             return _DescentState(newton=jax.tree.map(jnp.zeros_like, y), result=optx.RESULTS.successful,
@@ -853,7 +870,7 @@ def make_solver(name: str, *, tol: float, length: float, token, system: mv.MVESy
             model=GaussNewtonModel(system, colours, jacobian, assembly, "double" if direct else REFRESH_PRECISION),
             refresh=True,
             refresh_after=0 if direct else refresh_after, refresh_first=direct, barrier_rounds=BARRIER_ROUNDS,
-            predicted_failure=PREDICTED_FAILURE)
+            predicted_failure=PREDICTED_FAILURE, unconfirmed_points=UNCONFIRMED_POINTS)
         return ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=descent)
     if name == "optimistix-lm":
         linear_solver = NormalPCG(rtol=confirm_rtol, max_steps=cg_max_steps, token=token)
@@ -943,7 +960,7 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
                     converged = result == optx.RESULTS.successful
                     if converged:
                         reason = REASON_NAMES[int(state.descent_state.reason)] if ours else "optimistix"
-                        converged = reason != "stalled"
+                        converged = reason not in ("stalled", "unconfirmed")
                     else:
                         reason = _REASONS.get(optx.RESULTS[result], optx.RESULTS[result])
                     break

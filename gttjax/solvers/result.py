@@ -28,7 +28,8 @@ class SolveResult:
         Whether the stopping rule was met.
     reason : str
         Why the solver stopped (``"step"``, ``"energy"``, ``"gradient"``, ``"exact"``,
-        ``"max_iterations"``, ``"line_search"``, ...).
+        ``"max_iterations"``, ``"line_search"``; not converged: ``"stalled"``, ``"unconfirmed"``,
+        :mod:`gttjax.solvers.gauss_newton`; ...).
     iterations : int
         Outer iterations (Gauss-Newton steps, NCC re-aimings; 1 for a linear solve).
     history : dict of lists
