@@ -660,6 +660,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
             # not converged, instead of factoring at every point until max_steps.
             misses = jnp.where(met & state.accurate & ~state.exact_enough, state.misses + 1, 0)
             unconfirmed = misses >= self.unconfirmed_points
+        else:
+            confirmed = met
         stiffen = jnp.array(False)
         if self.barrier_rounds:
             # A step the line search cut far short (alpha < cut) on the fold barrier lowers the
