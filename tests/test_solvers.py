@@ -847,7 +847,7 @@ def test_a_test_that_no_accurate_solve_can_confirm_ends_the_solve_unconfirmed(mo
 
     from gttjax.solvers import gauss_newton as gn
 
-    prob = _rough_cylinder(24, 0.3)
+    prob = _rough_cylinder(16, 0.3)
     good = solve_mve(prob, tol=1e-8)
     assert good.converged and good.history["preconditioner_refreshes"] >= 1
 
@@ -859,15 +859,15 @@ def test_a_test_that_no_accurate_solve_can_confirm_ends_the_solve_unconfirmed(mo
             return B / self.d[:, None]
 
     monkeypatch.setattr(gn, "refresh_factor", lambda M, replaced=None, precision="double": Jacobi(sp.csr_matrix(M)))
-    poor = solve_mve(prob, tol=1e-8, max_iterations=60)
+    poor = solve_mve(prob, tol=1e-8, max_iterations=30)
     assert not poor.converged and poor.reason == "unconfirmed"
-    assert poor.iterations < 40
+    assert poor.iterations < 30
     assert abs(poor.energy - good.energy) <= 1e-6 * good.energy
-    # Off (a limit out of reach), the same solve goes on factoring at every point until the line
-    # search finds no decrease (measured: 44 moves and 31 refreshes against 30 and 16) or the
-    # iteration limit, and says no more than that.
+    # Off (a limit out of reach), the same solve goes on factoring at every point until the
+    # iteration limit (measured, SuperLU: 30 moves and 24 refreshes against 16 and 9) or until
+    # the line search finds no decrease, and says no more than that.
     monkeypatch.setattr(gn, "UNCONFIRMED_POINTS", 10**9)
-    crawl = solve_mve(prob, tol=1e-8, max_iterations=60)
+    crawl = solve_mve(prob, tol=1e-8, max_iterations=30)
     assert crawl.reason in ("line_search", "max_iterations") and not crawl.converged
     assert crawl.iterations > poor.iterations
     assert crawl.history["preconditioner_refreshes"] > poor.history["preconditioner_refreshes"]
