@@ -18,6 +18,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from unittest import mock
 
 import numpy as np
 
@@ -29,18 +30,15 @@ from gttjax.geometry import geodesic_disk_patch
 from gttjax.pipeline import transfer
 from gttjax.pipeline.texture import read_heightmap
 
-PREDICTED_FAILURE = gauss_newton.PREDICTED_FAILURE
 STAGES = ["patch", "boundary", "constraints", "solve", "stitch", "quality", "total"]
 
 
-def _runs(kwargs, repeats, predicted_failure=gauss_newton.PREDICTED_FAILURE):
-    gauss_newton.PREDICTED_FAILURE = predicted_failure
+def _runs(kwargs, repeats):
     V, F = gttjax.load_mesh(data_path("spot.obj"))
     patch = geodesic_disk_patch(V, F, np.array(DEMO_CENTER), DEMO_RADIUS)
     heights = read_heightmap(data_path("gravel_160.png"))
     transfer((V, F), patch, heights, **kwargs)  # warm
     reports = [transfer((V, F), patch, heights, **kwargs).report for _ in range(repeats)]
-    gauss_newton.PREDICTED_FAILURE = PREDICTED_FAILURE
     med = {s: statistics.median(r["timings"][s] for r in reports) for s in STAGES}
     solver = {s: statistics.median(r["solver_timings"][s] for r in reports) for s in ("setup", "compile", "solve")}
     return med, solver, reports[-1]
@@ -57,11 +55,12 @@ def main():
     }
     # The same rough case without the predicted-failure refresh (gauss_newton.PREDICTED_FAILURE:
     # an accurate solve first tries the factor in use however slowly its last solve converged).
-    runs = [(name, kw, PREDICTED_FAILURE) for name, kw in cases.items()]
+    runs = [(name, kw, gauss_newton.PREDICTED_FAILURE) for name, kw in cases.items()]
     runs.append(("Spot, 200² gravel, no predicted-failure refresh", cases["Spot, 200² gravel (height 0.025)"],
                  float("inf")))
     for name, kw, predicted in runs:
-        med, solver, rep = _runs(kw, args.repeats, predicted)
+        with mock.patch.object(gauss_newton, "PREDICTED_FAILURE", predicted):
+            med, solver, rep = _runs(kw, args.repeats)
         rows.append([name, rep["texture_vertices"], rep["iterations"], sum(rep["cg_iterations"]),
                      rep["preconditioner_refreshes"]] + [fmt(med[s]) for s in STAGES] +
                     [fmt(solver["setup"]), fmt(solver["solve"])])

@@ -18,6 +18,8 @@ Run: ``python benchmarks/stopping.py``; prints a table and rewrites its section 
 
 from __future__ import annotations
 
+from unittest import mock
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -29,12 +31,8 @@ from gttjax.solvers import gauss_newton  # noqa: E402
 
 
 def without_careful_steps(*args, **kw):
-    rounds = gauss_newton.BARRIER_ROUNDS
-    gauss_newton.BARRIER_ROUNDS = 0
-    try:
+    with mock.patch.object(gauss_newton, "BARRIER_ROUNDS", 0):
         return run(*args, **kw)
-    finally:
-        gauss_newton.BARRIER_ROUNDS = rounds
 
 
 def main():

@@ -792,8 +792,8 @@ def test_an_accurate_solve_that_the_factor_in_use_would_fail_factors_first(predi
     # The rate of the last solve with a factor (log of its relative residual per CG iteration)
     # predicts how many iterations an accurate solve with it needs. Where that is more than the
     # accurate budget (2 refresh_after), the solve factors first instead of paying for a failed
-    # CG run and then factoring anyway (measured on Spot with 200² gravel: 60 failed iterations,
-    # a quarter of the transfer). With the prediction off, the same query fails first.
+    # CG run and then factoring anyway (benchmarks/pipeline.py, Spot with 200² gravel: 60 failed
+    # iterations, a fifth of the transfer). With the prediction off, the same query fails first.
     import dataclasses
 
     import equinox as eqx
