@@ -44,8 +44,11 @@ def isin_sorted(a, b) -> np.ndarray:
 def euler_characteristic(F, n_vertices: int) -> int:
     """``V - E + F`` of a triangle mesh (1 for a disk, 2 - 2g for a closed surface of genus g)."""
     F = np.asarray(F, dtype=np.int64)
-    edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-    return int(n_vertices - np.unique(edges, axis=0).shape[0] + F.shape[0])
+    a, b = F.ravel(), F[:, [1, 2, 0]].ravel()
+    # Each undirected edge as one integer key (np.unique over rows, axis=0, took 0.13 s for a
+    # 23k-face patch; this takes a few ms).
+    keys = np.minimum(a, b) * max(int(n_vertices), int(F.max(initial=-1)) + 1) + np.maximum(a, b)
+    return int(n_vertices - np.unique(keys).shape[0] + F.shape[0])
 
 
 def _link_edges(F: np.ndarray):
