@@ -708,61 +708,23 @@ class InexactNewtonDescent(optx.NewtonDescent):
             operator = f_info.jac
             if self.model is not None and self.model.jacobian != "full":
                 operator = self.model.operator(y)
-            extra = None
             if self.barrier_rounds:
                 bm = mv.barrier_model(mv.full_vertices(y, self.model.system), self.model.system.barrier)
-                extra = (bm.grad_d, bm.missing, stiffen)
             rtol = getattr(self.linear_solver, "rtol", 0.0)
             if self.forcing:
                 rtol = jnp.clip(jnp.sqrt(gnorm / g0), self.eta_min, self.eta_max)
             rtol = jnp.where(accurate, self.accurate_rtol, rtol)
-            max_steps = getattr(self.linear_solver, "max_steps", 0)
-            if not self.refresh:
-                newton, result, its, rel = self._solve(operator, f_info, state.token, rtol, max_steps, extra=extra)
-                token, refreshes, refresh_next = state.token, state.refreshes, jnp.array(False)
-                off, eager, spent = state.unrefreshable, state.eager, its
-            else:
-                full_steps = max_steps
+            full_steps = max_steps = getattr(self.linear_solver, "max_steps", 0)
+            refresh_first = jnp.array(False)
+            if self.refresh:
                 max_steps = jnp.where(accurate, max(2 * self.refresh_after, 1), max_steps)
-
-                # One or two attempts (one traced solve and one traced factorisation, compiled
-                # once): factor first if asked; if an accurate solve CG could not finish with
-                # the factor it had, factor here and solve again. A refused factorisation (the
-                # host hands the same token back: it would not fit in memory) ends the
-                # refreshes of this solve, and CG gets its full max_steps instead.
-                def attempt(carry):
-                    _, token, refresh_now, refreshes, off, _, spent = carry
-                    refresh_now = refresh_now & ~off
-                    new = jax.lax.cond(refresh_now, lambda: self.model.factor(operator, y, token), lambda: token)
-                    refused = refresh_now & (new == token)
-                    done = refresh_now & ~refused
-                    off = off | refused
-                    refreshes = refreshes + done.astype(refreshes.dtype)
-                    out = self._solve(operator, f_info, new, rtol, jnp.where(off, full_steps, max_steps),
-                                      flat=refreshes == 0, extra=extra)
-                    again = accurate & ~(out[3] <= self.accurate_rtol) & ~done & ~off
-                    return again, new, again, refreshes, off, out, spent + out[2]
-
-                dummy = jax.eval_shape(lambda: self._solve(operator, f_info, state.token, rtol, max_steps))
-                dummy = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), dummy)
                 # An accurate solve that the factor in use is predicted to fail (at the rate of its
                 # last solve, CG would need more than the accurate budget) factors first: a failed
                 # attempt would cost that budget and then factor anyway.
                 doomed = accurate & (state.rate < 0) & (
                     jnp.log(self.accurate_rtol) < state.rate * (self.predicted_failure * max(2 * self.refresh_after, 1)))
-                _, token, _, refreshes, off, out, spent = jax.lax.while_loop(
-                    lambda c: c[0], attempt,
-                    (jnp.array(True), state.token, state.refresh | doomed, state.refreshes, state.unrefreshable,
-                     dummy, jnp.zeros_like(dummy[2])))
-                newton, result, its, rel = out
-                # An accurate solve that CG could not finish with the factor it had (it factored
-                # again after up to 2 refresh_after iterations): the Gauss-Newton matrix moves too
-                # much from step to step for an older factor (the fold barrier's rows), so every
-                # later accurate solve factors first instead of paying for a failed CG run.
-                failed = accurate & ~state.refresh & (refreshes > state.refreshes)
-                eager = (state.eager | failed) if self.eager_refresh else state.eager
-                refresh_next = ((its > self.refresh_after) | eager) & ~off
-            stiffened = jnp.array(0)
+                refresh_first = state.refresh | doomed
+            kappa0 = flags0 = jnp.zeros(())
             if self.barrier_rounds:
                 # A careful step that would fold a guarded face (or take it below ``collapse`` of
                 # its distance to folding) is solved again with that face stiffened: the curvature
@@ -773,24 +735,61 @@ class InexactNewtonDescent(optx.NewtonDescent):
                 target = jnp.maximum(self.collapse * jnp.minimum(bm.d, barrier.threshold),
                                      jnp.finfo(bm.d.dtype).tiny)
                 floor = mv.barrier_curvature(target, barrier)  # φ'' where the face should stop
+                kappa0, flags0 = jnp.zeros_like(bm.d), jnp.zeros_like(bm.d, dtype=bool)
 
-                def more(c):
-                    k, _, flags, *_ = c
-                    return (k < self.barrier_rounds) & jnp.any(flags)
+            # The linear solves of one step, in one loop around one traced solve (XLA compiles
+            # every traced solve anew: a second one was a quarter of the step's compile time).
+            # Attempts first, one or two: factor first if asked; if an accurate solve CG could not
+            # finish with the factor it had, factor here and solve again. A refused factorisation
+            # (the host hands the same token back: it would not fit in memory) ends the refreshes
+            # of this solve, and CG gets its full max_steps instead. Then, on a careful step, up to
+            # barrier_rounds re-solves with the collapsing faces stiffened.
+            def body(c):
+                attempt, k, kappa, flags, token, refresh_now, refreshes, off, _, spent, count, its0, _ = c
+                refresh_now = refresh_now & ~off & attempt
+                new = token
+                if self.refresh:
+                    new = jax.lax.cond(refresh_now, lambda: self.model.factor(operator, y, token), lambda: token)
+                refused = refresh_now & (new == token)
+                done = refresh_now & ~refused
+                off = off | refused
+                refreshes = refreshes + done.astype(refreshes.dtype)
+                extra = None
+                if self.barrier_rounds:
+                    kappa = jnp.where(attempt | ~flags, kappa, jnp.maximum(self.kappa_growth * kappa, floor))
+                    extra = (bm.grad_d, bm.missing + kappa, jnp.where(attempt, stiffen, True))
+                out = self._solve(operator, f_info, new, rtol, jnp.where(attempt & off, full_steps, max_steps),
+                                  flat=refreshes == 0, extra=extra)
+                again = attempt & accurate & ~(out[3] <= self.accurate_rtol) & ~done & ~off
+                if not self.refresh:
+                    again = jnp.array(False)
+                its0 = jnp.where(attempt, out[2], its0)
+                more = again
+                if self.barrier_rounds:
+                    count = count + jnp.where(attempt, 0, jnp.sum(flags))
+                    k = k + (~attempt).astype(k.dtype)
+                    collapsing = self._collapsing(y, out[0], bm)
+                    flags = jnp.where(attempt, stiffen & collapsing, collapsing)
+                    more = again | ((k < self.barrier_rounds) & jnp.any(flags))
+                return again, k, kappa, flags, new, again, refreshes, off, out, spent + out[2], count, its0, more
 
-                def again(c):
-                    k, kappa, flags, newton, result, its, rel, spent, count = c
-                    kappa = jnp.where(flags, jnp.maximum(self.kappa_growth * kappa, floor), kappa)
-                    newton, result, its, rel = self._solve(operator, f_info, token, rtol, max_steps,
-                                                           flat=refreshes == 0,
-                                                           extra=(bm.grad_d, bm.missing + kappa, True))
-                    count = count + jnp.sum(flags)
-                    return (k + 1, kappa, self._collapsing(y, newton, bm), newton, result, its, rel,
-                            spent + its, count)
-
-                flags = stiffen & self._collapsing(y, newton, bm)
-                _, _, _, newton, result, its, rel, spent, stiffened = jax.lax.while_loop(
-                    more, again, (0, jnp.zeros_like(bm.d), flags, newton, result, its, rel, spent, jnp.array(0)))
+            dummy = jax.eval_shape(lambda: self._solve(operator, f_info, state.token, rtol, max_steps))
+            dummy = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), dummy)
+            zero = jnp.zeros_like(dummy[2])
+            init = (jnp.array(True), jnp.array(0), kappa0, flags0, state.token, refresh_first, state.refreshes,
+                    state.unrefreshable, dummy, zero, jnp.array(0), zero, jnp.array(True))
+            _, _, _, _, token, _, refreshes, off, out, spent, stiffened, its0, _ = jax.lax.while_loop(
+                lambda c: c[-1], body, init)
+            newton, result, its, rel = out
+            eager, refresh_next = state.eager, jnp.array(False)
+            if self.refresh:
+                # An accurate solve that CG could not finish with the factor it had (it factored
+                # again after up to 2 refresh_after iterations): the Gauss-Newton matrix moves too
+                # much from step to step for an older factor (the fold barrier's rows), so every
+                # later accurate solve factors first instead of paying for a failed CG run.
+                failed = accurate & ~state.refresh & (refreshes > state.refreshes)
+                eager = (state.eager | failed) if self.eager_refresh else state.eager
+                refresh_next = ((its0 > self.refresh_after) | eager) & ~off
             if self.model is not None and self.model.jacobian != "full":
                 # A model step may point uphill: take the preconditioned gradient instead,
                 # which descends for any SPD preconditioner (and is no accurate step).
