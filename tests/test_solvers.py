@@ -4,8 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import equinox as eqx
 import jax
+import lineax as lx
 import numpy as np
+import optimistix as optx
 import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -738,6 +741,15 @@ def test_cg_goes_on_past_a_loose_tolerance_while_within_min_steps():
     assert k_capped == 4 and capped < loose
 
 
+@eqx.filter_jit
+def _query(descent, fn, y, system, state):
+    """``descent.query`` at ``y``, compiled as the solver compiles it (called eagerly, each of
+    its conds and loops compiles on its own, and again at the next call)."""
+    r, lin, _ = jax.linearize(lambda v: fn(v, system), y, has_aux=True)
+    info = optx.FunctionInfo.ResidualJac(r, lx.FunctionLinearOperator(lin, jax.eval_shape(lambda: y)))
+    return descent.query(y, info, state)
+
+
 @pytest.mark.parametrize("eager", [True, False])
 def test_after_a_failed_accurate_solve_later_accurate_solves_factor_first(eager):
     # An accurate solve (a stopping test awaits confirmation) that CG cannot finish with the
@@ -747,10 +759,7 @@ def test_after_a_failed_accurate_solve_later_accurate_solves_factor_first(eager)
     # eager_refresh=False the next one tries the older factor again first.
     import dataclasses
 
-    import equinox as eqx
     import jax.numpy as jnp
-    import lineax as lx
-    import optimistix as optx
 
     from gttjax.models import initial_guess, mve_model
     from gttjax.solvers import gauss_newton as gn
@@ -762,22 +771,18 @@ def test_after_a_failed_accurate_solve_later_accurate_solves_factor_first(eager)
     y0 = jnp.asarray(prob.layout.pad_unknowns(initial_guess(model, "linearized")))
     fn = gn.residual_with_block_jvp("full", "analytic")
 
-    def f_info(y):
-        r, lin, _ = jax.linearize(lambda v: fn(v, system), y, has_aux=True)
-        return optx.FunctionInfo.ResidualJac(r, lx.FunctionLinearOperator(lin, jax.eval_shape(lambda: y)))
-
     cap = 8  # 2 refresh_after: an accurate attempt's CG budget before it factors again
     with preconditioner.registered(model.lls.factor.solve, prob.n_unknown) as token:
         opt = gn.make_solver("gn", tol=1e-8, length=1.0, token=token, system=system,
                              colours=prob.layout.column_colours, refresh_after=cap // 2)
         descent = dataclasses.replace(opt.descent, eager_refresh=eager)
         state = eqx.tree_at(lambda s: s.accurate, descent.init(y0, None), jnp.array(True))
-        first = descent.query(y0, f_info(y0), state)
+        first = _query(descent, fn, y0, system, state)
         # The flat-texture factor cannot reach accurate_rtol in `cap` iterations on this steep gravel.
         assert int(first.refreshes) == 1 and int(first.cg_steps) > cap
         assert bool(first.eager) == eager and bool(first.refresh) == eager
         y1 = y0 - 0.5 * first.newton
-        second = descent.query(y1, f_info(y1), first)
+        second = _query(descent, fn, y1, system, first)
         assert int(second.refreshes) == 2
         if eager:
             assert int(second.cg_steps) <= cap  # factored first: one attempt, no failed one
@@ -796,10 +801,7 @@ def test_an_accurate_solve_that_the_factor_in_use_would_fail_factors_first(predi
     # iterations, a fifth of the transfer). With the prediction off, the same query fails first.
     import dataclasses
 
-    import equinox as eqx
     import jax.numpy as jnp
-    import lineax as lx
-    import optimistix as optx
 
     from gttjax.models import initial_guess, mve_model
     from gttjax.solvers import gauss_newton as gn
@@ -812,20 +814,18 @@ def test_an_accurate_solve_that_the_factor_in_use_would_fail_factors_first(predi
     system = model.system
     y0 = jnp.asarray(prob.layout.pad_unknowns(initial_guess(model, "linearized")))
     fn = gn.residual_with_block_jvp("full", "analytic")
-    r, lin, _ = jax.linearize(lambda v: fn(v, system), y0, has_aux=True)
-    info = optx.FunctionInfo.ResidualJac(r, lx.FunctionLinearOperator(lin, jax.eval_shape(lambda: y0)))
 
     cap = 8  # 2 refresh_after
     with preconditioner.registered(model.lls.factor.solve, prob.n_unknown) as token:
         opt = gn.make_solver("gn", tol=1e-8, length=1.0, token=token, system=system,
                              colours=prob.layout.column_colours, refresh_after=cap // 2)
         descent = dataclasses.replace(opt.descent, eager_refresh=False)
-        inexact = descent.query(y0, info, descent.init(y0, None))
+        inexact = _query(descent, fn, y0, system, descent.init(y0, None))
         # The inexact solve (the forcing term's rtol, the flat-texture factor) measured its rate.
         assert int(inexact.refreshes) == 0 and float(inexact.rate) < 0
         assert np.log(descent.accurate_rtol) / float(inexact.rate) > cap  # a predicted failure
         state = eqx.tree_at(lambda s: (s.accurate, s.refresh), inexact, (jnp.array(True), jnp.array(False)))
-        accurate = descent.query(y0, info, state)
+        accurate = _query(descent, fn, y0, system, state)
         assert int(accurate.refreshes) == 1
         if predict:
             assert int(accurate.cg_steps) <= cap  # factored first: one attempt, no failed one
