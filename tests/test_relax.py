@@ -70,3 +70,40 @@ def test_relaxation_keeps_a_curved_surface_in_place():
     edge = np.linalg.norm(V[F[:, 1]] - V[F[:, 0]], axis=1).mean()
     assert moved > 0 and np.sqrt(d.max()) < 0.05 * edge
     gttjax.validate_mesh(V2, F2)
+
+
+def _hemmed_cap():
+    """A cap on a seam edge: the free vertex ``v`` lies just inside the boundary edge
+    (-1, 0)-(1, 0), its two inner neighbours are handles close by, so that a third of an edge
+    in any direction squeezes one of its other faces more than it widens the cap."""
+    P = {"b1": (-1, 0), "b2": (1, 0), "c2": (1.6, 1.4), "top": (0, 2.4), "c1": (-1.6, 1.4),
+         "v": (0, 0.04), "n1": (-0.5, 0.3), "n2": (0.5, 0.3)}
+    idx = {k: i for i, k in enumerate(P)}
+    V = np.array([[x, y, 0.0] for x, y in P.values()])
+    faces = [("b1", "b2", "v"), ("b2", "n2", "v"), ("n2", "n1", "v"), ("n1", "b1", "v"), ("b2", "c2", "n2"),
+             ("c2", "top", "n2"), ("top", "n1", "n2"), ("top", "c1", "n1"), ("c1", "b1", "n1")]
+    F = np.array([[idx[a] for a in f] for f in faces])
+    flip = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])[:, 2] < 0
+    F[flip] = F[flip][:, [0, 2, 1]]
+    boundary = np.array([idx[k] for k in ("b1", "b2", "c2", "top", "c1")])
+    return V, F, boundary, np.array([idx["n1"], idx["n2"]])
+
+
+def test_a_vertex_no_third_of_an_edge_helps_takes_a_ninth(monkeypatch):
+    # Where every move of a third of an edge narrows another of its faces more than it widens
+    # the cap (a texture vertex hemmed in next to a long seam edge: camelhead in
+    # benchmarks/random_patches.py, 7.96° before), a vertex with a face under 10° tries a
+    # ninth; measured here 9.73° with thirds only, 10.53° with the ninths.
+    import gttjax.pipeline.relax as relax
+
+    V, F, boundary, handles = _hemmed_cap()
+    normals = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+    start = triangle_angles(V, F).min()
+    monkeypatch.setattr(relax, "FINE_BELOW_DEG", 0.0)  # thirds only (the rule before)
+    V1, F1, _, _ = relax_seam(V, F, boundary, normals, fixed=handles)
+    monkeypatch.undo()
+    V2, F2, moved, _ = relax_seam(V, F, boundary, normals, fixed=handles)
+    thirds, ninths = triangle_angles(V1, F1).min(), triangle_angles(V2, F2).min()
+    assert start < thirds < 10.0 < ninths, (start, thirds, ninths)
+    assert moved == 1 and np.array_equal(V2[boundary], V[boundary]) and np.array_equal(V2[handles], V[handles])
+    gttjax.validate_mesh(V2, F2)

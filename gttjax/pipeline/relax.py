@@ -13,7 +13,8 @@ moves those vertices along the texture's own surface (perpendicular to its verte
 the shape is kept to first order) towards the mean of their neighbours or a third of an edge
 along one of eight tangent directions, one independent set of vertices at a time, each taking
 the move that makes the smallest angle of its faces largest, and none where no move makes it
-larger; twice. Neither turns a face against the base normal or against the
+larger (a vertex that none helps while a face of its is under 10° then tries a ninth of an
+edge along the same directions); twice. Neither turns a face against the base normal or against the
 surface it was part of. Boundary vertices (the base's), handle vertices and everything
 further inside stay where the solve put them.
 """
@@ -64,6 +65,7 @@ def _colour(A, vertices):
 # MVE height-map cases went from 8.6-23.7° to 11.1-26.2° (up on 18, within 0.1° on 3), and on
 # three_peaks on the demo patch from 6.2° to 11.1°.
 DIRECTIONS = 8
+FINE_BELOW_DEG = 10.0  # the quality gate's seam angle (quality.SEAM_MIN_ANGLE)
 
 
 def _cosines(a, b):
@@ -256,6 +258,19 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
                     better = (after[k] > best + 1e-12) & (facing[k] > 0)
                     best = np.where(better, after[k], best)
                     choice = np.where(better, k, choice)
+                # A vertex that no such move helps while a face of its is under FINE_BELOW_DEG
+                # tries a ninth of an edge along the same directions: a third can overshoot
+                # where its faces pull against each other (a cap on a long seam edge, its
+                # largest angle 158°: camelhead, benchmarks/random_patches.py).
+                stuck = (choice < 0) & (best < np.radians(FINE_BELOW_DEG))
+                if stuck.any():
+                    fine = moves[1:] * np.where(stuck, 1.0 / 3.0, 0.0)[None, :, None]
+                    after, facing = candidates(sel, ids, faces, P0, before, fine)
+                    for k in range(fine.shape[0]):
+                        better = stuck & (after[k] > best + 1e-12) & (facing[k] > 0)
+                        best = np.where(better, after[k], best)
+                        choice = np.where(better, moves.shape[0] + k, choice)
+                    moves = np.concatenate([moves, fine])
                 ok = choice >= 0
                 V[ids[ok]] += moves[choice[ok], np.flatnonzero(ok)]
                 moved[ids[ok]] = True
