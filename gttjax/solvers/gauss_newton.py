@@ -738,7 +738,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
                 kappa0, flags0 = jnp.zeros_like(bm.d), jnp.zeros_like(bm.d, dtype=bool)
 
             # The linear solves of one step, in one loop around one traced solve (XLA compiles
-            # every traced solve anew: a second one was a quarter of the step's compile time).
+            # each traced copy: with two, jit(_step) took 2.94 s to compile at the test suite's
+            # optimisation level, with one 2.41 s).
             # Attempts first, one or two: factor first if asked; if an accurate solve CG could not
             # finish with the factor it had, factor here and solve again. A refused factorisation
             # (the host hands the same token back: it would not fit in memory) ends the refreshes
