@@ -843,8 +843,6 @@ def test_a_test_that_no_accurate_solve_can_confirm_ends_the_solve_unconfirmed(mo
     # point (until the line search found no decrease, or max_iterations); it now stops after
     # UNCONFIRMED_POINTS such points and says it did not converge ("unconfirmed"), at the energy
     # of a good solve.
-    import scipy.sparse as sp
-
     from gttjax.solvers import gauss_newton as gn
 
     prob = _rough_cylinder(16, 0.3)

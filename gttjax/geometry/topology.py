@@ -43,12 +43,13 @@ def isin_sorted(a, b) -> np.ndarray:
 
 def euler_characteristic(F, n_vertices: int) -> int:
     """``V - E + F`` of a triangle mesh (1 for a disk, 2 - 2g for a closed surface of genus g)."""
+    from .validation import _Edges
+
     F = np.asarray(F, dtype=np.int64)
-    a, b = F.ravel(), F[:, [1, 2, 0]].ravel()
-    # Each undirected edge as one integer key (np.unique over rows, axis=0, took 0.13 s for a
-    # 23k-face patch; this takes a few ms).
-    keys = np.minimum(a, b) * max(int(n_vertices), int(F.max(initial=-1)) + 1) + np.maximum(a, b)
-    return int(n_vertices - np.unique(keys).shape[0] + F.shape[0])
+    # The distinct undirected edges, one integer key each (np.unique over rows, axis=0, took
+    # 0.13 s for a 23k-face patch; this takes a few ms).
+    edges = _Edges(F, max(int(n_vertices), int(F.max(initial=-1)) + 1)).keys
+    return int(n_vertices - edges.size + F.shape[0])
 
 
 def _link_edges(F: np.ndarray):
