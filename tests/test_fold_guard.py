@@ -359,6 +359,15 @@ def test_relief_limit_removes_the_crossings_of_a_crease_and_says_where():
     assert L["crossings_before_dropping_texture_handles"] == plain.quality["self_intersections"]
     assert L["enabled"] and L["rounds"] >= 1 and L["crossings"][0] > 0
     assert L["remaining_crossings"] == 0 and L["smallest_factor"] <= 0.5
+    # report["solves"]: every solve, in order; the ones before the cuts are the iterations that
+    # relief_limit counts, and the last is the result's.
+    solves = limited.report["solves"]
+    stages = [s["stage"] for s in solves]
+    assert stages[0] == "paper's energy" and "without texture handles" in stages
+    assert stages[len(stages) - L["rounds"]:] == [f"relief cut {k}" for k in range(1, L["rounds"] + 1)]
+    assert [s["iterations"] for s in solves[len(solves) - L["rounds"] - 1:-1]] == L["iterations"]
+    assert solves[-1]["iterations"] == limited.report["iterations"]
+    assert all(0 <= s["cut_steps"] <= s["iterations"] and s["cg_iterations"] > 0 and s["seconds"] > 0 for s in solves)
     # Cut around the crease only (measured: 197 of 905 vertices), the relief as a whole is
     # within 10% of the one asked (measured 0.97 x).
     assert 0 < L["limited_vertices"] == q["relief_limited_vertices"] < 0.6 * limited.report["texture_vertices"]

@@ -17,6 +17,7 @@ from ..geometry.patch import Patch, patch_from_faces
 from ..geometry.validation import validated_mesh
 from ..models import BaseSurface, build_problem, solve_lap, solve_mve, solve_ncc
 from ..quality import correspondence_stretch, self_intersecting_pairs
+from ..solvers.gauss_newton import CUT
 from ..solvers.result import SolveResult
 from .boundary import (
     best_start_offset,
@@ -303,6 +304,12 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     Returns
     -------
     TransferResult
+        ``report["solves"]`` lists every solve the transfer made, in order — the paper's
+        energy, the fold guard's, the one without texture handles and each relief cut, those
+        that ran — with its ``stage``, ``iterations``, ``reason``, ``cut_steps`` (moves the line
+        search cut below :data:`gttjax.solvers.gauss_newton.CUT` of the Gauss-Newton step: the
+        fold barrier blocking the steps), ``cg_iterations``, ``preconditioner_refreshes`` and
+        ``seconds``.
     """
     from ..jacobians.blocks import JACOBIANS
     from ..models import MVE_SOLVERS
@@ -528,14 +535,25 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             guarded, guarded_init, guard_report = _guarded(problem, corr, offsets, F_S, up)
     options = dict(solver=solver, jacobian=jacobian, tol=tol, max_iterations=max_iterations, progress=progress)
 
-    def solve(problem, init):
-        if method == "mve":
-            return solve_mve(problem, init=init, **options)
-        if method == "ncc":
-            return solve_ncc(problem, tol=tol, max_iterations=max_iterations, progress=progress)
-        return solve_lap(problem)
+    solves = []
 
-    result = solve(problem, init)
+    def solve(problem, init, stage):
+        t = time.perf_counter()
+        if method == "mve":
+            out = solve_mve(problem, init=init, **options)
+        elif method == "ncc":
+            out = solve_ncc(problem, tol=tol, max_iterations=max_iterations, progress=progress)
+        else:
+            out = solve_lap(problem)
+        alpha = out.history.get("alpha", [])
+        solves.append({"stage": stage, "iterations": int(out.iterations), "reason": out.reason,
+                       "cut_steps": int(sum(a < CUT for a in alpha)),
+                       "cg_iterations": int(sum(out.history.get("cg_iterations", []))),
+                       "preconditioner_refreshes": int(out.history.get("preconditioner_refreshes", 0)),
+                       "seconds": time.perf_counter() - t})
+        return out
+
+    result = solve(problem, init, "paper's energy" if guarded is not None else "solve")
     if guarded is not None:
         # The paper's energy first: where its minimiser folds nothing and crosses nothing
         # the guard would change nothing but the path (it costs steps even where it ends
@@ -547,7 +565,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             say(f"fold guard: the paper's energy folds {folds} faces and crosses {crossings} pairs; "
                 "solving again with the guard")
             problem = guarded
-            result = solve(problem, guarded_init)
+            result = solve(problem, guarded_init, "fold guard")
     times["solve"] = time.perf_counter() - t
     times["stitch"] = 0.0
 
@@ -599,7 +617,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
                                 handle_targets(V_S_limited, None if heights is None else weights * heights, ring),
                                 lam, base_surface=surface)
         problem = dataclasses.replace(limited, guard=problem.guard)
-        result = solve(problem, result.vertices)
+        result = solve(problem, result.vertices,
+                       f"relief cut {limit_report['rounds']}" if limit_report["rounds"] else "without texture handles")
         times["solve"] += time.perf_counter() - t
     limit_report.update(limited_vertices=int(np.sum(weights < 1)), smallest_factor=float(weights.min()),
                         remaining_crossings=int(crossing.shape[0]))
@@ -657,6 +676,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "hold_relief": {"enabled": bool(hold_relief and heights is not None and method == "mve"),
                         "vertices": int(np.sum(encoded < 1)), "smallest_factor": float(encoded.min())},
         "seam_relaxation": seam_report,
+        "solves": solves,
     }
     out = TransferResult(mesh=mesh, solve=result, report=report, base_index=base_index, problem=problem,
                          correspondence=located, relief_factor=weights)
