@@ -8,6 +8,7 @@ at random centres with random radii (8-30% of the mesh's size), the bundled grav
 used, the area stretch (5th-95th percentile), folded faces, self-intersecting pairs, the
 vertices whose relief the crossing limit cut, the texture's smallest seam angle, the relief
 achieved against asked, the largest distance from the base against the relief asked, the
+Gauss-Newton steps of all its solves and how many the line search cut, the time, the
 gate's verdict and its first complaint, or the error a patch that cannot be used raises. quality.py measures chosen cases in depth; this one asks how
 often a user's arbitrary choice goes through.
 """
@@ -59,27 +60,34 @@ def main():
                 seconds = time.perf_counter() - t
             except GTTError as exc:
                 refused += 1
-                rows.append(head + ["-"] * 10 + [f"{type(exc).__name__}: {str(exc)[:90]}"])
+                rows.append(head + ["-"] * 11 + [f"{type(exc).__name__}: {str(exc)[:90]}"])
                 print(rows[-1], flush=True)
                 continue
             q, cut = result.quality, result.report["relief_limit"]
             limited = (f"{cut['limited_vertices']} of {result.report['texture_vertices']} "
                        f"({'; '.join(map(str, cut['crossings']))} pairs before)" if cut["rounds"] else "-")
             passed, flagged = passed + bool(q["ok"]), flagged + (not q["ok"])
+            solves = result.report["solves"]
+            steps = (f"{sum(s['iterations'] for s in solves)} in {len(solves)} "
+                     f"({sum(s['cut_steps'] for s in solves)} cut)")
             rows.append(head + [patch.n_vertices, result.report["correspondence"],
                                 f"{q['area_stretch'][0]:.2f}-{q['area_stretch'][1]:.2f}", q["flipped_faces"],
                                 q["self_intersections"], limited, fmt(q["texture_seam_min_angle"]), fmt(q["relief_gain"]),
-                                fmt(q["max_distance_from_base"] / q["relief_requested"]), fmt(seconds),
+                                fmt(q["max_distance_from_base"] / q["relief_requested"]), steps, fmt(seconds),
                                 "ok" if q["ok"] else q["problems"][0][:90]])
             print(rows[-1], flush=True)
     text = table(["mesh", "centre", "radius / size", "patch vertices", "correspondence", "area stretch", "folds",
-                  "self-int.", "relief cut at", "texture seam (°)", "relief gain", "distance / asked", "time (s)", "verdict"], rows)
+                  "self-int.", "relief cut at", "texture seam (°)", "relief gain", "distance / asked",
+                  "GN steps in solves (cut)", "time (s)", "verdict"], rows)
     print(text)
     write_section("random_patches", f"## Random patches (`python benchmarks/random_patches.py`)\n\n"
                   f"{machine()}; seed {args.seed}, {args.per_mesh} geodesic disks per mesh (radius 8-30% of its "
                   f"size), the bundled gravel at {args.resolution}², defaults. *Relief cut at*: the texture "
                   "vertices whose relief `limit_relief` (default) cut where faces crossed, and the crossing pairs "
-                  f"before each cut. {passed} passed the quality gate, "
+                  "before each cut. *GN steps in solves (cut)*: the Gauss-Newton steps of all the transfer's "
+                  "solves (`report[\"solves\"]`: the paper's energy, the fold guard's, the relief limit's), and "
+                  "how many of them the line search cut below 1/8 (`gauss_newton.CUT`): the fold barrier "
+                  f"blocking the steps. {passed} passed the quality gate, "
                   f"{flagged} flagged, {refused} raised an error naming why the patch cannot be used.\n\n"
                   f"{text}\n")
 
