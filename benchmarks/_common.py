@@ -104,3 +104,12 @@ def fmt(x, digits=3):
     if x is None or (isinstance(x, float) and not np.isfinite(x)):
         return "-"
     return f"{x:.{digits}g}"
+
+
+def solve_steps(report) -> str:
+    """``"S in N (C cut)"``: the Gauss-Newton steps of all of a transfer's solves
+    (``report["solves"]``), how many solves, and how many steps the line search cut below
+    ``gauss_newton.CUT`` (the fold barrier blocking them)."""
+    solves = report["solves"]
+    return (f"{sum(s['iterations'] for s in solves)} in {len(solves)} "
+            f"({sum(s['cut_steps'] for s in solves)} cut)")

@@ -44,7 +44,7 @@ from gttjax.pipeline.texture import read_heightmap  # noqa: E402
 from gttjax.quality import self_intersecting_pairs  # noqa: E402
 from gttjax.render import polydata  # noqa: E402
 
-from _common import fmt, machine, table, write_section  # noqa: E402
+from _common import fmt, machine, solve_steps, table, write_section  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
@@ -114,13 +114,13 @@ def row(label, tname, method, result, seconds):
             q["self_intersections"], fmt(q["seam_min_angle"]), fmt(q["texture_seam_min_angle"]),
             fmt(q["relief_requested"]), fmt(q["relief_gain"]),
             fmt(q["max_distance_from_base"] / q["relief_requested"]), spread(q), r["iterations"],
-            r["reason"].split(":")[0],
+            solve_steps(r), r["reason"].split(":")[0],
             "yes" if q["ok"] else "no", fmt(seconds)]
 
 
 HEADER = ["case", "texture", "method", "patch verts", "texture verts", "folds", "self-int.",
           "seam angle base side (°)", "seam angle texture side (°)", "relief asked", "relief gain",
-          "distance / asked", "area stretch", "its", "stop", "ok", "time (s)"]
+          "distance / asked", "area stretch", "its", "GN steps in solves (cut)", "stop", "ok", "time (s)"]
 
 
 def main():
@@ -241,7 +241,10 @@ def main():
         "relief). *Distance / asked*: the largest distance of a texture vertex from the base along the base "
         "normal, over the relief asked (about 1 when the relief sits on the base). *Area stretch*: each texture "
         "face's area on the base through the correspondence over its own, 5th-95th percentile (1-1 on a "
-        "developable patch). *ok*: the quality gate's verdict (`report[\"quality\"][\"ok\"]`). One run per "
+        "developable patch). *its*: the last solve's Gauss-Newton steps; *GN steps in solves (cut)*: those of "
+        "all the transfer's solves (`report[\"solves\"]`: the paper's energy, the fold guard's, the relief "
+        "limit's), and how many of them the line search cut below 1/8 (`gauss_newton.CUT`: the fold barrier "
+        "blocking the steps). *ok*: the quality gate's verdict (`report[\"quality\"][\"ok\"]`). One run per "
         "row.\n\n"
         + table(HEADER, rows)
         + "\n\n### The fold guard (default) against the paper's energy alone (`fold_guard=False, limit_relief=False`), MVE\n\n"

@@ -30,7 +30,7 @@ from gttjax.errors import GTTError  # noqa: E402
 from gttjax.geometry import geodesic_disk_patch  # noqa: E402
 from gttjax.pipeline import transfer  # noqa: E402
 
-from _common import fmt, machine, table, write_section  # noqa: E402
+from _common import fmt, machine, solve_steps, table, write_section  # noqa: E402
 from quality import DATA, textures  # noqa: E402
 
 MESHES = ("spot.obj", "bunny.off", "teddy.obj", "fertility.off", "camelhead.off")
@@ -67,13 +67,10 @@ def main():
             limited = (f"{cut['limited_vertices']} of {result.report['texture_vertices']} "
                        f"({'; '.join(map(str, cut['crossings']))} pairs before)" if cut["rounds"] else "-")
             passed, flagged = passed + bool(q["ok"]), flagged + (not q["ok"])
-            solves = result.report["solves"]
-            steps = (f"{sum(s['iterations'] for s in solves)} in {len(solves)} "
-                     f"({sum(s['cut_steps'] for s in solves)} cut)")
             rows.append(head + [patch.n_vertices, result.report["correspondence"],
                                 f"{q['area_stretch'][0]:.2f}-{q['area_stretch'][1]:.2f}", q["flipped_faces"],
                                 q["self_intersections"], limited, fmt(q["texture_seam_min_angle"]), fmt(q["relief_gain"]),
-                                fmt(q["max_distance_from_base"] / q["relief_requested"]), steps, fmt(seconds),
+                                fmt(q["max_distance_from_base"] / q["relief_requested"]), solve_steps(result.report), fmt(seconds),
                                 "ok" if q["ok"] else q["problems"][0][:90]])
             print(rows[-1], flush=True)
     text = table(["mesh", "centre", "radius / size", "patch vertices", "correspondence", "area stretch", "folds",
