@@ -538,7 +538,6 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     solves = []
 
     def solve(problem, init, stage):
-        t = time.perf_counter()
         if method == "mve":
             out = solve_mve(problem, init=init, **options)
         elif method == "ncc":
@@ -550,7 +549,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
                        "cut_steps": int(sum(a < CUT for a in alpha)),
                        "cg_iterations": int(sum(out.history.get("cg_iterations", []))),
                        "preconditioner_refreshes": int(out.history.get("preconditioner_refreshes", 0)),
-                       "seconds": time.perf_counter() - t})
+                       "seconds": float(out.timings["total"])})
         return out
 
     result = solve(problem, init, "paper's energy" if guarded is not None else "solve")
