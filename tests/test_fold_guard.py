@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -335,6 +336,29 @@ def test_preconditioner_refresh_reads_the_exact_blocks_off_the_jacobian_operator
     unknown = (np.asarray(Jq.faces) < x.shape[0])[..., None]  # fixed corners carry no column
     np.testing.assert_array_equal(np.where(unknown, np.asarray(Jq.grads), 0.0),
                                   np.where(unknown, np.asarray(lin.Jq.grads), 0.0))
+
+
+def test_a_fold_guard_that_runs_out_of_steps_lets_go_of_the_texture_handles():
+    # On a teddy disk of radius 0.2 x its size across the crease, 64² gravel, the guarded
+    # solve with the texture handles crawled for all 200 steps (197 cut) and ended with a
+    # folded face and relief gain 0.21 (a one-off run; 68 s, too slow here): the handles hold
+    # the displacement mapping, which folds in a crease. Here the same stop is forced with a
+    # small max_iterations on the test crease: the pipeline solves again without the texture
+    # handles, from where the guard stopped, and the relief limit goes on from there.
+    V, F = gttjax.load_mesh(DATA / "teddy.obj")
+    patch = geodesic_disk_patch(V, F, 1149, 0.178 * np.ptp(V, axis=0).max())
+    gravel = read_heightmap(data_path("gravel_160.png"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = transfer((V, F), patch, gravel, resolution=36, max_iterations=12)
+    solves, L = out.report["solves"], out.report["relief_limit"]
+    stages = [s["stage"] for s in solves]
+    assert stages[:3] == ["paper's energy", "fold guard", "without texture handles"], stages
+    assert solves[1]["reason"] == "max_iterations" and L["texture_handles_dropped"] == "fold guard stalled"
+    # The guard stays on after the handles go: no face folds, and the one solve without them
+    # starts where the guarded one stopped (no fold there either).
+    assert out.quality["flipped_faces"] == 0
+    assert out.report["fold_guard"]["used"]
 
 
 def test_relief_limit_removes_the_crossings_of_a_crease_and_says_where():

@@ -219,7 +219,12 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         barrier that keeps every face's area projected on the base normal above zero
         (:class:`gttjax.models.FoldGuard`), from the largest unfolded fraction of the
         displacement mapping; ``report["fold_guard"]`` says whether it was used and what the
-        unguarded solve gave. On by default; ``False`` solves the paper's energy alone.
+        unguarded solve gave. If the guarded solve stops unconverged (out of steps, stalled)
+        while texture handles (``texture_rate``) hold the displacement mapping, which folds in a
+        crease and which the barrier then blocks, it is solved again without them from where it
+        stopped (``report["relief_limit"]["texture_handles_dropped"]``: ``"fold guard
+        stalled"``; ``"crossings"`` when the relief limit dropped them). On by default;
+        ``False`` solves the paper's energy alone.
     hold_relief : bool
         GTT-MVE with a height map, not in the paper, off by default: GTT-MVE keeps the
         texture's detail up to a local similarity, so where the correspondence stretches the
@@ -570,7 +575,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     weights = np.ones(V_S.shape[0])
     limit_report = {"enabled": bool(limit_relief), "rounds": 0, "crossings": [], "iterations": [],
-                    "limited_vertices": 0, "smallest_factor": 1.0, "crossings_before_dropping_texture_handles": 0}
+                    "limited_vertices": 0, "smallest_factor": 1.0, "crossings_before_dropping_texture_handles": 0,
+                    "texture_handles_dropped": None}
     F_S_solved = F_S
     while True:
         say("stitch")
@@ -587,7 +593,14 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         texture_faces = np.arange(F_T.shape[0] - F_S.shape[0], F_T.shape[0])
         crossing = self_intersecting_pairs(V_T, F_T, texture_faces)
         times["stitch"] += time.perf_counter() - t
-        if not limit_relief or crossing.shape[0] == 0 or limit_report["rounds"] == RELIEF_LIMIT_ROUNDS:
+        # A fold-guarded solve that ran out of steps (or stalled) with the texture handles on:
+        # they hold the displacement mapping, which folds in a crease, and the barrier blocks
+        # every step towards them (measured on a teddy disk of radius 0.2 x its size across the
+        # crease, 64² gravel: 200 steps, 197 of them cut, relief gain 0.21 and a folded face;
+        # without them the guard converges in 92 steps).
+        stalled = problem.guard is not None and not result.converged and own_ring.size < ring.size
+        if not stalled and (not limit_relief or crossing.shape[0] == 0
+                            or limit_report["rounds"] == RELIEF_LIMIT_ROUNDS):
             break
         t = time.perf_counter()
         if own_ring.size < ring.size:
@@ -595,7 +608,10 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             # crosses in a crease), and solve again with the relief as asked.
             matched, ring = np.concatenate([patch_matched, own_ring]), own_ring
             limit_report["crossings_before_dropping_texture_handles"] = int(crossing.shape[0])
-            say(f"relief limit: {crossing.shape[0]} crossing face pairs; solving again without the texture handles")
+            limit_report["texture_handles_dropped"] = "fold guard stalled" if stalled else "crossings"
+            say(f"fold guard stopped unconverged ({result.reason}); solving again without the texture handles"
+                if stalled else
+                f"relief limit: {crossing.shape[0]} crossing face pairs; solving again without the texture handles")
         else:
             # Relief deeper than the room the base leaves it (a concave crease whose sides'
             # offsets meet): halve it around the crossing faces and solve again from where this
