@@ -6,8 +6,12 @@ pairs are drawn purple, folded faces red, the rest of the texture amber; the tex
 whose relief was cut are marked blue. Only the faces near the crossings are drawn, seen along
 the base's normal there (the lobe above the crease would hide them).
 
-Run: ``pip install ".[viz]" && python benchmarks/render_relief_limit.py`` (about 40 s); writes
-``docs/relief_limit_teddy.png`` and prints both results' quality figures.
+Then a wider disk on the same crease (radius 0.2 x the teddy's size, 64² gravel, the defaults),
+where the fold-guarded solve with the texture handles runs out of steps: its solves and quality
+figures (``transfer``'s ``fold_guard`` docs).
+
+Run: ``pip install ".[viz]" && python benchmarks/render_relief_limit.py`` (about 2 minutes);
+writes ``docs/relief_limit_teddy.png`` and prints the results' quality figures.
 """
 
 from __future__ import annotations
@@ -76,6 +80,20 @@ def main():
     plotter.screenshot(str(out))
     plotter.close()
     print(f"wrote {out}")
+    wider(V, F, gravel)
+
+
+def wider(V, F, gravel):
+    patch = geodesic_disk_patch(V, F, 1149, 0.2 * np.ptp(V, axis=0).max())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = transfer((V, F), patch, gravel, resolution=64)
+    q, r = result.quality, result.report
+    print(f"radius 0.2: {q['self_intersections']} crossing pairs, {q['flipped_faces']} folded faces, relief gain "
+          f"{q['relief_gain']:.3f}, gate ok: {q['ok']}, texture handles dropped: "
+          f"{r['relief_limit'].get('texture_handles_dropped')}, {r['timings']['total']:.1f} s")
+    for s in r["solves"]:
+        print(f"  {s['stage']}: {s['iterations']} steps ({s['cut_steps']} cut), {s['reason']}, {s['seconds']:.1f} s")
 
 
 if __name__ == "__main__":
