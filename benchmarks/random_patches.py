@@ -10,7 +10,8 @@ vertices whose relief the crossing limit cut, the texture's smallest seam angle,
 achieved against asked, the largest distance from the base against the relief asked, the
 Gauss-Newton steps of all its solves and how many the line search cut, the time, the
 gate's verdict and its first complaint, or the error a patch that cannot be used raises. quality.py measures chosen cases in depth; this one asks how
-often a user's arbitrary choice goes through.
+often a user's arbitrary choice goes through. A seed other than 7 writes a section of its own in
+RESULTS.md (seed 7's stays).
 """
 
 from __future__ import annotations
@@ -77,7 +78,11 @@ def main():
                   "self-int.", "relief cut at", "texture seam (°)", "relief gain", "distance / asked",
                   "GN steps in solves (cut)", "time (s)", "verdict"], rows)
     print(text)
-    write_section("random_patches", f"## Random patches (`python benchmarks/random_patches.py`)\n\n"
+    # Each seed its own section: a run with another seed adds its table and keeps seed 7's.
+    name, command = "random_patches", "python benchmarks/random_patches.py"
+    if args.seed != 7:
+        name, command = f"random_patches_seed{args.seed}", f"{command} --seed {args.seed}"
+    write_section(name, f"## Random patches (`{command}`)\n\n"
                   f"{machine()}; seed {args.seed}, {args.per_mesh} geodesic disks per mesh (radius 8-30% of its "
                   f"size), the bundled gravel at {args.resolution}², defaults. *Relief cut at*: the texture "
                   "vertices whose relief `limit_relief` (default) cut where faces crossed, and the crossing pairs "
