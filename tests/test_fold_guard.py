@@ -245,18 +245,23 @@ def test_optimistix_solvers_do_not_step_through_the_barrier(bunny_back_guarded, 
 
 def test_a_stop_right_after_a_step_cut_far_short_waits_for_a_careful_step(monkeypatch):
     # Bricks (64²) on the bunny's back, guarded, with SuperLU (the default backend; the path of
-    # a guarded solve depends on the factor's rounding): the line search cuts steps far short
+    # a guarded solve depends on the factor's rounding and on the patch: this is the geodesic
+    # disk of radius 0.2 x its size around vertex 3310 as smoothed before the smoothing removed
+    # spikes of two faces, pinned in tests/data; the disk smoothed now, and five others tried
+    # at radii 0.18-0.22, smoothed or not, have no such stop or end 2e-5 above the minimum):
+    # the line search cuts steps far short
     # here (faces above the barrier's threshold, where its Gauss-Newton model is flat, would
     # fold at the full step). The rule before stopped on the energy test right after a step cut
     # to 1/64, 1.4e-3 above the minimum that a solve continued from there reaches (measured);
     # such a stop now waits for a careful step (the barrier's whole curvature, faces that would
     # fold stiffened), and the solve ends at that minimum (measured 1.6e-8 above it).
+    from gttjax.geometry.patch import patch_from_faces
     from gttjax.solvers import cholesky
     from gttjax.solvers.gauss_newton import CUT
 
     monkeypatch.setenv(cholesky.ENV, "superlu")
     V, F = gttjax.load_mesh(DATA / "bunny.off")
-    patch = geodesic_disk_patch(V, F, 3310, 0.2 * np.ptp(V, axis=0).max())
+    patch = patch_from_faces(F, np.load(DATA / "bunny_back_patch_faces.npy").astype(np.int64))
     bricks = np.load(DATA / "brick_64.npy").astype(np.float64)
     result = transfer((V, F), patch, bricks, resolution=64)
     h, q = result.solve.history, result.quality

@@ -357,6 +357,53 @@ def test_geodesic_disk_boundary_has_its_sharpest_corners_evened_out(name, frac, 
     assert np.array_equal(again.face_ids, smooth.face_ids)  # a fixed point
 
 
+def test_a_spike_of_two_faces_leaves_the_patch():
+    # A teddy disk whose boundary has a corner of 75° inside the patch at a saddle vertex of
+    # 428° (random_patches.py --seed 9's vertex 1253): a share of 0.18, a spike, in a wedge of
+    # two faces. The smoothing used to keep it (its test counted the wedge's inner vertex among
+    # the two ends), and the texture's faces at that corner, on an 85° concave crease, crossed
+    # the base's (measured at 64²: 3 crossing pairs after four relief cuts; without the spike
+    # none, and a texture seam of 13.8° against 5.2°).
+    V, F = load("teddy.obj")
+    r = 0.2351734150096798 * np.ptp(V, axis=0).max()
+    raw = geodesic_disk_patch(V, F, 1253, r, smooth=False)
+    smooth = geodesic_disk_patch(V, F, 1253, r)
+    spike = 924
+    on_raw = raw.vertex_ids[raw.boundary]
+    assert spike in on_raw and _inside_shares(V, F, raw)[list(on_raw).index(spike)] < 0.2
+    assert np.isin(raw.face_ids, np.flatnonzero((F == spike).any(axis=1))).sum() == 2
+    assert spike not in smooth.vertex_ids
+    assert 1253 in smooth.vertex_ids[smooth.interior]
+    assert np.setxor1d(raw.face_ids, smooth.face_ids).size <= 0.1 * raw.face_ids.size
+    # No notch made in its place: the vertices of the wedge keep under 0.8 of their angle inside.
+    assert _inside_shares(V, F, smooth).max() <= 0.8
+
+
+def test_a_height_map_texture_has_no_face_with_three_seam_corners():
+    # A bunny disk (random_patches.py's seed 7, vertex 3180) where the patch-shaped outline
+    # gave the 64² texture a face with all three corners on the seam: glued to the base's
+    # boundary, such a face is fixed by the seam alone (no solve can unfold it). Its edge
+    # inside is flipped away, as for detail meshes.
+    V, F = load("bunny.off")
+    patch = geodesic_disk_patch(V, F, 3180, 0.2606702520442086 * np.ptp(V, axis=0).max())
+    from gttjax.cli import data_path
+    from gttjax.pipeline.texture import read_heightmap
+
+    gravel = read_heightmap(data_path("gravel_160.png"))
+    out = transfer((V, F), patch, gravel, resolution=64, max_iterations=1, fold_guard=False, limit_relief=False)
+    assert out.report["outline"] == "patch"
+    faces = np.asarray(out.problem.faces)
+    seam = np.zeros(int(faces.max()) + 1, dtype=bool)
+    seam[_loop(faces)] = True
+    assert not seam[faces].all(axis=1).any()
+
+
+def _loop(faces):
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    unique, count = np.unique(edges, axis=0, return_counts=True)
+    return np.unique(unique[count == 1])
+
+
 def test_heat_geodesic_disk_is_close_to_the_exact_one():
     # The heat method (for large patches) is approximate: measured 2.5-4.5% of the patch's faces
     # differ from the exact disk on Spot, subdivided once and twice; 10% would mean a wrong

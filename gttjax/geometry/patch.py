@@ -244,8 +244,8 @@ def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, can
     measured. At a notch (over 0.8 inside: the outside comes in as a wedge of a face or two)
     those outside faces join the patch; at a spike (under 0.2: the patch reaches out as a
     wedge) its faces there leave it. A change is made only where it keeps the patch a disk
-    (the wedge's inner vertices outside the patch when growing, interior when shrinking) and
-    never touches ``keep_vertex``; passes repeat until none applies (at most ``max_passes``).
+    (the wedge's inner vertices outside the patch when growing, interior when shrinking, and
+    then none of them left as a notch) and never touches ``keep_vertex``; passes repeat until none applies (at most ``max_passes``).
     Vertices on the base's own boundary are left alone.
 
     ``candidates``: base faces the patch may grow into (default: all); passing the faces
@@ -292,11 +292,19 @@ def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, can
                 ok = int((in_count[others] > 0).sum()) == 2
             else:
                 # The wedge's inner vertices are interior (they become boundary), its two ends
-                # stay in the patch.
+                # are on the boundary; all of them stay in the patch. (A wedge of two faces or
+                # more has inner vertices that stay too: counting only two that stay kept such
+                # spikes, e.g. a 75° corner of a teddy disk on a saddle of 428°.)
                 k_in = np.bincount(Fc[wedge].ravel(), minlength=nv)[others]
                 interior = in_count[others] == n_faces_at[others]
                 stays = in_count[others] - k_in > 0
-                ok = int(stays.sum()) == 2 and bool(np.all(interior | stays)) and int(interior.sum()) == others.size - 2
+                ok = bool(np.all(stays)) and int((~interior).sum()) == 2
+                if ok and others.size > 2:
+                    # Its inner vertices become boundary vertices: none may become a notch,
+                    # which the next pass would fill with the same faces again.
+                    after = inside_angle[others] - np.bincount(Fc[wedge].ravel(), corner[wedge].ravel(),
+                                                               minlength=nv)[others]
+                    ok = bool(np.all(after <= SMOOTH_HIGH * total[others]))
             if not ok or wedge.size == 0:
                 continue
             sign = 1 if grow else -1

@@ -398,6 +398,10 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         else:
             (V_S, F_S, b_S), scale = fitted
             outline_used = "patch"
+        # A face with all three corners on the seam is fixed by the seam alone: no solve can
+        # unfold it (measured on the teddy's crease, once the patch lost a spike of two faces:
+        # such a face at the new corner folded, the texture seam 3.68°; flipped away, 14.2°).
+        F_S = flip_boundary_ears(F_S, b_S)
         heights = V_S[:, 2].copy()  # ε of eq. (27), mesh units
         planar = np.column_stack([V_S[:, :2], np.zeros(len(V_S))])
         theta = 2 * np.pi * fractions
