@@ -602,7 +602,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         # every step towards them (measured on a teddy disk of radius 0.2 x its size across the
         # crease, 64² gravel: 200 steps, 197 of them cut, relief gain 0.21 and a folded face;
         # without them, from where it stopped, 66 steps and two relief cuts: no fold, no
-        # crossing, gain 0.77; benchmarks/render_relief_limit.py).
+        # crossing, gain 0.77; benchmarks/render_relief_limit.py, on the patch as smoothed
+        # before spikes of two faces were removed).
         stalled = problem.guard is not None and not result.converged and own_ring.size < ring.size
         if not stalled and (not limit_relief or crossing.shape[0] == 0
                             or limit_report["rounds"] == RELIEF_LIMIT_ROUNDS):
