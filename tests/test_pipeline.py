@@ -393,15 +393,11 @@ def test_a_height_map_texture_has_no_face_with_three_seam_corners():
     out = transfer((V, F), patch, gravel, resolution=64, max_iterations=1, fold_guard=False, limit_relief=False)
     assert out.report["outline"] == "patch"
     faces = np.asarray(out.problem.faces)
-    seam = np.zeros(int(faces.max()) + 1, dtype=bool)
-    seam[_loop(faces)] = True
+    n = int(faces.max()) + 1
+    (loop,) = gttjax.geometry.boundary_loops(faces, n)
+    seam = np.zeros(n, dtype=bool)
+    seam[loop] = True
     assert not seam[faces].all(axis=1).any()
-
-
-def _loop(faces):
-    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    unique, count = np.unique(edges, axis=0, return_counts=True)
-    return np.unique(unique[count == 1])
 
 
 def test_heat_geodesic_disk_is_close_to_the_exact_one():

@@ -245,8 +245,8 @@ def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, can
     those outside faces join the patch; at a spike (under 0.2: the patch reaches out as a
     wedge) its faces there leave it. A change is made only where it keeps the patch a disk
     (the wedge's inner vertices outside the patch when growing, interior when shrinking, and
-    then none of them left as a notch) and never touches ``keep_vertex``; passes repeat until none applies (at most ``max_passes``).
-    Vertices on the base's own boundary are left alone.
+    then none of them left as a notch) and never touches ``keep_vertex``; passes repeat until
+    none applies (at most ``max_passes``). Vertices on the base's own boundary are left alone.
 
     ``candidates``: base faces the patch may grow into (default: all); passing the faces
     around the patch keeps the cost to the patch's size on a large base.

@@ -398,10 +398,6 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         else:
             (V_S, F_S, b_S), scale = fitted
             outline_used = "patch"
-        # A face with all three corners on the seam is fixed by the seam alone: no solve can
-        # unfold it (measured on the teddy's crease, once the patch lost a spike of two faces:
-        # such a face at the new corner folded, the texture seam 3.68°; flipped away, 14.2°).
-        F_S = flip_boundary_ears(F_S, b_S)
         heights = V_S[:, 2].copy()  # ε of eq. (27), mesh units
         planar = np.column_stack([V_S[:, :2], np.zeros(len(V_S))])
         theta = 2 * np.pi * fractions
@@ -418,7 +414,6 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             if n_extra < 0:
                 counts = distribute_by_length(loop_edge_lengths(V_S, b_S), -n_extra)
                 V_S, F_S, b_S, _ = split_loop_edges(V_S, F_S, b_S, counts)
-        F_S = flip_boundary_ears(F_S, b_S)
         # The scale is planar: the area inside the boundary, or the boundary's length, in its
         # own best-fit plane, so that relief along the boundary does not shrink the texture.
         scale = texture_scale(scale_by, patch_area, loop_edge_lengths(V_I, b_P_ref).sum(),
@@ -429,6 +424,11 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         heights = None
         theta = None
         outline_used = None
+    # A face with all three corners on the seam is fixed by the seam alone: no solve can move
+    # it (a detail mesh's after its boundary is split; a height map's at a corner of its
+    # outline: measured on the teddy's crease, once the patch lost a spike of two faces, such a
+    # face at the new corner folded, the texture seam 3.68°; flipped away, 14.2°).
+    F_S = flip_boundary_ears(F_S, b_S)
     R, tr = rigid_fit(V_S[b_S], V_I[glued])
     V_S = V_S @ R.T + tr  # place the texture on the patch (a rigid motion: MVE is unaffected)
     times["boundary"] = time.perf_counter() - t
