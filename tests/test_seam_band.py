@@ -9,7 +9,7 @@ import pytest
 import gttjax
 from gttjax.examples import planar_grid_disk
 from gttjax.geometry.topology import boundary_loops
-from gttjax.pipeline.boundary import split_loop_edges
+from gttjax.pipeline.boundary import flip_boundary_ears, split_loop_edges
 from gttjax.pipeline.seam_band import refine_seam_band
 from gttjax.quality import triangle_angles
 
@@ -55,3 +55,38 @@ def test_band_is_rebuilt_well_shaped_on_the_base_surface(per_edge):
     fan_min = triangle_angles(V_fan, fan_band).min()
     assert smallest == pytest.approx(triangle_angles(V2, new).min())
     assert smallest > max(12.0, 1.5 * fan_min), (smallest, fan_min)  # measured: 19.6° vs 11.3°, 15.8° vs 5.2°
+
+
+def _ear_on_a_hexagon(t):
+    """A fan of six faces around an interior vertex 6 with a seventh, all-boundary face
+    (an ear) on its edge 0-1 whose third corner is ``t``: (V, F, loop)."""
+    angles = np.pi / 3 * np.arange(6)
+    V = np.vstack([np.column_stack([np.cos(angles), np.sin(angles), np.zeros(6)]), [0.0, 0, 0], [*t, 0.0]])
+    F = np.array([(6, i, (i + 1) % 6) for i in range(6)] + [(1, 0, 7)])
+    loop = np.array([0, 7, 1, 2, 3, 4, 5])
+    return V, F, loop
+
+
+def _orientations(V, F):
+    return np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])[:, 2]
+
+
+@pytest.mark.parametrize("where", ["beside", "beyond"])
+def test_an_ear_is_flipped_only_where_both_new_faces_keep_their_orientation(where):
+    # Beside its edge the ear and the fan face make a convex quadrilateral: the flip gives two
+    # well-oriented faces with an interior corner each. Pushed out along the edge past corner
+    # 1, the quadrilateral is reflex there and the flip would invert a face: the ear stays.
+    p0, p1 = np.array([1.0, 0.0]), np.array([0.5, np.sqrt(3) / 2])
+    out = np.array([np.sqrt(3) / 2, 0.5])  # the edge's outward normal
+    t = 0.5 * (p0 + p1) + 0.3 * out if where == "beside" else p1 + 0.5 * (p1 - p0) + 0.05 * out
+    V, F, loop = _ear_on_a_hexagon(t)
+    assert np.all(_orientations(V, F) > 0)
+    blind = flip_boundary_ears(F, loop)
+    assert not np.isin(blind, loop).all(axis=1).any()
+    flipped = flip_boundary_ears(F, loop, V)
+    if where == "beside":
+        np.testing.assert_array_equal(flipped, blind)
+        assert np.all(_orientations(V, flipped) > 0)
+    else:
+        assert np.any(_orientations(V, blind) <= 0)  # what the flip without positions does
+        np.testing.assert_array_equal(flipped, F)

@@ -158,7 +158,7 @@ def best_start_offset(source_loop_points, target_loop_points) -> int:
     return int(np.argmax(score))
 
 
-def flip_boundary_ears(F, loop) -> np.ndarray:
+def flip_boundary_ears(F, loop, V=None) -> np.ndarray:
     """Flip away faces whose three vertices all lie on the boundary loop ("ears").
 
     Once the texture boundary is glued to the patch boundary, three consecutive boundary
@@ -166,6 +166,12 @@ def flip_boundary_ears(F, loop) -> np.ndarray:
     have zero area. Each ear ``(u, v, t)`` whose edge ``u → v`` is interior is flipped with the
     face across that edge, so every face keeps at least one interior vertex (orientation is
     preserved).
+
+    With the vertex positions ``V`` (the texture laid flat, or the detail mesh itself), a flip
+    is made only where the quadrilateral of the two faces is convex enough for both new faces
+    to keep the old pair's orientation, each with at least ``EAR_FLIP_MIN_AREA`` of the pair's
+    mean area; an ear no flip can remove so stays (a face fixed by the seam is better than an
+    inverted or zero-area one in the encoding).
 
     Raises
     ------
@@ -175,27 +181,55 @@ def flip_boundary_ears(F, loop) -> np.ndarray:
     """
     F = np.array(F, dtype=np.int64)
     loop = np.asarray(loop, dtype=np.int64)
+    V = None if V is None else np.asarray(V, dtype=np.float64)
     on_bnd = np.zeros(int(max(F.max(), loop.max())) + 1, dtype=bool)
     on_bnd[loop] = True
     bnd_edges = set(zip(loop.tolist(), np.roll(loop, -1).tolist()))
+    kept = set()
     for _ in range(4 * F.shape[0]):
-        ears = np.flatnonzero(on_bnd[F].all(axis=1))
-        if ears.size == 0:
+        ears = [int(f) for f in np.flatnonzero(on_bnd[F].all(axis=1)) if int(f) not in kept]
+        if not ears:
             return F
-        f = int(ears[0])
+        f = ears[0]
         a, b, c = F[f].tolist()
         inner = [(u, v, t) for u, v, t in ((a, b, c), (b, c, a), (c, a, b)) if (u, v) not in bnd_edges]
         if not inner:
             raise PatchError("the texture is a single triangle: it has no interior vertex")
-        u, v, t = inner[0]
-        g = np.flatnonzero(((F == v) | (F == u)).sum(axis=1) == 2)
-        g = [int(k) for k in g if k != f and _has_directed_edge(F[k], v, u)]
-        if not g:
-            raise PatchError(f"texture face {f} has an interior edge with no face across it")
-        w = int(({*F[g[0]].tolist()} - {u, v}).pop())
+        flip = None
+        for u, v, t in inner:
+            g = np.flatnonzero(((F == v) | (F == u)).sum(axis=1) == 2)
+            g = [int(k) for k in g if k != f and _has_directed_edge(F[k], v, u)]
+            if not g:
+                raise PatchError(f"texture face {f} has an interior edge with no face across it")
+            w = int(({*F[g[0]].tolist()} - {u, v}).pop())
+            if V is None or _flip_keeps_orientation(V, (u, v, t), (v, u, w)):
+                flip = (g[0], u, v, t, w)
+                break
+        if flip is None:
+            kept.add(f)
+            continue
+        k, u, v, t, w = flip
         F[f] = (t, u, w)
-        F[g[0]] = (t, w, v)
+        F[k] = (t, w, v)
     raise PatchError("could not remove boundary ears from the texture by edge flips")
+
+
+EAR_FLIP_MIN_AREA = 1e-2
+
+
+def _flip_keeps_orientation(V, ear, across) -> bool:
+    """Whether flipping the shared edge of faces ``ear = (u, v, t)`` and ``across = (v, u, w)``
+    gives faces ``(t, u, w)`` and ``(t, w, v)`` oriented as the pair was, neither of them
+    under ``EAR_FLIP_MIN_AREA`` of the pair's mean area."""
+    def area_normal(a, b, c):
+        return np.cross(V[b] - V[a], V[c] - V[a])
+
+    u, v, t = ear
+    w = across[2]
+    old = area_normal(*ear) + area_normal(*across)
+    mean = 0.5 * (np.linalg.norm(area_normal(*ear)) + np.linalg.norm(area_normal(*across)))
+    unit = old / max(np.linalg.norm(old), np.finfo(np.float64).tiny)
+    return all(float(area_normal(*new) @ unit) > EAR_FLIP_MIN_AREA * mean for new in ((t, u, w), (t, w, v)))
 
 
 def _has_directed_edge(face, a, b) -> bool:

@@ -428,7 +428,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     # it (a detail mesh's after its boundary is split; a height map's at a corner of its
     # outline: measured on the teddy's crease, once the patch lost a spike of two faces, such a
     # face at the new corner folded, the texture seam 3.68°; flipped away, 14.2°).
-    F_S = flip_boundary_ears(F_S, b_S)
+    F_S = flip_boundary_ears(F_S, b_S, planar if tex.kind == "heightmap" else V_S)
     R, tr = rigid_fit(V_S[b_S], V_I[glued])
     V_S = V_S @ R.T + tr  # place the texture on the patch (a rigid motion: MVE is unaffected)
     times["boundary"] = time.perf_counter() - t
