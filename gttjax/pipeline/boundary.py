@@ -169,7 +169,7 @@ def flip_boundary_ears(F, loop, V=None) -> np.ndarray:
 
     With the vertex positions ``V`` (the texture laid flat, or the detail mesh itself), a flip
     is made only where the quadrilateral of the two faces is convex enough for both new faces
-    to keep the old pair's orientation, each with at least ``EAR_FLIP_MIN_AREA`` of the pair's
+    to keep the old pair's orientation, each with at least ``EAR_FLIP_MIN_AREA`` (0.1%) of the pair's
     mean area; an ear no flip can remove so stays (a face fixed by the seam is better than an
     inverted or zero-area one in the encoding).
 
@@ -214,7 +214,7 @@ def flip_boundary_ears(F, loop, V=None) -> np.ndarray:
     raise PatchError("could not remove boundary ears from the texture by edge flips")
 
 
-EAR_FLIP_MIN_AREA = 1e-2
+EAR_FLIP_MIN_AREA = 1e-3  # a sliver with an interior corner beats an ear (the teddy crease at 36²: 0.7%)
 
 
 def _flip_keeps_orientation(V, ear, across) -> bool:
