@@ -539,6 +539,7 @@ def solve_mve(
     tol: float = 1e-4,
     max_iterations: int = 50,
     progress=None,
+    crawl: tuple[int, float] | None = None,
 ) -> SolveResult:
     """GTT-MVE (26)/(36) by Gauss-Newton.
 
@@ -561,7 +562,15 @@ def solve_mve(
         Tolerance of the stopping rule (43) (the paper uses 1e-4).
     progress : callable, optional
         Called with a one-line message after each Gauss-Newton iteration.
+    crawl : (int, float), optional
+        ``(moves, alpha)``: stop unconverged (reason ``"crawling"``) after ``moves`` moves in
+        a row whose steps the line search cut to ``alpha`` or less.
     """
+    if crawl is not None:
+        moves, alpha = crawl
+        if int(moves) < 1 or not 0 < float(alpha) < 1:
+            raise ArgumentError(f"crawl must be (moves >= 1, 0 < alpha < 1), got {crawl!r}")
+        crawl = (int(moves), float(alpha))
     start = time.perf_counter()
     with CompileTimer() as ct:
         model = mve_model(problem)
@@ -576,7 +585,8 @@ def solve_mve(
     if solver not in MVE_SOLVERS:
         raise ValueError(f"unknown MVE solver {solver!r}; use one of {MVE_SOLVERS}")
     result = gauss_newton.solve(model, x0, solver=solver, jacobian=jacobian, assembly=assembly, tol=tol,
-                                max_iterations=max_iterations, setup_seconds=setup, progress=progress)
+                                max_iterations=max_iterations, setup_seconds=setup, progress=progress,
+                                crawl=crawl)
     result.timings["compile"] += ct.seconds
     result.timings["total"] = time.perf_counter() - start
     return result

@@ -295,6 +295,31 @@ def test_careful_steps_leave_a_solve_without_a_guard_bit_for_bit_as_it_was(monke
     assert on.history["energy"] == off.history["energy"]
 
 
+def test_a_crawl_stop_ends_a_guarded_solve_after_its_run_of_cut_steps():
+    # Handle targets that shrink the cylinder to half its size pull every face towards a
+    # guard (threshold 0.99) that lets none shrink: the line search cuts step after step
+    # (the pipeline's crawl, where texture handles hold a displacement mapping that folds).
+    # With crawl=(8, 1/2) the solve stops, unconverged, at the end of the first run of 8
+    # moves each cut to 1/2 or less, on the same path as the solve without it.
+    P = cylinder_problem(16, rate=20)
+    c = P.exact.mean(axis=0)
+    prob = build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids,
+                         c + 0.5 * (P.handle_targets - c), lam=10.0)
+    prob = dataclasses.replace(prob, guard=FoldGuard(face_normals(P.exact, P.F_source), np.array([0.0, 0.0, 1.0]),
+                                                     threshold=0.99))
+    start = P.exact[prob.layout.unknown_ids]
+    plain = solve_mve(prob, init=start, tol=1e-10, max_iterations=40)
+    cut = np.asarray(plain.history["alpha"]) <= 0.5
+    runs = [m for m in range(8, cut.size + 1) if cut[m - 8:m].all()]
+    assert runs, f"no run of 8 cut moves to stop on (alphas {plain.history['alpha']})"
+    crawled = solve_mve(prob, init=start, tol=1e-10, max_iterations=40, crawl=(8, 0.5))
+    assert not crawled.converged and crawled.reason == "crawling"
+    assert crawled.iterations == runs[0]
+    assert crawled.history["energy"] == plain.history["energy"][: runs[0] + 1]
+    with pytest.raises(ArgumentError, match="crawl"):
+        solve_mve(prob, init=start, crawl=(0, 0.5))
+
+
 def test_guard_changes_nothing_where_the_papers_energy_does_not_fold():
     # The guard re-solves only when the paper's minimiser folds or crosses: here (the terrain
     # at 2% relief on Spot's demo patch) it does neither, and the result is the paper's, bit

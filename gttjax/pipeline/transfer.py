@@ -42,6 +42,11 @@ DEFAULT_LAMBDA = {"mve": 1.0, "ncc": 10.0, "lap": 10.0}
 # how far the cut tapers off around them, in units of the largest offset asked.
 RELIEF_LIMIT_ROUNDS = 4
 RELIEF_LIMIT_TAPER = 1.0
+# A fold-guarded solve held by texture handles that the barrier blocks crawls: every step cut
+# to a few hundredths (measured on a teddy disk across its crease: 200 steps, 195 cut to
+# 1/128-1/512, the energy 0.3% lower per step). It stops after this many such steps in a row
+# (moves, largest step) and goes on without the texture handles.
+GUARD_CRAWL = (25, 1 / 64)
 
 
 @dataclass
@@ -219,7 +224,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         barrier that keeps every face's area projected on the base normal above zero
         (:class:`gttjax.models.FoldGuard`), from the largest unfolded fraction of the
         displacement mapping; ``report["fold_guard"]`` says whether it was used and what the
-        unguarded solve gave. If the guarded solve stops unconverged (out of steps, stalled)
+        unguarded solve gave. If the guarded solve stops unconverged (out of steps, stalled, or
+        crawling: ``GUARD_CRAWL`` steps in a row cut to 1/64 or less by the line search)
         while texture handles (``texture_rate``) hold the displacement mapping, which folds in a
         crease and which the barrier then blocks, it is solved again without them from where it
         stopped (``report["relief_limit"]["texture_handles_dropped"]``: ``"fold guard
@@ -548,7 +554,9 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     def solve(problem, init, stage):
         if method == "mve":
-            out = solve_mve(problem, init=init, **options)
+            # Only where there is somewhere better to go: without the texture handles.
+            crawl = GUARD_CRAWL if problem.guard is not None and own_ring.size < ring.size else None
+            out = solve_mve(problem, init=init, crawl=crawl, **options)
         elif method == "ncc":
             out = solve_ncc(problem, tol=tol, max_iterations=max_iterations, progress=progress)
         else:

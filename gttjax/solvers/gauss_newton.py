@@ -888,13 +888,17 @@ _REASONS = {optx.RESULTS[optx.RESULTS.nonlinear_max_steps_reached]: "max_iterati
 
 def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: str = "analytic", tol: float = 1e-4,
           max_iterations: int = 50, cg_max_steps: int = 200, setup_seconds: float = 0.0, progress=None,
-          method: str | None = None) -> SolveResult:
+          method: str | None = None, crawl: tuple[int, float] | None = None) -> SolveResult:
     """Minimise the MVE energy of ``model`` (:func:`gttjax.models.mve_model`) from padded ``x0``.
 
     ``solver``: ``"gn"`` (inexact Gauss-Newton, preconditioned CG, refreshed factor),
     ``"gn-direct"`` (a factor of the Gauss-Newton matrix every step) or ``"optimistix-lm"``
     (``optimistix.LevenbergMarquardt`` on the same CG; optimistix's Cauchy test on ``tol``).
     ``max_iterations`` bounds the Gauss-Newton moves; ``progress`` is called with a line per move.
+    ``crawl = (moves, alpha)``: stop, not converged (reason ``"crawling"``), once ``moves``
+    moves in a row were each cut by the line search to a step of ``alpha`` or less (a solve
+    pressed against a barrier that blocks every full step; for callers with somewhere better
+    to go from there).
 
     The unknowns are solved about the start's centroid: the energy does not change under a
     translation, and every stopping test then measures against the patch's size wherever the
@@ -952,6 +956,10 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
                             progress(f"Gauss-Newton {moves}: J = {E:.6e}, step {hist['step'][-1]:.2e}, "
                                      f"CG {pending_cg}, alpha {0.5 ** rejected:g}"
                                      + (", careful" if pending_careful[0] else ""))
+                        if crawl is not None and len(hist["alpha"]) >= crawl[0] \
+                                and max(hist["alpha"][-crawl[0]:]) <= crawl[1]:
+                            reason = "crawling"
+                            break
                     rejected = 0
                     pending_cg = int(state.descent_state.cg_steps) if ours else 0
                     if ours:
