@@ -295,15 +295,17 @@ def smooth_patch_boundary(V_base, F_base, patch: Patch, *, keep_vertex=None, can
                 # are on the boundary; all of them stay in the patch. (A wedge of two faces or
                 # more has inner vertices that stay too: counting only two that stay kept such
                 # spikes, e.g. a 75° corner of a teddy disk on a saddle of 428°.)
-                k_in = np.bincount(Fc[wedge].ravel(), minlength=nv)[others]
+                # (Counted over the wedge alone: a bincount over the base per spike cost
+                # milliseconds each at 1.15M vertices.)
+                at = Fc[wedge].ravel()[:, None] == others
+                k_in = at.sum(axis=0)
                 interior = in_count[others] == n_faces_at[others]
                 stays = in_count[others] - k_in > 0
                 ok = bool(np.all(stays)) and int((~interior).sum()) == 2
                 if ok and others.size > 2:
                     # Its inner vertices become boundary vertices: none may become a notch,
                     # which the next pass would fill with the same faces again.
-                    after = inside_angle[others] - np.bincount(Fc[wedge].ravel(), corner[wedge].ravel(),
-                                                               minlength=nv)[others]
+                    after = inside_angle[others] - corner[wedge].ravel() @ at
                     ok = bool(np.all(after <= SMOOTH_HIGH * total[others]))
             if not ok or wedge.size == 0:
                 continue
