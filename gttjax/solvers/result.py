@@ -29,6 +29,7 @@ class SolveResult:
     reason : str
         Why the solver stopped (``"step"``, ``"energy"``, ``"gradient"``, ``"exact"``,
         ``"max_iterations"``, ``"line_search"``; not converged: ``"stalled"``, ``"unconfirmed"``,
+        ``"crawling"`` (the ``crawl`` option of :func:`gttjax.models.solve_mve`),
         :mod:`gttjax.solvers.gauss_newton`; ...).
     iterations : int
         Outer iterations (Gauss-Newton steps, NCC re-aimings; 1 for a linear solve).
