@@ -552,10 +552,13 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
 
     solves = []
 
+    def held_by_texture_handles(problem):
+        # A fold-guarded solve with texture handles on: it can go on without them.
+        return problem.guard is not None and own_ring.size < ring.size
+
     def solve(problem, init, stage):
         if method == "mve":
-            # Only where there is somewhere better to go: without the texture handles.
-            crawl = GUARD_CRAWL if problem.guard is not None and own_ring.size < ring.size else None
+            crawl = GUARD_CRAWL if held_by_texture_handles(problem) else None
             out = solve_mve(problem, init=init, crawl=crawl, **options)
         elif method == "ncc":
             out = solve_ncc(problem, tol=tol, max_iterations=max_iterations, progress=progress)
@@ -612,7 +615,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         # without them, from where it stopped, 66 steps and two relief cuts: no fold, no
         # crossing, gain 0.77; benchmarks/render_relief_limit.py, on the patch as smoothed
         # before spikes of two faces were removed).
-        stalled = problem.guard is not None and not result.converged and own_ring.size < ring.size
+        stalled = held_by_texture_handles(problem) and not result.converged
         if not stalled and (not limit_relief or crossing.shape[0] == 0
                             or limit_report["rounds"] == RELIEF_LIMIT_ROUNDS):
             break
