@@ -103,6 +103,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--hold-relief", action="store_true",
                    help="GTT-MVE with a height map: encode the relief divided by the correspondence's stretch where "
                         "it stretches the texture (there the relief otherwise comes out raised with the stretch)")
+    t.add_argument("--no-relief-match", action="store_true",
+                   help="GTT-MVE with a height map: keep the relief as solved where it comes out more than 10%% "
+                        "above the one asked, instead of solving again with it divided by its local gain")
     t.add_argument("--flat-encoding", action="store_true",
                    help="GTT-MVE: encode the texture flat, as the paper does, instead of bent onto the base's "
                         "curvature (between the handles it then sags off a curved patch)")
@@ -225,6 +228,7 @@ def _run_transfer(base, patch, texture, method, args, say):
                           fold_guard=not getattr(args, "no_fold_guard", False),
                           limit_relief=not getattr(args, "no_relief_limit", False),
                           hold_relief=getattr(args, "hold_relief", False),
+                          match_relief=not getattr(args, "no_relief_match", False),
                           texture_rate=getattr(args, "texture_rate", 5.0),
                           bend=not getattr(args, "flat_encoding", False),
                           correspondence=getattr(args, "correspondence", "balanced"),

@@ -354,8 +354,8 @@ def test_relief_can_be_held_to_the_one_asked_where_the_texture_is_stretched():
     V, F = gttjax.load_mesh(DATA / "bunny.off")
     patch = geodesic_disk_patch(V, F, int(np.argmax(V[:, 1])), 0.25 * np.ptp(V, axis=0).max())
     gravel = read_heightmap(data_path("gravel_160.png"))
-    raised = transfer((V, F), patch, gravel, resolution=48)
-    held = transfer((V, F), patch, gravel, resolution=48, hold_relief=True)
+    raised = transfer((V, F), patch, gravel, resolution=48, match_relief=False)
+    held = transfer((V, F), patch, gravel, resolution=48, hold_relief=True, match_relief=False)
     assert raised.quality["relief_gain"] > 1.08 and not raised.report["hold_relief"]["enabled"]
     assert abs(held.quality["relief_gain"] - 1) < 0.6 * abs(raised.quality["relief_gain"] - 1)
     h = held.report["hold_relief"]
@@ -365,6 +365,19 @@ def test_relief_can_be_held_to_the_one_asked_where_the_texture_is_stretched():
         assert r.quality["ok"] and r.quality["flipped_faces"] == 0 and r.quality["self_intersections"] == 0
     # The encoding carries the relief as cut; the quality figures compare with the one asked.
     assert np.array_equal(held.correspondence.offsets, raised.correspondence.offsets)
+    # By default (match_relief) the relief as solved is measured against the one asked and,
+    # being more than 10% above it, encoded divided by its local gain and solved again: within
+    # 10% of the one asked, nearer than the prediction from the stretch.
+    matched = transfer((V, F), patch, gravel, resolution=48)
+    m = matched.report["match_relief"]
+    assert m["enabled"] and m["applied"] and m["gain_before"] == pytest.approx(raised.quality["relief_gain"], rel=0.02)
+    assert abs(matched.quality["relief_gain"] - 1) < 0.1
+    assert abs(matched.quality["relief_gain"] - 1) < abs(held.quality["relief_gain"] - 1)
+    assert matched.quality["max_distance_from_base"] < raised.quality["max_distance_from_base"]
+    assert 0 < m["vertices"] < matched.report["texture_vertices"] and 0.5 <= m["smallest_factor"] < 1
+    assert matched.report["solves"][-1]["stage"] == "relief matched"
+    assert matched.quality["ok"] and matched.quality["flipped_faces"] == 0 and matched.quality["self_intersections"] == 0
+    assert np.array_equal(matched.correspondence.offsets, raised.correspondence.offsets)
 
 
 def test_texture_handles_keep_the_relief_asked_on_a_coarse_base():
@@ -374,7 +387,7 @@ def test_texture_handles_keep_the_relief_asked_on_a_coarse_base():
     V, F = gttjax.load_mesh(DATA / "fertility.off")
     patch = geodesic_disk_patch(V, F, int(np.argmax(V[:, 2])), 0.08 * np.ptp(V, axis=0).max())
     terrain = np.load(DATA / "jacksboro_dem_256.npy").astype(np.float64)
-    loose = transfer((V, F), patch, terrain, resolution=64, texture_rate=0)
+    loose = transfer((V, F), patch, terrain, resolution=64, texture_rate=0, match_relief=False)
     held = transfer((V, F), patch, terrain, resolution=64)  # texture_rate=5, the default
     # Measured 1.16 and 1.03.
     assert loose.quality["relief_gain"] > 1.12
@@ -412,8 +425,11 @@ def test_demo_case_has_no_folds_and_the_relief_asked_for(spot_demo):
     assert q["ok"] and q["flipped_faces"] == 0 and q["self_intersections"] == 0
     # The relief within 10% of the asked amplitude (slope of achieved against requested
     # offsets; measured 1.00 here with the texture sized by the patch's area, 0.86 by the
-    # paper's boundary-length rule).
+    # paper's boundary-length rule). So match_relief measured it and left the solve alone.
     assert abs(q["relief_gain"] - 1.0) < 0.1
+    m = result.report["match_relief"]
+    assert m["enabled"] and not m["applied"] and m["vertices"] == 0 and abs(m["gain_before"] - 1) < 0.1
+    assert [s["stage"] for s in result.report["solves"]] == ["paper's energy"]
     # Base seam faces are the base's own (the base is not split).
     assert q["seam_min_angle"] == pytest.approx(q["base_seam_min_angle"])
     # The texture's side of the seam: cut to the patch boundary's corners, its first ring is

@@ -42,6 +42,10 @@ DEFAULT_LAMBDA = {"mve": 1.0, "ncc": 10.0, "lap": 10.0}
 # how far the cut tapers off around them, in units of the largest offset asked.
 RELIEF_LIMIT_ROUNDS = 4
 RELIEF_LIMIT_TAPER = 1.0
+# match_relief: a relief gain (slope of achieved against asked offsets) above RELIEF_MATCH is
+# matched by dividing the encoded relief by its local gain, by at most RELIEF_MATCH_MAX.
+RELIEF_MATCH = 1.1
+RELIEF_MATCH_MAX = 2.0
 # A fold-guarded solve held by texture handles that the barrier blocks crawls: every step cut
 # to a few hundredths (measured on a teddy disk across its crease: 200 steps, 195 cut to
 # 1/128-1/512, the energy 0.3% lower per step). It stops after this many such steps in a row
@@ -144,7 +148,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
              seed: int = 0, start="auto", height: float = 0.05, relief: float | None = None,
              resolution: int | None = None, footprint: str = "disk", outline: str = "patch", falloff: float = 0.0,
              scale_by: str = "area", seam_handles: bool = False, texture_rate: float = 5.0,
-             fold_guard: bool = True, limit_relief: bool = True, hold_relief: bool = False,
+             fold_guard: bool = True, limit_relief: bool = True, hold_relief: bool = False, match_relief: bool = True,
              relax_seam: bool = True, bend: bool = True, correspondence: str = "balanced", solver: str = "gn",
              jacobian: str = "full", init="auto", tol: float = 1e-4, max_iterations: int = 200,
              progress=None) -> TransferResult:
@@ -244,6 +248,20 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         small teddy patches, one-off runs: 1.03 -> 0.87, 0.88 -> 0.75); at outlying distorted
         faces of the disk map it cuts hard (0.21 x at a few vertices of subdivided Spot).
         ``report["hold_relief"]`` says how far it cut.
+    match_relief : bool
+        GTT-MVE with a height map, not in the paper, on by default: after the solve, measure the
+        relief achieved (each texture vertex's offset from the base along its normal, as the
+        quality figures do) against the one asked; where its slope, ``relief_gain``, exceeds
+        ``RELIEF_MATCH`` (1.1), encode the relief divided by its local gain (the slope over the
+        texture vertices on each patch vertex's faces and its one ring, interpolated through
+        the correspondence; only where above 1, by at most ``RELIEF_MATCH_MAX`` = 2) and solve
+        again once from the result. Unlike ``hold_relief``'s prediction from the
+        correspondence's stretch, this measures what the solve made of it. On the bunny's ear
+        tip (``benchmarks/quality.py``, 96²) the gain goes from 1.22 to 1.02 with gravel and
+        from 1.20 to 1.00 with bricks; a solve whose gain is within 1.1 is left as it was.
+        ``report["match_relief"]`` says whether it acted (``gain_before``, the vertices whose
+        relief it lowered, the smallest factor); ``report["solves"]`` lists its solve as
+        ``"relief matched"``.
     limit_relief : bool
         Not in the paper: where the output's texture faces cross each other or the base —
         relief deeper than a concave crease leaves room for, so that the offsets of its two
@@ -348,6 +366,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         raise A.ArgumentError(f"fold_guard must be True or False, got {fold_guard!r}")
     if not isinstance(hold_relief, (bool, np.bool_)):
         raise A.ArgumentError(f"hold_relief must be True or False, got {hold_relief!r}")
+    if not isinstance(match_relief, (bool, np.bool_)):
+        raise A.ArgumentError(f"match_relief must be True or False, got {match_relief!r}")
     if not isinstance(limit_relief, (bool, np.bool_)):
         raise A.ArgumentError(f"limit_relief must be True or False, got {limit_relief!r}")
     texture_rate = A.real("texture_rate", texture_rate, low=0.0, high=100.0)
@@ -585,6 +605,25 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
                 "solving again with the guard")
             problem = guarded
             result = solve(problem, guarded_init, "fold guard")
+    match_report = {"enabled": bool(match_relief and heights is not None and method == "mve"), "applied": False,
+                    "gain_before": None, "vertices": 0, "smallest_factor": 1.0}
+    if match_report["enabled"]:
+        # The relief as measured on the solved texture (offsets from the base along its normal,
+        # as the quality figures measure it) against the one asked: where its slope exceeds
+        # RELIEF_MATCH, encode the relief divided by its local gain and solve again from there.
+        achieved = np.sum((problem.full_vertices(result.vertices) - corr.base_points) * corr.base_normals, axis=1)
+        gain = _relief_gain(heights, achieved)
+        match_report["gain_before"] = gain
+        if gain > RELIEF_MATCH:
+            local = _local_gain(heights, achieved, corr, P)
+            factor = 1.0 / np.clip(local, 1.0, RELIEF_MATCH_MAX)
+            encoded = encoded * factor
+            match_report.update(applied=True, vertices=int(np.sum(factor < 1)), smallest_factor=float(factor.min()))
+            say(f"relief gain {gain:.2f}: encoding the relief divided by its local gain and solving again")
+            matched_problem = build_problem(source(np.ones(V_S.shape[0])), F_S, b_S, V_I[glued], matched, targets,
+                                            lam, base_surface=surface)
+            problem = dataclasses.replace(matched_problem, guard=problem.guard)
+            result = solve(problem, result.vertices, "relief matched")
     times["solve"] = time.perf_counter() - t
     times["stitch"] = 0.0
 
@@ -707,6 +746,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "relief_limit": limit_report,
         "hold_relief": {"enabled": bool(hold_relief and heights is not None and method == "mve"),
                         "vertices": int(np.sum(encoded < 1)), "smallest_factor": float(encoded.min())},
+        "match_relief": match_report,
         "seam_relaxation": seam_report,
         "solves": solves,
     }
@@ -817,6 +857,44 @@ def _local_scale(planar, F_S, tex_uv, V_patch, patch, patch_uv, corr):
     at_vertex = at_vertex / np.maximum(weight, 1e-300) / own
     local = np.searchsorted(patch.face_ids, corr.base_faces)
     return np.sqrt(np.einsum("nk,nk->n", corr.barycentric, at_vertex[patch.faces[local]]))
+
+
+def _relief_gain(asked, achieved) -> float:
+    """The least-squares slope of ``achieved`` against ``asked`` offsets (as the quality figures')."""
+    a, o = asked - asked.mean(), achieved - achieved.mean()
+    spread = float(np.sum(a * a))
+    return float(np.sum(a * o) / spread) if spread > 0 else 1.0
+
+
+def _local_gain(asked, achieved, corr, patch) -> np.ndarray:
+    """Each texture vertex's relief gain at the patch's resolution: the least-squares slope of
+    ``achieved`` against ``asked`` offsets over the texture vertices on the faces around each
+    patch vertex and its one ring (weighted by their barycentric coordinates), interpolated
+    back to the texture vertices through the correspondence. 1 where the relief asked there
+    varies too little to measure a slope (under a tenth of its variance over the texture)."""
+    import scipy.sparse as sp
+
+    local = np.searchsorted(patch.face_ids, corr.base_faces)
+    corners = patch.faces[local]
+    w = corr.barycentric
+    n = patch.n_vertices
+
+    def gather(values):
+        return np.bincount(corners.ravel(), (w * values[:, None]).ravel(), minlength=n)
+
+    sums = np.column_stack([gather(v) for v in (np.ones_like(asked), asked, achieved, asked * asked, asked * achieved)])
+    F = patch.faces
+    rows, cols = np.concatenate([F[:, [0, 1, 2]].ravel(), F[:, [1, 2, 0]].ravel()]), np.concatenate(
+        [F[:, [1, 2, 0]].ravel(), F[:, [0, 1, 2]].ravel()])
+    ring = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
+    ring.data[:] = 1.0
+    sums = sums + ring @ sums
+    s1, sa, so, saa, sao = sums.T
+    var = saa - sa * sa / np.maximum(s1, 1e-300)
+    cov = sao - sa * so / np.maximum(s1, 1e-300)
+    enough = var > 0.1 * np.var(asked) * s1
+    gain = np.where(enough, cov / np.where(enough, var, 1.0), 1.0)
+    return np.einsum("nk,nk->n", w, gain[corners])
 
 
 def _limited_relief(weights, planar, crossed_faces, offsets, factor=0.5):
