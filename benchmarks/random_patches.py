@@ -1,9 +1,10 @@
 """Random patches: the default transfer on geodesic disks nobody chose, and the quality gate's verdict.
 
-    python benchmarks/random_patches.py [--seed 7] [--per-mesh 4] [--resolution 64]
+    python benchmarks/random_patches.py [--seed 7] [--per-mesh 4] [--resolution 64] [--texture gravel]
 
 For each bundled mesh (spot, bunny, teddy, fertility, camelhead), ``--per-mesh`` geodesic disks
-at random centres with random radii (8-30% of the mesh's size), the bundled gravel at
+at random centres with random radii (8-30% of the mesh's size), the bundled gravel (or
+``--texture``: ``terrain`` or ``bricks``, quality.py's other two height maps) at
 ``--resolution``, every other setting the default. Each row: the patch, the correspondence
 used, the area stretch (5th-95th percentile), folded faces, self-intersecting pairs, the
 vertices whose relief the crossing limit cut, the texture's smallest seam angle, the relief
@@ -11,7 +12,7 @@ achieved against asked, the largest distance from the base against the relief as
 Gauss-Newton steps of all its solves and how many the line search cut, the time, the
 gate's verdict and its first complaint, or the error a patch that cannot be used raises. quality.py measures chosen cases in depth; this one asks how
 often a user's arbitrary choice goes through. A seed other than 7 writes a section of its own in
-RESULTS.md (seed 7's stays).
+RESULTS.md (seed 7's stays), and so does another texture (on the same disks as that seed's gravel run).
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ from gttjax.pipeline import transfer  # noqa: E402
 from _common import fmt, machine, solve_steps, table, write_section  # noqa: E402
 from quality import DATA, textures  # noqa: E402
 
+TEXTURES = {"gravel": "gravel (bundled)", "terrain": "terrain (USGS DEM)", "bricks": "bricks (skimage)"}
+
 MESHES = ("spot.obj", "bunny.off", "teddy.obj", "fertility.off", "camelhead.off")
 
 
@@ -42,9 +45,10 @@ def main():
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--per-mesh", type=int, default=4)
     p.add_argument("--resolution", type=int, default=64)
+    p.add_argument("--texture", choices=sorted(TEXTURES), default="gravel")
     args = p.parse_args()
     rng = np.random.default_rng(args.seed)
-    heights = textures()["gravel (bundled)"]
+    heights = textures()[TEXTURES[args.texture]]
     rows, passed, flagged, refused = [], 0, 0, 0
     for name in MESHES:
         V, F = gttjax.load_mesh(DATA / name)
@@ -82,9 +86,11 @@ def main():
     name, command = "random_patches", "python benchmarks/random_patches.py"
     if args.seed != 7:
         name, command = f"random_patches_seed{args.seed}", f"{command} --seed {args.seed}"
+    if args.texture != "gravel":
+        name, command = f"{name}_{args.texture}", f"{command} --texture {args.texture}"
     write_section(name, f"## Random patches (`{command}`)\n\n"
                   f"{machine()}; seed {args.seed}, {args.per_mesh} geodesic disks per mesh (radius 8-30% of its "
-                  f"size), the bundled gravel at {args.resolution}², defaults. *Relief cut at*: the texture "
+                  f"size), {TEXTURES[args.texture]} at {args.resolution}², defaults. *Relief cut at*: the texture "
                   "vertices whose relief `limit_relief` (default) cut where faces crossed, and the crossing pairs "
                   "before each cut. *GN steps in solves (cut)*: the Gauss-Newton steps of all the transfer's "
                   "solves (`report[\"solves\"]`: the paper's energy, the fold guard's, the relief limit's), and "
