@@ -492,6 +492,10 @@ def test_cli_refuses_to_write_a_folded_result_unless_asked(tmp_path, capsys):
     main(args + ["--keep-bad-output", "--flat-encoding", "--report", str(tmp_path / "flat.json")])
     report = json.loads((tmp_path / "flat.json").read_text())
     assert report["bent_encoding"] is False and report["correspondence"] == "balanced"
+    # --no-relief-match keeps the relief as solved (match_relief=False).
+    assert report["match_relief"]["enabled"] is True
+    main(args + ["--keep-bad-output", "--no-relief-match", "--report", str(tmp_path / "kept.json")])
+    assert json.loads((tmp_path / "kept.json").read_text())["match_relief"]["enabled"] is False
 
 
 def test_transfer_warns_on_a_bad_result(spot_demo):
