@@ -252,6 +252,17 @@ RELIEF_FACTOR = 1.25
 STRETCH_SPREAD = 4.0
 
 
+def relief_gain(asked, achieved) -> float:
+    """The relief achieved against the one asked: the least-squares slope of the ``achieved``
+    offsets from the base against the ``asked`` ones (1 when the relief is as asked; NaN when
+    the asked offsets are all equal, a flat texture)."""
+    a = np.asarray(asked, dtype=np.float64)
+    o = np.asarray(achieved, dtype=np.float64)
+    a, o = a - a.mean(), o - o.mean()
+    spread = float(np.sum(a * a))
+    return float(np.sum(a * o) / spread) if spread > 0 else float("nan")
+
+
 def correspondence_stretch(V_planar, F, base_points) -> np.ndarray:
     """Each face's area on the base (its corners at ``base_points``) over its area in
     ``V_planar`` (the texture laid flat in its own plane, at the scale it was glued at).
@@ -369,8 +380,7 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
     relief_measured = float(offset.max() - offset.min())
     asked = np.asarray(requested_offsets, dtype=np.float64)
     relief_requested = float(np.ptp(asked))
-    spread = np.sum((asked - asked.mean()) ** 2)
-    gain = float(np.sum((asked - asked.mean()) * (offset - offset.mean())) / spread) if spread > 0 else float("nan")
+    gain = relief_gain(asked, offset)
     distance = float(np.abs(offset).max())
     out = {
         "finite": True,

@@ -20,6 +20,7 @@ from gttjax.quality import (
     assess_transfer,
     dihedral_angles,
     flipped_faces,
+    relief_gain,
     self_intersecting_pairs,
     triangle_angles,
 )
@@ -217,6 +218,17 @@ def test_cornered_circle_keeps_the_corners_of_a_staircase():
     assert triangle_angles(flat, Ft).min() > 5.0
 
 
+def test_relief_gain_is_the_slope_of_achieved_against_asked_offsets():
+    asked = np.array([0.0, 1.0, -2.0, 0.5])
+    assert relief_gain(asked, 2 * asked + 3) == pytest.approx(2.0)
+    # Noise uncorrelated with the asked offsets (their deviations are [0, 1, -2, 0.5] - (-0.125))
+    # leaves the slope alone.
+    noise = np.array([1.0, 0.0, 0.0, 0.0])
+    noise -= np.dot(noise - noise.mean(), asked - asked.mean()) / np.sum((asked - asked.mean()) ** 2) * asked
+    assert relief_gain(asked, 0.5 * asked + noise) == pytest.approx(0.5)
+    assert np.isnan(relief_gain(np.zeros(4), asked))  # a flat texture asks for no relief
+
+
 def test_assess_flags_a_blow_up_and_non_finite_output():
     V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0.3, 0.3, 0.0]])
     F = np.array([[0, 1, 3], [1, 2, 3], [2, 0, 3]])
@@ -376,6 +388,8 @@ def test_relief_can_be_held_to_the_one_asked_where_the_texture_is_stretched():
     assert matched.quality["max_distance_from_base"] < raised.quality["max_distance_from_base"]
     assert 0 < m["vertices"] < matched.report["texture_vertices"] and 0.5 <= m["smallest_factor"] < 1
     assert matched.report["solves"][-1]["stage"] == "relief matched"
+    # hold_relief's report counts its own cut only (it is off here).
+    assert matched.report["hold_relief"]["vertices"] == 0 and matched.report["hold_relief"]["smallest_factor"] == 1
     assert matched.quality["ok"] and matched.quality["flipped_faces"] == 0 and matched.quality["self_intersections"] == 0
     assert np.array_equal(matched.correspondence.offsets, raised.correspondence.offsets)
 

@@ -16,7 +16,7 @@ from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces
 from ..geometry.validation import validated_mesh
 from ..models import BaseSurface, build_problem, solve_lap, solve_mve, solve_ncc
-from ..quality import correspondence_stretch, self_intersecting_pairs
+from ..quality import correspondence_stretch, relief_gain, self_intersecting_pairs
 from ..solvers.gauss_newton import CUT
 from ..solvers.result import SolveResult
 from .boundary import (
@@ -551,6 +551,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     encoded = np.ones(V_S.shape[0])
     if hold_relief and heights is not None and method == "mve":
         encoded = 1.0 / np.maximum(_local_scale(planar, F_S, tex_uv, V_I[P.vertex_ids], P, patch_uv, corr), 1.0)
+    held = encoded  # hold_relief's share (match_relief's comes on top)
 
     def source(weights):
         """The texture as encoded, its relief cut to ``weights`` x the one asked."""
@@ -612,12 +613,12 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         # as the quality figures measure it) against the one asked: where its slope exceeds
         # RELIEF_MATCH, encode the relief divided by its local gain and solve again from there.
         achieved = np.sum((problem.full_vertices(result.vertices) - corr.base_points) * corr.base_normals, axis=1)
-        gain = _relief_gain(heights, achieved)
+        gain = relief_gain(heights, achieved)
         match_report["gain_before"] = gain
-        if gain > RELIEF_MATCH:
+        if gain > RELIEF_MATCH:  # (NaN for a flat height map: nothing to match)
             local = _local_gain(heights, achieved, corr, P)
             factor = 1.0 / np.clip(local, 1.0, RELIEF_MATCH_MAX)
-            encoded = encoded * factor
+            encoded = held * factor
             match_report.update(applied=True, vertices=int(np.sum(factor < 1)), smallest_factor=float(factor.min()))
             say(f"relief gain {gain:.2f}: encoding the relief divided by its local gain and solving again")
             matched_problem = build_problem(source(np.ones(V_S.shape[0])), F_S, b_S, V_I[glued], matched, targets,
@@ -745,7 +746,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "fold_guard": guard_report,
         "relief_limit": limit_report,
         "hold_relief": {"enabled": bool(hold_relief and heights is not None and method == "mve"),
-                        "vertices": int(np.sum(encoded < 1)), "smallest_factor": float(encoded.min())},
+                        "vertices": int(np.sum(held < 1)), "smallest_factor": float(held.min())},
         "match_relief": match_report,
         "seam_relaxation": seam_report,
         "solves": solves,
@@ -859,13 +860,6 @@ def _local_scale(planar, F_S, tex_uv, V_patch, patch, patch_uv, corr):
     return np.sqrt(np.einsum("nk,nk->n", corr.barycentric, at_vertex[patch.faces[local]]))
 
 
-def _relief_gain(asked, achieved) -> float:
-    """The least-squares slope of ``achieved`` against ``asked`` offsets (as the quality figures')."""
-    a, o = asked - asked.mean(), achieved - achieved.mean()
-    spread = float(np.sum(a * a))
-    return float(np.sum(a * o) / spread) if spread > 0 else 1.0
-
-
 def _local_gain(asked, achieved, corr, patch) -> np.ndarray:
     """Each texture vertex's relief gain at the patch's resolution: the least-squares slope of
     ``achieved`` against ``asked`` offsets over the texture vertices on the faces around each
@@ -883,11 +877,9 @@ def _local_gain(asked, achieved, corr, patch) -> np.ndarray:
         return np.bincount(corners.ravel(), (w * values[:, None]).ravel(), minlength=n)
 
     sums = np.column_stack([gather(v) for v in (np.ones_like(asked), asked, achieved, asked * asked, asked * achieved)])
-    F = patch.faces
-    rows, cols = np.concatenate([F[:, [0, 1, 2]].ravel(), F[:, [1, 2, 0]].ravel()]), np.concatenate(
-        [F[:, [1, 2, 0]].ravel(), F[:, [0, 1, 2]].ravel()])
-    ring = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, n))
-    ring.data[:] = 1.0
+    # Each patch vertex's sums and its one ring's (every edge once, in both directions).
+    edges = np.unique(np.sort(patch.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
+    ring = sp.coo_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n, n)).tocsr()
     sums = sums + ring @ sums
     s1, sa, so, saa, sao = sums.T
     var = saa - sa * sa / np.maximum(s1, 1e-300)
