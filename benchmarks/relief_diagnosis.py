@@ -21,8 +21,11 @@ achieved along the base normal with the offsets asked for:
 
 Then the terrain on every case of ``benchmarks/quality.py`` with a falloff of its relief towards
 the boundary (0, 15%, 30% of the footprint's radius), and every case with each height map, the
-relief held where the correspondence stretches the texture (``hold_relief``, default) and
-encoded as asked.
+relief held where the correspondence stretches the texture (``hold_relief``) and encoded as
+asked.
+
+Every transfer runs with ``match_relief=False``: this measures the relief the solve makes, which
+the default's matching round (a gain above 1.1 lowered where it is too high) would hide.
 
 Writes the ``relief`` section of ``benchmarks/RESULTS.md`` (about 10 minutes on 2 cores).
 """
@@ -55,7 +58,7 @@ def main():
             for rule in ("area", "boundary"):
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    r = transfer((V, F), patch, h, resolution=RESOLUTION, scale_by=rule)
+                    r = transfer((V, F), patch, h, resolution=RESOLUTION, scale_by=rule, match_relief=False)
                 c = r.correspondence
                 X = r.vertices[c.output_ids]
                 p, n, asked = c.base_points, c.base_normals, c.offsets
@@ -87,7 +90,7 @@ def main():
         for falloff in FALLOFFS:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                r = transfer((V, F), patch, tex["terrain (USGS DEM)"], resolution=RESOLUTION, falloff=falloff)
+                r = transfer((V, F), patch, tex["terrain (USGS DEM)"], resolution=RESOLUTION, falloff=falloff, match_relief=False)
             row.append(fmt(r.quality["relief_gain"]))
         falloff_rows.append(row)
         print(" | ".join(str(v) for v in row), flush=True)
@@ -104,7 +107,7 @@ def main():
             for hold in (True, False):
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    r = transfer((V, F), patch, h, resolution=RESOLUTION, hold_relief=hold)
+                    r = transfer((V, F), patch, h, resolution=RESOLUTION, hold_relief=hold, match_relief=False)
                 q = r.quality
                 if hold:
                     row[2] = f"{q['area_stretch'][0]:.2f}-{q['area_stretch'][1]:.2f}"

@@ -8,7 +8,9 @@ on a thin lobe), and the demo patch as a control, each on the bundled mesh and o
 mesh subdivided by midpoint subdivision (``igl.upsample``: every new vertex on an old edge,
 so the surface is the same polyhedron, only its faces are smaller), the same geodesic disk,
 the bundled gravel and the terrain at 96², GTT-MVE defaults but with the patch's handles
-alone (``texture_rate=0``, the paper's handles). Each row: the patch vertices,
+alone (``texture_rate=0``, the paper's handles) and ``match_relief=False`` (this measures the
+relief the solve makes; the default's matching round, which lowers a gain above 1.1, would
+hide it). Each row: the patch vertices,
 the correspondence's area stretch (5th-95th percentile), the relief gain (the slope of the
 achieved offsets from the base against the asked ones), the largest distance from the base
 against the relief asked, folds, crossings and the gate's verdict.
@@ -47,7 +49,7 @@ def main():
         for level in levels:
             V, F, patch = load_case(f"{mesh}@{level}" if level else mesh, centre, radius)
             for tname in TEXTURES:
-                result, sec = run(V, F, patch, tex[tname], resolution=RESOLUTION, texture_rate=0.0)
+                result, sec = run(V, F, patch, tex[tname], resolution=RESOLUTION, texture_rate=0.0, match_relief=False)
                 q = result.report["quality"]
                 rows.append([label, level, len(V), patch.n_vertices, tname, spread(q), fmt(q["relief_gain"]),
                              fmt(q["max_distance_from_base"] / q["relief_requested"]), q["flipped_faces"],
@@ -57,7 +59,7 @@ def main():
                     continue
                 for texture_rate in TEXTURE_RATES:
                     if texture_rate:
-                        result, sec = run(V, F, patch, tex[tname], resolution=RESOLUTION, texture_rate=texture_rate)
+                        result, sec = run(V, F, patch, tex[tname], resolution=RESOLUTION, texture_rate=texture_rate, match_relief=False)
                         q = result.report["quality"]
                     rate_rows.append([label, patch.n_vertices, tname, fmt(texture_rate), result.report["handles"],
                                       fmt(q["relief_gain"]), fmt(q["max_distance_from_base"] / q["relief_requested"]),
