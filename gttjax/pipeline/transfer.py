@@ -334,8 +334,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     -------
     TransferResult
         ``report["solves"]`` lists every solve the transfer made, in order — the paper's
-        energy, the fold guard's, the one without texture handles and each relief cut, those
-        that ran — with its ``stage``, ``iterations``, ``reason``, ``cut_steps`` (moves the line
+        energy, the fold guard's, the relief matched, the one without texture handles and each
+        relief cut, those that ran — with its ``stage``, ``iterations``, ``reason``, ``cut_steps`` (moves the line
         search cut below :data:`gttjax.solvers.gauss_newton.CUT` of the Gauss-Newton step: the
         fold barrier blocking the steps), ``cg_iterations``, ``preconditioner_refreshes`` and
         ``seconds``.
