@@ -80,6 +80,14 @@ def texture_view(result):
     return tex, points.mean(axis=0), normal / np.linalg.norm(normal), np.ptp(points, axis=0).max()
 
 
+def oblique_camera(centre, normal, extent):
+    """A pyvista camera position looking at a texture (``texture_view``'s centre, mean base
+    normal and extent) from above and to the side, y up."""
+    side = np.cross(normal, [0.0, 0.0, 1.0])
+    eye = centre + 2.2 * extent * (0.6 * normal + 0.8 * side / np.linalg.norm(side))
+    return [tuple(eye), tuple(centre), (0, 1, 0)]
+
+
 def table(header, rows) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]

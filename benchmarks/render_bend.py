@@ -26,7 +26,7 @@ from gttjax.geometry import geodesic_disk_patch  # noqa: E402
 from gttjax.pipeline import transfer  # noqa: E402
 from gttjax.render import polydata  # noqa: E402
 
-from _common import texture_view  # noqa: E402
+from _common import oblique_camera, texture_view  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CLIM = 2.0  # % of the patch diameter
@@ -72,9 +72,7 @@ def main():
                                           "color": "black"})
         plotter.add_text(f"{label}: median {np.median(np.abs(d[used])):.2f}%, largest "
                          f"{np.abs(d[used]).max():.1f}%", font_size=9, color="black")
-        side = np.cross(normal, [0.0, 0.0, 1.0])
-        plotter.camera_position = [tuple(centre + 2.2 * extent * (0.6 * normal + 0.8 * side / np.linalg.norm(side))),
-                                   tuple(centre), (0, 1, 0)]
+        plotter.camera_position = oblique_camera(centre, normal, extent)
     out = ROOT / "docs" / "bend_ear_tip.png"
     plotter.screenshot(str(out))
     plotter.close()

@@ -26,9 +26,10 @@ from gttjax.cli import data_path  # noqa: E402
 from gttjax.geometry import geodesic_disk_patch  # noqa: E402
 from gttjax.pipeline import transfer  # noqa: E402
 from gttjax.pipeline.texture import read_heightmap  # noqa: E402
+from gttjax.quality import relief_gain  # noqa: E402
 from gttjax.render import polydata  # noqa: E402
 
-from _common import texture_view  # noqa: E402
+from _common import oblique_camera, texture_view  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = (("match_relief=False", dict(match_relief=False)), ("default (match_relief)", dict()))
@@ -40,15 +41,10 @@ def local_gain(result, radius):
     from scipy.spatial import cKDTree
 
     c = result.correspondence
-    achieved = np.sum((result.vertices[c.output_ids] - c.base_points) * c.base_normals, axis=1)
-    asked = c.offsets
-    gain = np.ones(len(asked))
-    for i, near in enumerate(cKDTree(c.base_points).query_ball_point(c.base_points, radius)):
-        a, o = asked[near] - asked[near].mean(), achieved[near] - achieved[near].mean()
-        spread = np.sum(a * a)
-        if spread > 0:
-            gain[i] = np.sum(a * o) / spread
-    return gain
+    achieved, asked = c.offsets_of(result.vertices[c.output_ids]), c.offsets
+    gain = np.array([relief_gain(asked[near], achieved[near])
+                     for near in cKDTree(c.base_points).query_ball_point(c.base_points, radius)])
+    return np.where(np.isfinite(gain), gain, 1.0)  # 1 where the relief asked is flat
 
 
 def main():
@@ -86,9 +82,7 @@ def main():
                          scalar_bar_args={"title": "local relief gain (1 = as asked)", "color": "black"})
         plotter.add_text(f"{label}: gain {q['relief_gain']:.2f}, distance {q['max_distance_from_base'] / q['relief_requested']:.2f}"
                          " x asked", font_size=9, color="black")
-        side = np.cross(normal, [0.0, 0.0, 1.0])
-        plotter.camera_position = [tuple(centre + 2.2 * extent * (0.6 * normal + 0.8 * side / np.linalg.norm(side))),
-                                   tuple(centre), (0, 1, 0)]
+        plotter.camera_position = oblique_camera(centre, normal, extent)
     out = ROOT / "docs" / "relief_match_ear_tip.png"
     plotter.screenshot(str(out))
     plotter.close()

@@ -50,6 +50,12 @@ class Correspondence:
             raise ValueError("no offsets: a detail-mesh texture has none; pass them")
         return self.base_points + np.asarray(eps, dtype=np.float64)[:, None] * self.base_normals
 
+    def offsets_of(self, X) -> np.ndarray:
+        """Each texture vertex's offset from the base along its normal at positions ``X``
+        ``(n_S, 3)``: ``(x - p) · n``, the inverse of :meth:`displaced` (the relief achieved, as
+        the quality figures measure it)."""
+        return np.sum((np.asarray(X, dtype=np.float64) - self.base_points) * self.base_normals, axis=1)
+
 
 def disk_correspondence(texture_uv, patch_uv, patch, V_base, base_normals, output_ids=None) -> Correspondence:
     """Locate each texture vertex's disk image in the patch's disk map.

@@ -548,8 +548,9 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     # The relief encoded, per texture vertex, as a factor of the one asked: GTT-MVE keeps detail
     # up to a local similarity, so where the correspondence stretches the texture its relief
     # grows with it; there the encoding carries it divided by the stretch.
+    mve_height_map = heights is not None and method == "mve"  # hold_relief and match_relief act on these
     encoded = np.ones(V_S.shape[0])
-    if hold_relief and heights is not None and method == "mve":
+    if hold_relief and mve_height_map:
         encoded = 1.0 / np.maximum(_local_scale(planar, F_S, tex_uv, V_I[P.vertex_ids], P, patch_uv, corr), 1.0)
     held = encoded  # hold_relief's share (match_relief's comes on top)
 
@@ -557,8 +558,14 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         """The texture as encoded, its relief cut to ``weights`` x the one asked."""
         return V_S - ((1 - weights * encoded) * offsets)[:, None] * up
 
-    problem = build_problem(source(np.ones(V_S.shape[0])), F_S, b_S, V_I[glued], matched, targets, lam,
-                            base_surface=surface)
+    F_S_solved = F_S  # the faces solved on (the seam's relaxation, after each solve, flips some)
+
+    def rebuilt(V_source, targets, guard=None):
+        # The problem on the texture as encoded, with the handles held now, and a guard.
+        return dataclasses.replace(build_problem(V_source, F_S_solved, b_S, V_I[glued], matched, targets, lam,
+                                                 base_surface=surface), guard=guard)
+
+    problem = rebuilt(source(np.ones(V_S.shape[0])), targets)
     guard_report = {"enabled": False, "start_relief": None}
     # (A detail mesh's offsets come from its boundary's plane, above: its tangential detail is
     # left to the solve.)
@@ -606,13 +613,13 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
                 "solving again with the guard")
             problem = guarded
             result = solve(problem, guarded_init, "fold guard")
-    match_report = {"enabled": bool(match_relief and heights is not None and method == "mve"), "applied": False,
+    match_report = {"enabled": bool(match_relief and mve_height_map), "applied": False,
                     "gain_before": None, "vertices": 0, "smallest_factor": 1.0}
     if match_report["enabled"]:
         # The relief as measured on the solved texture (offsets from the base along its normal,
         # as the quality figures measure it) against the one asked: where its slope exceeds
         # RELIEF_MATCH, encode the relief divided by its local gain and solve again from there.
-        achieved = np.sum((problem.full_vertices(result.vertices) - corr.base_points) * corr.base_normals, axis=1)
+        achieved = corr.offsets_of(problem.full_vertices(result.vertices))
         gain = relief_gain(heights, achieved)
         match_report["gain_before"] = gain
         if gain > RELIEF_MATCH:  # (NaN for a flat height map: nothing to match)
@@ -621,9 +628,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             encoded = held * factor
             match_report.update(applied=True, vertices=int(np.sum(factor < 1)), smallest_factor=float(factor.min()))
             say(f"relief gain {gain:.2f}: encoding the relief divided by its local gain and solving again")
-            matched_problem = build_problem(source(np.ones(V_S.shape[0])), F_S, b_S, V_I[glued], matched, targets,
-                                            lam, base_surface=surface)
-            problem = dataclasses.replace(matched_problem, guard=problem.guard)
+            problem = rebuilt(source(np.ones(V_S.shape[0])), targets, problem.guard)
             result = solve(problem, result.vertices, "relief matched")
     times["solve"] = time.perf_counter() - t
     times["stitch"] = 0.0
@@ -632,7 +637,6 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     limit_report = {"enabled": bool(limit_relief), "rounds": 0, "crossings": [], "iterations": [],
                     "limited_vertices": 0, "smallest_factor": 1.0, "crossings_before_dropping_texture_handles": 0,
                     "texture_handles_dropped": None}
-    F_S_solved = F_S
     while True:
         say("stitch")
         t = time.perf_counter()
@@ -685,10 +689,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             say(f"relief limit: {crossing.shape[0]} crossing face pairs; halving the relief around them "
                 f"(round {limit_report['rounds']} of {RELIEF_LIMIT_ROUNDS})")
         V_S_limited = source(weights)
-        limited = build_problem(V_S_limited, F_S_solved, b_S, V_I[glued], matched,
-                                handle_targets(V_S_limited, None if heights is None else weights * heights, ring),
-                                lam, base_surface=surface)
-        problem = dataclasses.replace(limited, guard=problem.guard)
+        problem = rebuilt(V_S_limited, handle_targets(V_S_limited, None if heights is None else weights * heights, ring),
+                          problem.guard)
         result = solve(problem, result.vertices,
                        f"relief cut {limit_report['rounds']}" if limit_report["rounds"] else "without texture handles")
         times["solve"] += time.perf_counter() - t
@@ -745,7 +747,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         "quality": quality,
         "fold_guard": guard_report,
         "relief_limit": limit_report,
-        "hold_relief": {"enabled": bool(hold_relief and heights is not None and method == "mve"),
+        "hold_relief": {"enabled": bool(hold_relief and mve_height_map),
                         "vertices": int(np.sum(held < 1)), "smallest_factor": float(held.min())},
         "match_relief": match_report,
         "seam_relaxation": seam_report,
