@@ -178,7 +178,8 @@ def main():
                               qa["self_intersections"], qb["self_intersections"], "yes" if qa["ok"] else "no",
                               "yes" if qb["ok"] else "no", a["iterations"], b["iterations"],
                               fmt(kept_time[(label, tname)]), fmt(sec_h)])
-            by_boundary, _ = run(V, F, patch, h, resolution=RESOLUTION, scale_by="boundary")
+            # (match_relief=False: the sizing's own relief; matching would raise a short one.)
+            by_boundary, _ = run(V, F, patch, h, resolution=RESOLUTION, scale_by="boundary", match_relief=False)
             a, b = kept[(label, tname)][3].report["quality"], by_boundary.report["quality"]
             scale_rows.append([label, tname, fmt(a["relief_gain"]), fmt(b["relief_gain"]), a["flipped_faces"],
                                b["flipped_faces"], a["self_intersections"], b["self_intersections"],
@@ -285,7 +286,7 @@ def main():
                  "self-int. round", "texture verts patch", "texture verts round", "its patch", "its round",
                  "time patch (s)", "time round (s)"], outline_rows)
         + "\n\n### Texture sized by the patch's area (default) against the paper's boundary-length rule "
-          "(`scale_by=\"boundary\"`), MVE\n\n"
+          "(`scale_by=\"boundary\"`, with `match_relief=False`: the relief that sizing gives), MVE\n\n"
         + table(["case", "texture", "relief gain area", "relief gain boundary", "folds area", "folds boundary",
                  "self-int. area", "self-int. boundary", "texture seam angle area", "texture seam angle boundary"],
                 scale_rows)

@@ -105,7 +105,7 @@ def _parser() -> argparse.ArgumentParser:
                         "it stretches the texture (there the relief otherwise comes out raised with the stretch)")
     t.add_argument("--no-relief-match", action="store_true",
                    help="GTT-MVE with a height map: keep the relief as solved where it comes out more than 10%% "
-                        "above the one asked, instead of solving again with it divided by its local gain")
+                        "above or below the one asked, instead of solving again with it divided by its local gain")
     t.add_argument("--flat-encoding", action="store_true",
                    help="GTT-MVE: encode the texture flat, as the paper does, instead of bent onto the base's "
                         "curvature (between the handles it then sags off a curved patch)")

@@ -385,6 +385,8 @@ def test_a_fold_guard_that_runs_out_of_steps_lets_go_of_the_texture_handles():
     stages = [s["stage"] for s in solves]
     assert stages[:3] == ["paper's energy", "fold guard", "without texture handles"], stages
     assert solves[1]["reason"] == "max_iterations" and L["texture_handles_dropped"] == "fold guard stalled"
+    # Its relief (gain 0.69 where it stopped) is not the solve's answer: match_relief leaves it alone.
+    assert "did not converge" in out.report["match_relief"]["skipped"]
     # The guard stays on after the handles go: no face folds, and the one solve without them
     # starts where the guarded one stopped (no fold there either).
     assert out.quality["flipped_faces"] == 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 import warnings
 
 import numpy as np
@@ -454,6 +455,40 @@ def test_demo_case_has_no_folds_and_the_relief_asked_for(spot_demo):
     result.raise_if_bad()
 
 
+def test_relief_squeezed_below_the_one_asked_is_raised_and_a_raise_that_folds_is_undone(spot_demo, monkeypatch):
+    # Sized by the paper's boundary-length rule the demo's texture comes out small, and its
+    # relief 0.90 x the asked (measured 0.898): below 1 / RELIEF_MATCH, so match_relief encodes
+    # it divided by its local gain (raised only, at most 2x) and solves again.
+    V, F, patch, heights = spot_demo
+    T = sys.modules["gttjax.pipeline.transfer"]
+    kw = dict(resolution=64, height=0.025, scale_by="boundary")
+    off = transfer((V, F), patch, heights, match_relief=False, **kw)
+    on = transfer((V, F), patch, heights, **kw)
+    assert off.quality["relief_gain"] < 1 / T.RELIEF_MATCH
+    m = on.report["match_relief"]
+    assert m["applied"] and m["raise_undone"] is None and m["skipped"] is None
+    assert m["gain_rounds"][0] < 1 / T.RELIEF_MATCH
+    assert abs(on.quality["relief_gain"] - 1) < 0.05  # measured 1.002 after one round
+    assert m["smallest_factor"] == 1.0 and 1 < m["largest_factor"] <= T.RELIEF_MATCH_MAX
+    assert [s["stage"] for s in on.report["solves"]] == ["paper's energy", "relief matched"]
+    for r in (off, on):
+        assert r.quality["ok"] and r.quality["flipped_faces"] == 0 and r.quality["self_intersections"] == 0
+    # The raise is checked by the quality figures' own tests, so it does not need the fold
+    # guard: without it (unused here: the paper's energy folds nothing) the result is the same.
+    unguarded = transfer((V, F), patch, heights, fold_guard=False, **kw)
+    assert unguarded.report["match_relief"]["applied"]
+    np.testing.assert_array_equal(unguarded.vertices, on.vertices)
+    # A raise that folds is undone: provoked by a local gain of 1/20 everywhere, allowed in full.
+    monkeypatch.setattr(T, "RELIEF_MATCH_MAX", 20.0)
+    monkeypatch.setattr(T, "_local_gain", lambda asked, *args: np.full(asked.shape, 0.05))
+    undone = transfer((V, F), patch, heights, **kw)
+    u = undone.report["match_relief"]
+    assert not u["applied"] and u["vertices"] == 0 and u["largest_factor"] == 1.0
+    assert u["raise_undone"].startswith("it folded")
+    assert [s["stage"] for s in undone.report["solves"]] == ["paper's energy", "relief matched"]
+    assert np.array_equal(undone.vertices, off.vertices) and undone.quality["ok"]
+
+
 def test_sizing_the_texture_by_area_gives_the_relief_asked_for_on_a_plane(spot_demo):
     # On a plane the texture's own shape is the exact answer, so the relief can only come out
     # short if the texture is sized wrongly. A patch boundary of grid edges zigzags: it is
@@ -463,8 +498,9 @@ def test_sizing_the_texture_by_area_gives_the_relief_asked_for_on_a_plane(spot_d
     # partly as the boundary does, and the two rules come closer.
     V, F, patch = planar_grid_disk(31)
     heights = spot_demo[3]
-    gain = {(rule, outline): transfer((V, F), patch, heights, resolution=40, scale_by=rule,
-                                      outline=outline).quality["relief_gain"]
+    # (match_relief=False: this measures the sizing, not what matching the relief makes of it.)
+    gain = {(rule, outline): transfer((V, F), patch, heights, resolution=40, scale_by=rule, outline=outline,
+                                      match_relief=False).quality["relief_gain"]
             for rule in ("area", "boundary") for outline in ("round", "patch")}
     assert abs(gain["area", "round"] - 1.0) < 0.05 and abs(gain["area", "patch"] - 1.0) < 0.05
     assert gain["boundary", "round"] < 0.93  # measured 0.89

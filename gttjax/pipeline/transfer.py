@@ -42,10 +42,12 @@ DEFAULT_LAMBDA = {"mve": 1.0, "ncc": 10.0, "lap": 10.0}
 # how far the cut tapers off around them, in units of the largest offset asked.
 RELIEF_LIMIT_ROUNDS = 4
 RELIEF_LIMIT_TAPER = 1.0
-# match_relief: a relief gain (slope of achieved against asked offsets) above RELIEF_MATCH is
-# matched by dividing the encoded relief by its local gain, by at most RELIEF_MATCH_MAX.
+# match_relief: a relief gain (slope of achieved against asked offsets) above RELIEF_MATCH or
+# below its inverse is matched by dividing the encoded relief by its local gain (the factor
+# within [1 / RELIEF_MATCH_MAX, RELIEF_MATCH_MAX]), at most RELIEF_MATCH_ROUNDS times.
 RELIEF_MATCH = 1.1
 RELIEF_MATCH_MAX = 2.0
+RELIEF_MATCH_ROUNDS = 2
 # A fold-guarded solve held by texture handles that the barrier blocks crawls: every step cut
 # to a few hundredths (measured on a teddy disk across its crease: 200 steps, 195 cut to
 # 1/128-1/512, the energy 0.3% lower per step). It stops after this many such steps in a row
@@ -251,17 +253,23 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     match_relief : bool
         GTT-MVE with a height map, not in the paper, on by default: after the solve, measure the
         relief achieved (each texture vertex's offset from the base along its normal, as the
-        quality figures do) against the one asked; where its slope, ``relief_gain``, exceeds
-        ``RELIEF_MATCH`` (1.1), encode the relief divided by its local gain (the slope over the
-        texture vertices on each patch vertex's faces and its one ring, interpolated through
-        the correspondence; only where above 1, by at most ``RELIEF_MATCH_MAX`` = 2) and solve
-        again once from the result. Unlike ``hold_relief``'s prediction from the
+        quality figures do) against the one asked; while its slope, ``relief_gain``, is above
+        ``RELIEF_MATCH`` (1.1) or below its inverse, encode the relief divided by its local gain
+        (the slope over the texture vertices on each patch vertex's faces and its one ring,
+        interpolated through the correspondence; lowered only where above 1, raised only where
+        below, by at most ``RELIEF_MATCH_MAX`` = 2 in all) and solve again from the result, at
+        most ``RELIEF_MATCH_ROUNDS`` = 2 times. Unlike ``hold_relief``'s prediction from the
         correspondence's stretch, this measures what the solve made of it. On the bunny's ear
         tip (``benchmarks/quality.py``, 96²) the gain goes from 1.22 to 1.02 with gravel and
-        from 1.20 to 1.00 with bricks; a solve whose gain is within 1.1 is left as it was.
-        ``report["match_relief"]`` says whether it acted (``gain_before``, the vertices whose
-        relief it lowered, the smallest factor); ``report["solves"]`` lists its solve as
-        ``"relief matched"``.
+        from 1.20 to 1.00 with bricks; a solve whose gain is within 1.1 is left as it was. A
+        raise (relief squeezed where the correspondence compresses the texture) is undone if
+        its solve does not converge or folds faces (against the base normal) or crosses pairs
+        of the texture that the solve before it did not. Only a converged solve's relief is
+        matched. ``report["match_relief"]`` says what it did: the gain before and after each
+        round (``gain_rounds``), the vertices whose relief it changed, the smallest and largest
+        factor, ``raise_undone`` (why a raise was not kept, or None) and ``skipped`` (why it
+        did not act on a gain outside the band, or None); ``report["solves"]`` lists its
+        solves as ``"relief matched"``.
     limit_relief : bool
         Not in the paper: where the output's texture faces cross each other or the base —
         relief deeper than a concave crease leaves room for, so that the offsets of its two
@@ -614,22 +622,50 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             problem = guarded
             result = solve(problem, guarded_init, "fold guard")
     match_report = {"enabled": bool(match_relief and mve_height_map), "applied": False,
-                    "gain_before": None, "vertices": 0, "smallest_factor": 1.0}
+                    "gain_before": None, "gain_rounds": [], "vertices": 0, "smallest_factor": 1.0,
+                    "largest_factor": 1.0, "raise_undone": None, "skipped": None}
     if match_report["enabled"]:
         # The relief as measured on the solved texture (offsets from the base along its normal,
-        # as the quality figures measure it) against the one asked: where its slope exceeds
-        # RELIEF_MATCH, encode the relief divided by its local gain and solve again from there.
-        achieved = corr.offsets_of(problem.full_vertices(result.vertices))
-        gain = relief_gain(heights, achieved)
-        match_report["gain_before"] = gain
-        if gain > RELIEF_MATCH:  # (NaN for a flat height map: nothing to match)
-            local = _local_gain(heights, achieved, corr, P)
-            factor = 1.0 / np.clip(local, 1.0, RELIEF_MATCH_MAX)
-            encoded = held * factor
-            match_report.update(applied=True, vertices=int(np.sum(factor < 1)), smallest_factor=float(factor.min()))
+        # as the quality figures measure it) against the one asked: while its slope is outside
+        # [1 / RELIEF_MATCH, RELIEF_MATCH], encode the relief divided by its local gain and
+        # solve again from there (at most RELIEF_MATCH_ROUNDS times).
+        matched_by = np.ones(V_S.shape[0])
+        for _ in range(RELIEF_MATCH_ROUNDS + 1):
+            achieved = corr.offsets_of(problem.full_vertices(result.vertices))
+            gain = relief_gain(heights, achieved)
+            match_report["gain_rounds"].append(gain)
+            lower, higher = gain > RELIEF_MATCH, gain < 1.0 / RELIEF_MATCH  # (NaN, a flat map: neither)
+            if not (lower or higher) or len(match_report["gain_rounds"]) > RELIEF_MATCH_ROUNDS:
+                break
+            if not result.converged:
+                # (a guarded solve that stalled on the barrier: its relief is not the solve's answer)
+                match_report["skipped"] = f"the solve before it did not converge ({result.reason})"
+                break
+            local = np.clip(_local_gain(heights, achieved, corr, P), *((1.0, np.inf) if lower else (0.0, 1.0)))
+            factor = np.clip(matched_by / np.maximum(local, 1e-300), 1.0 / RELIEF_MATCH_MAX, RELIEF_MATCH_MAX)
             say(f"relief gain {gain:.2f}: encoding the relief divided by its local gain and solving again")
+            encoded = held * factor
+            previous = (problem, result)
             problem = rebuilt(source(np.ones(V_S.shape[0])), targets, problem.guard)
             result = solve(problem, result.vertices, "relief matched")
+            if higher:
+                # More relief can fold or cross where less did not: a raise is checked (the
+                # quality figures' tests, on the texture alone) and undone if it did.
+                before = _texture_folds_and_crossings(previous[0].full_vertices(previous[1].vertices), F_S, corr)
+                after = _texture_folds_and_crossings(problem.full_vertices(result.vertices), F_S, corr)
+                why = (f"it did not converge ({result.reason})" if not result.converged else
+                       f"it folded {after[0]} faces and crossed {after[1]} pairs (before: {before[0]} and {before[1]})"
+                       if after[0] > before[0] or after[1] > before[1] else None)
+                if why is not None:
+                    match_report["raise_undone"] = why
+                    say(f"relief matching: the raise {why}; undone")
+                    problem, result = previous
+                    encoded = held * matched_by
+                    break
+            matched_by = factor
+        match_report.update(applied=bool(np.any(matched_by != 1)), gain_before=match_report["gain_rounds"][0],
+                            vertices=int(np.sum(matched_by != 1)), smallest_factor=float(matched_by.min()),
+                            largest_factor=float(matched_by.max()))
     times["solve"] = time.perf_counter() - t
     times["stitch"] = 0.0
 
@@ -903,6 +939,15 @@ def _limited_relief(weights, planar, crossed_faces, offsets, factor=0.5):
     d, _ = cKDTree(planar[np.unique(crossed_faces)]).query(planar, distance_upper_bound=radius)
     bump = np.where(np.isfinite(d), 0.5 * (1 + np.cos(np.pi * np.minimum(d / radius, 1.0))), 0.0)
     return weights * (1 - (1 - factor) * bump)
+
+
+def _texture_folds_and_crossings(V_tex, F_S, corr) -> tuple[int, int]:
+    """Faces of the texture alone folded against the base normals at their corners' places (the
+    quality figures' test), and its crossing pairs."""
+    from ..quality import flipped_faces
+
+    folds = flipped_faces(V_tex, F_S, corr.base_normals[F_S].sum(axis=1)).size
+    return int(folds), int(self_intersecting_pairs(V_tex, F_S).shape[0])
 
 
 def _folds_and_crossings(guarded, x, F_S) -> tuple[int, int]:
