@@ -282,7 +282,7 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
                     requested_offsets, patch_diameter: float, handle_positions=None,
                     handle_targets=None, base_seam_min_angle: float = 180.0, energy: float = 0.0,
                     base_size: float | None = None, area_stretch=None, crossings=None,
-                    relief_limit=None) -> dict:
+                    relief_limit=None, flat_crossings: int | None = None) -> dict:
     """Quality figures of a textured mesh and a verdict (``ok``, ``problems``).
 
     Parameters
@@ -328,6 +328,10 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         base left the relief no room (``transfer(limit_relief=True)``), 1 elsewhere. The
         figures still compare with the relief requested; a relief-gain complaint says how
         many vertices were cut.
+    flat_crossings : int, optional
+        The crossing pairs of the texture laid flat on the base (every texture vertex at its
+        place on the patch, no relief), where the caller measured them: a complaint about
+        crossings then says that no relief cut can remove them.
 
     Returns
     -------
@@ -416,7 +420,13 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
     if flipped.size:
         problems.append(f"{flipped.size} texture faces are folded (their normal opposes the base's)")
     if crossing.shape[0]:
-        problems.append(f"{crossing.shape[0]} pairs of faces intersect each other")
+        flat = ""
+        if flat_crossings:
+            flat = (f"; laid flat on the base, with no relief, the texture crosses itself already ({flat_crossings} "
+                    "pairs): the patch's surface comes closer to itself than the texture's faces can follow (a slit "
+                    "or a narrow gap), and cutting the relief did not remove them; choose a patch that avoids it")
+            out["flat_crossings"] = int(flat_crossings)
+        problems.append(f"{crossing.shape[0]} pairs of faces intersect each other{flat}")
     # Both sides of the seam are held to 10°, or to the base's own seam faces where those are
     # worse; the texture's side is the pipeline's own making.
     seam_floor = min(SEAM_MIN_ANGLE, base_seam_min_angle)

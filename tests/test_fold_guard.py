@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import sys
 import warnings
 
 import jax
@@ -391,6 +392,28 @@ def test_a_fold_guard_that_runs_out_of_steps_lets_go_of_the_texture_handles():
     # starts where the guarded one stopped (no fold there either).
     assert out.quality["flipped_faces"] == 0
     assert out.report["fold_guard"]["used"]
+
+
+def test_relief_limit_stops_when_a_cut_removes_no_crossing_and_the_flat_texture_crosses(monkeypatch):
+    # Where the texture crosses itself even laid flat on the base (camelhead 1289 of
+    # benchmarks/random_patches.py --seed 9, a mouth slit: 4 pairs), a cut that removes none of
+    # the crossings is not followed by more: the gate flags the result, saying why. Provoked on
+    # the teddy's crease at 28²: the flat placement's count is stubbed to 4 and the cut made
+    # negligible (the crossings stay).
+    T = sys.modules["gttjax.pipeline.transfer"]
+    V, F = gttjax.load_mesh(DATA / "teddy.obj")
+    patch = geodesic_disk_patch(V, F, 1149, 0.178 * np.ptp(V, axis=0).max())
+    gravel = read_heightmap(data_path("gravel_160.png"))
+    monkeypatch.setattr(T, "_flat_crossings", lambda corr, F_S: 4)
+    monkeypatch.setattr(T, "_limited_relief", lambda weights, *args: weights * (1 - 1e-9))
+    with pytest.warns(QualityWarning, match="laid flat on the base") as caught:
+        out = transfer((V, F), patch, gravel, resolution=28)
+    L = out.report["relief_limit"]
+    assert L["rounds"] == 1 and L["flat_crossings"] == 4 and "crosses itself at 4" in L["stopped"]
+    assert L["remaining_crossings"] >= L["crossings"][0] > 0
+    assert [s["stage"] for s in out.report["solves"]][-2:] == ["without texture handles", "relief cut 1"]
+    assert not out.quality["ok"] and out.quality["flat_crossings"] == 4
+    assert "cutting the relief did not remove them" in str(caught[0].message)
 
 
 def test_relief_limit_removes_the_crossings_of_a_crease_and_says_where():

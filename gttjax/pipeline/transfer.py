@@ -672,7 +672,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     weights = np.ones(V_S.shape[0])
     limit_report = {"enabled": bool(limit_relief), "rounds": 0, "crossings": [], "iterations": [],
                     "limited_vertices": 0, "smallest_factor": 1.0, "crossings_before_dropping_texture_handles": 0,
-                    "texture_handles_dropped": None}
+                    "texture_handles_dropped": None, "flat_crossings": None, "stopped": None}
     while True:
         say("stitch")
         t = time.perf_counter()
@@ -699,6 +699,20 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         if not stalled and (not limit_relief or crossing.shape[0] == 0
                             or limit_report["rounds"] == RELIEF_LIMIT_ROUNDS):
             break
+        if not stalled and limit_report["rounds"] and crossing.shape[0] >= limit_report["crossings"][-1]:
+            # The last cut removed none of the crossings. Where the texture crosses itself even
+            # laid flat on the base (its surface closer to itself than the texture's faces can
+            # follow, as in a camel's mouth slit), no relief cut can remove them, and each
+            # further cut costs a solve that the quality gate then flags anyway
+            # (benchmarks/random_patches.py --seed 9, camelhead 1289: 4 such pairs; four cuts
+            # took 264 steps and 504 s and left 202 of 625 crossing pairs).
+            limit_report["flat_crossings"] = _flat_crossings(corr, F_S)
+            if limit_report["flat_crossings"]:
+                limit_report["stopped"] = (f"the last cut left {crossing.shape[0]} crossing pairs of "
+                                           f"{limit_report['crossings'][-1]}, and laid flat on the base the "
+                                           f"texture crosses itself at {limit_report['flat_crossings']}")
+                say(f"relief limit: {limit_report['stopped']}; not cutting further")
+                break
         t = time.perf_counter()
         if own_ring.size < ring.size:
             # First let go of the texture handles, which hold the displacement mapping (what
@@ -744,7 +758,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     t = time.perf_counter()
     quality = _assess(V_T, F_T, texture_faces, texture_index, located, offsets, b_S,
                       loop_edge_lengths(V_I, b_P_ref).sum() / np.pi, problem, result, V_base, F_base, P,
-                      correspondence_stretch(planar, F_S, corr.base_points), crossing, weights)
+                      correspondence_stretch(planar, F_S, corr.base_points), crossing, weights,
+                      limit_report["flat_crossings"])
     times["quality"] = time.perf_counter() - t
     times["total"] = time.perf_counter() - t0
     report = {
@@ -802,7 +817,7 @@ class QualityWarning(UserWarning):
 
 
 def _assess(V_T, F_T, texture_faces, texture_index, corr, asked, b_S, patch_diameter, problem, result,
-            V_base, F_base, patch, area_stretch, crossings, relief_limit) -> dict:
+            V_base, F_base, patch, area_stretch, crossings, relief_limit, flat_crossings=None) -> dict:
     """The quality figures of a stitched output (see :func:`gttjax.quality.assess_transfer`);
     ``crossings`` are the crossing pairs of ``texture_faces`` (the pipeline tests them once)."""
     from ..quality import assess_transfer, triangle_angles
@@ -822,7 +837,7 @@ def _assess(V_T, F_T, texture_faces, texture_index, corr, asked, b_S, patch_diam
         handle_positions=None if handles is None else V_T[texture_index[handles]],
         handle_targets=problem.handle_targets, base_seam_min_angle=base_min, energy=result.energy,
         base_size=float(np.linalg.norm(np.ptp(V_base, axis=0))), area_stretch=area_stretch, crossings=crossings,
-        relief_limit=relief_limit,
+        relief_limit=relief_limit, flat_crossings=flat_crossings,
     )
 
 
@@ -939,6 +954,11 @@ def _limited_relief(weights, planar, crossed_faces, offsets, factor=0.5):
     d, _ = cKDTree(planar[np.unique(crossed_faces)]).query(planar, distance_upper_bound=radius)
     bump = np.where(np.isfinite(d), 0.5 * (1 + np.cos(np.pi * np.minimum(d / radius, 1.0))), 0.0)
     return weights * (1 - (1 - factor) * bump)
+
+
+def _flat_crossings(corr, F_S) -> int:
+    """Crossing pairs of the texture laid flat on the base: each vertex at its place on the patch."""
+    return int(self_intersecting_pairs(corr.base_points, F_S).shape[0])
 
 
 def _texture_folds_and_crossings(V_tex, F_S, corr) -> tuple[int, int]:
