@@ -280,7 +280,10 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         crossing pairs and the solve's iterations before each (``report["iterations"]`` and
         ``report["energy"]`` are the last solve's), the vertices whose relief was limited and
         the smallest factor (``result.relief_factor`` per vertex); the quality figures compare
-        the relief with the one asked. On by default;
+        the relief with the one asked. A cut that removed none of the crossings ends the
+        cutting where the texture crosses itself even laid flat on the base (no relief cut
+        can remove those: ``flat_crossings``, ``stopped`` say so, and so does the gate's
+        complaint). On by default;
         ``False`` keeps the relief asked and the quality gate flags the crossings.
     bend : bool
         GTT-MVE only (not in the paper): encode the texture bent onto the base — the heights
