@@ -330,8 +330,9 @@ def assess_transfer(V, F, texture_faces, seam_vertices, base_points, base_normal
         many vertices were cut.
     flat_crossings : int, optional
         The crossing pairs of the texture laid flat on the base (every texture vertex at its
-        place on the patch, no relief), where the caller measured them: a complaint about
-        crossings then says that no relief cut can remove them.
+        place on the patch, no relief), where the caller measured them (``transfer``: after a
+        relief cut that removed none of the crossings): a complaint about crossings then says
+        that the texture crosses itself even there, and that cutting the relief did not help.
 
     Returns
     -------
