@@ -439,7 +439,7 @@ def test_demo_case_has_no_folds_and_the_relief_asked_for(spot_demo):
     q = result.quality
     assert q["ok"] and q["flipped_faces"] == 0 and q["self_intersections"] == 0
     # The relief within 10% of the asked amplitude (slope of achieved against requested
-    # offsets; measured 1.00 here with the texture sized by the patch's area, 0.86 by the
+    # offsets; measured 1.00 here with the texture sized by the patch's area, 0.90 by the
     # paper's boundary-length rule). So match_relief measured it and left the solve alone.
     assert abs(q["relief_gain"] - 1.0) < 0.1
     m = result.report["match_relief"]
