@@ -633,6 +633,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         # [1 / RELIEF_MATCH, RELIEF_MATCH], encode the relief divided by its local gain and
         # solve again from there (at most RELIEF_MATCH_ROUNDS times).
         matched_by = np.ones(V_S.shape[0])
+        checked = None  # the folds and crossings of the solve in hand, where a raise measured them
         for _ in range(RELIEF_MATCH_ROUNDS + 1):
             achieved = corr.offsets_of(problem.full_vertices(result.vertices))
             gain = relief_gain(heights, achieved)
@@ -654,7 +655,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             if higher:
                 # More relief can fold or cross where less did not: a raise is checked (the
                 # quality figures' tests, on the texture alone) and undone if it did.
-                before = _texture_folds_and_crossings(previous[0].full_vertices(previous[1].vertices), F_S, corr)
+                before = checked or _texture_folds_and_crossings(previous[0].full_vertices(previous[1].vertices),
+                                                                 F_S, corr)
                 after = _texture_folds_and_crossings(problem.full_vertices(result.vertices), F_S, corr)
                 why = (f"it did not converge ({result.reason})" if not result.converged else
                        f"it folded {after[0]} faces and crossed {after[1]} pairs (before: {before[0]} and {before[1]})"
@@ -665,6 +667,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
                     problem, result = previous
                     encoded = held * matched_by
                     break
+            checked = after if higher else None
             matched_by = factor
         match_report.update(applied=bool(np.any(matched_by != 1)), gain_before=match_report["gain_rounds"][0],
                             vertices=int(np.sum(matched_by != 1)), smallest_factor=float(matched_by.min()),
