@@ -39,9 +39,22 @@ def corner_angle(P, Q, R) -> np.ndarray:
 
 
 def smallest_angles(P) -> np.ndarray:
-    """The smallest corner angle (radians) of triangles ``P`` given as points ``(..., 3, 3)``."""
-    return np.min([corner_angle(P[..., k, :], P[..., (k + 1) % 3, :], P[..., (k + 2) % 3, :]) for k in range(3)],
-                  axis=0)
+    """The smallest corner angle (radians) of triangles ``P`` given as points ``(..., 3, 3)``.
+
+    Every corner's angle is ``atan2(2·area, u·w)`` with the same twice-area, so the smallest is
+    the corner with the largest dot product of its two edges: one cross product and one
+    ``atan2`` per triangle instead of three (the seam relaxation evaluates many candidates)."""
+    P0, P1, P2 = P[..., 0, :], P[..., 1, :], P[..., 2, :]
+    a, b, c = P2 - P1, P0 - P2, P1 - P0  # the edges opposite corners 0, 1, 2
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    c0, c1, c2 = c[..., 0], c[..., 1], c[..., 2]
+    # The largest of the dot products of the two edges at corners 0, 1, 2 (+ 0.0: no -0.0, whose
+    # atan2 with a zero area would be π).
+    d = -np.minimum(np.minimum(c0 * b0 + c1 * b1 + c2 * b2, a0 * c0 + a1 * c1 + a2 * c2),
+                    b0 * a0 + b1 * a1 + b2 * a2) + 0.0
+    x0, x1, x2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+    return np.arctan2(np.sqrt(x0 * x0 + x1 * x1 + x2 * x2), d)
 
 
 def triangle_angles(V, F) -> np.ndarray:

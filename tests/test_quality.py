@@ -23,6 +23,7 @@ from gttjax.quality import (
     flipped_faces,
     relief_gain,
     self_intersecting_pairs,
+    smallest_angles,
     triangle_angles,
 )
 
@@ -32,6 +33,24 @@ from .conftest import DATA
 def test_triangle_angles_of_a_right_isosceles_triangle():
     V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
     assert np.allclose(triangle_angles(V, [[0, 1, 2]]), [[90, 45, 45]], atol=1e-12)
+
+
+def test_smallest_angle_is_the_least_of_the_three_corner_angles():
+    # Random triangles, needles (a corner a hair from another), caps (a corner a hair off the
+    # opposite edge's midpoint), a repeated corner and a triangle shrunk to a point: the one
+    # atan2 at the corner of the largest dot product against all three corners' angles.
+    rng = np.random.default_rng(0)
+    P = rng.standard_normal((4000, 3, 3))
+    P[:1000, 2] = P[:1000, 0] + 1e-9 * rng.standard_normal((1000, 3))
+    P[1000:2000, 2] = 0.5 * (P[1000:2000, 0] + P[1000:2000, 1]) + 1e-12 * rng.standard_normal((1000, 3))
+    P[2000:2010, 1] = P[2000:2010, 0]
+    P[2010:2020] = P[2010:2020, :1]
+    V, F = P.reshape(-1, 3), np.arange(P.shape[0] * 3).reshape(-1, 3)
+    three = np.radians(triangle_angles(V, F))
+    got = smallest_angles(P)
+    np.testing.assert_allclose(got, three.min(axis=1), rtol=0, atol=1e-12)
+    assert np.all(got[2000:2020] == 0.0)  # degenerate: no π from a negative zero
+    assert got.shape == (4000,) and smallest_angles(P.reshape(2, 2000, 3, 3)).shape == (2, 2000)
 
 
 def test_dihedral_angle_of_a_hinge():

@@ -68,6 +68,16 @@ DIRECTIONS = 8
 FINE_BELOW_DEG = 10.0  # the quality gate's seam angle (quality.SEAM_MIN_ANGLE)
 
 
+def _cross(u, w):
+    """``np.cross`` over the last axis, written out (its axis handling cost the candidates'
+    many small calls more than the arithmetic)."""
+    out = np.empty(np.broadcast_shapes(u.shape, w.shape))
+    out[..., 0] = u[..., 1] * w[..., 2] - u[..., 2] * w[..., 1]
+    out[..., 1] = u[..., 2] * w[..., 0] - u[..., 0] * w[..., 2]
+    out[..., 2] = u[..., 0] * w[..., 1] - u[..., 1] * w[..., 0]
+    return out
+
+
 def _cosines(a, b):
     return np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
 
@@ -201,37 +211,45 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
         colour = _colour(A, free)[free]
         inc, pad = _incident(F, free)
 
-        def candidates(sel, ids, faces, P0, before, moves):
-            """The selected free vertices' (``ids``, one colour; their faces ``faces``, corners
-            ``P0``, normals ``before``) smallest face angle where each is moved by each of
+        # What a colour's vertices need and a sweep does not change (the faces stay as they
+        # are while the vertices move): their ids, neighbour rows, incident faces and padding.
+        groups = []
+        for c in range(int(colour.max()) + 1):
+            sel = colour == c
+            ids = free[sel]
+            Ai = A[ids]
+            groups.append(dict(ids=ids, Ai=Ai, rows=np.repeat(np.arange(ids.size), np.diff(Ai.indptr)),
+                               degree=degree[sel], faces=F[inc[sel]], pad=pad[sel],
+                               face_ref=face_ref[inc[sel]]))
+
+        def candidates(g, P0, before, moves):
+            """The colour ``g``'s vertices' smallest face angle where each is moved by each of
             ``moves`` (``(k, selected, 3)``), and the smallest cosine-like product of their
-            faces' normals with the base's and with their own normals before the move:
-            ``(k, selected)`` each. The vertices of one colour share no face, so every
-            candidate of every vertex is evaluated at once."""
-            unused = pad[sel]
+            faces' normals with the base's and with their own normals before the move (their
+            faces' corners ``P0``, normals ``before``): ``(k, selected)`` each. The vertices of
+            one colour share no face, so every candidate of every vertex is evaluated at once."""
+            ids, faces, unused = g["ids"], g["faces"], g["pad"]
             own = (faces == ids[:, None, None])[None, ..., None]  # the moved vertex's corner
             P = np.where(own, (V[ids][None] + moves)[:, :, None, None, :], P0[None])
             angles = np.where(unused, np.pi, smallest_angles(P))
-            nrm = np.cross(P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :])
-            facing = np.minimum(np.sum(nrm * face_ref[inc[sel]], axis=-1), np.sum(nrm * before, axis=-1))
+            nrm = _cross(P[..., 1, :] - P[..., 0, :], P[..., 2, :] - P[..., 0, :])
+            facing = np.minimum(np.sum(nrm * g["face_ref"], axis=-1), np.sum(nrm * before, axis=-1))
             facing = np.where(unused, 1.0, facing)
             return angles.min(axis=-1), facing.min(axis=-1)
 
         for _ in range(sweeps):
             changed = 0
-            for c in range(int(colour.max()) + 1):
-                sel = colour == c
-                ids = free[sel]
-                mean = np.asarray(A[ids] @ V) / degree[sel, None]
+            for g in groups:
+                ids, Ai, rows, deg, pad_g = g["ids"], g["Ai"], g["rows"], g["degree"], g["pad"]
+                mean = np.asarray(Ai @ V) / deg[:, None]
                 d = mean - V[ids]
                 # The colour's faces as they are: their corners and normals serve the tangent
                 # plane, the angles to beat and the fold test of every candidate.
-                faces = F[inc[sel]]
-                P0 = V[faces]  # (selected, width, 3, 3)
-                before = np.cross(P0[..., 1, :] - P0[..., 0, :], P0[..., 2, :] - P0[..., 0, :])
+                P0 = V[g["faces"]]  # (selected, width, 3, 3)
+                before = _cross(P0[..., 1, :] - P0[..., 0, :], P0[..., 2, :] - P0[..., 0, :])
                 # Along the texture's own surface (its area-weighted vertex normal), which keeps
                 # its shape to first order.
-                t = np.where(pad[sel][..., None], 0.0, before)
+                t = np.where(pad_g[..., None], 0.0, before)
                 t = t.sum(axis=1)
                 t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
                 d -= np.sum(d * t, axis=1, keepdims=True) * t
@@ -240,10 +258,8 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
                 # (next to a reflex corner of the seam the mean lies at the corner, and a step
                 # towards it does not widen the smallest angle); each vertex takes the candidate
                 # that widens the smallest angle of its faces most, if any does.
-                Ai = A[ids]
-                rows = np.repeat(np.arange(ids.size), np.diff(Ai.indptr))
                 spacing = np.bincount(rows, np.linalg.norm(V[Ai.indices] - V[ids[rows]], axis=1),
-                                      minlength=ids.size) / degree[sel]
+                                      minlength=ids.size) / deg
                 e1 = np.cross(t, np.where(np.abs(t[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
                 e1 /= np.maximum(np.linalg.norm(e1, axis=1, keepdims=True), 1e-300)
                 e2 = np.cross(t, e1)
@@ -251,8 +267,8 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
                 moves = [rate * d] + [(spacing / 3)[:, None] * (np.cos(a) * e1 + np.sin(a) * e2) for a in angles]
                 # A colour's vertices share no face: a move changes only its own faces.
                 moves = np.stack(moves)
-                best = np.where(pad[sel], np.pi, smallest_angles(P0)).min(axis=-1)
-                after, facing = candidates(sel, ids, faces, P0, before, moves)
+                best = np.where(pad_g, np.pi, smallest_angles(P0)).min(axis=-1)
+                after, facing = candidates(g, P0, before, moves)
                 choice = np.full(ids.size, -1)
                 for k in range(moves.shape[0]):  # the first candidate that widens most wins
                     better = (after[k] > best + 1e-12) & (facing[k] > 0)
@@ -265,7 +281,7 @@ def relax_seam(V, F, boundary, normals, fixed=(), depth: int = 2, sweeps: int = 
                 stuck = (choice < 0) & (best < np.radians(FINE_BELOW_DEG))
                 if stuck.any():
                     fine = moves[1:] * np.where(stuck, 1.0 / 3.0, 0.0)[None, :, None]
-                    after, facing = candidates(sel, ids, faces, P0, before, fine)
+                    after, facing = candidates(g, P0, before, fine)
                     for k in range(fine.shape[0]):
                         better = stuck & (after[k] > best + 1e-12) & (facing[k] > 0)
                         best = np.where(better, after[k], best)
