@@ -15,7 +15,7 @@ import numpy as np
 from ..descriptors.rings import OneRings
 from .._args import index_array
 from ..errors import PatchError
-from .topology import build_one_rings, column_colouring, size_bucket
+from .topology import build_one_rings, column_colouring, fixed_bucket, size_bucket
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,6 +35,13 @@ class DirichletLayout:
     topology: OneRings
     reverse_slot: np.ndarray
     to_local: np.ndarray  # local id of every mesh vertex
+
+    @property
+    def face_bucket(self) -> int:
+        """Rows of a padded face array: ``2 n_rows + n_fixed_bucket``, which holds the faces of
+        any disk laid out like this (``2 n_unknown + n_fixed - 2`` of them), so that the
+        face count adds no size bucket of its own (each compiles the Gauss-Newton step anew)."""
+        return 2 * self.n_rows + self.n_fixed_bucket
 
     @property
     def n_unknown(self) -> int:
@@ -66,10 +73,12 @@ class DirichletLayout:
         return V
 
 
-def pad_to_bucket(values, minimum: int = 16):
-    """Zero-pad the leading axis of ``values`` to a size bucket; returns ``(padded, mask)``."""
+def pad_to_bucket(values, minimum: int = 16, bucket: int | None = None):
+    """Zero-pad the leading axis of ``values`` to a size bucket (or to ``bucket`` rows where that
+    holds them all); returns ``(padded, mask)``."""
     values = np.asarray(values)
-    bucket = size_bucket(max(values.shape[0], 1), minimum=minimum)
+    if bucket is None or bucket < values.shape[0]:
+        bucket = size_bucket(max(values.shape[0], 1), minimum=minimum)
     out = np.zeros((bucket,) + values.shape[1:], dtype=values.dtype)
     out[: values.shape[0]] = values
     return out, np.arange(bucket) < values.shape[0]
@@ -96,7 +105,7 @@ def dirichlet_layout(F, n_vertices: int, fixed_ids) -> DirichletLayout:
     if unknown.size == 0:
         raise PatchError("every vertex is fixed: nothing to solve for")
     n_rows = size_bucket(unknown.size)
-    n_fixed_bucket = size_bucket(fixed.size, minimum=16)
+    n_fixed_bucket = fixed_bucket(fixed.size)
     to_local = np.empty(n_vertices, dtype=np.int64)
     to_local[unknown] = np.arange(unknown.size)
     to_local[fixed] = n_rows + np.arange(fixed.size)

@@ -21,6 +21,16 @@ def size_bucket(n: int, minimum: int = 64) -> int:
     return int(-(-n // step) * step)
 
 
+def fixed_bucket(n: int, minimum: int = 64) -> int:
+    """Round a count of fixed (Dirichlet) vertices up to a power of two (at least ``minimum``).
+
+    Coarser than :func:`size_bucket`: the fixed rows are only gathered from, so their padding
+    costs next to nothing, while each bucket of its own compiles the whole Gauss-Newton step
+    again (the boundary of a texture of one row bucket has from 32 to 56 vertices: four
+    buckets and four compilations under :func:`size_bucket`, one under this)."""
+    return max(int(minimum), 1 << max(int(n) - 1, 0).bit_length())
+
+
 def valence_bucket(d: int) -> int:
     """Round a maximum valence up to a multiple of 4 (at least 4)."""
     return max(4, -(-d // 4) * 4)
