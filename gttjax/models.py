@@ -435,9 +435,9 @@ def fold_barrier(problem: GTTProblem) -> mv.FoldBarrier:
     the same texture run one compiled Gauss-Newton step)."""
     guard = problem.guard
     F, V = problem.faces, problem.source
-    rows = problem.layout.face_bucket
+    face_rows = problem.layout.face_bucket
     if guard is None:
-        faces, mask = pad_to_bucket(problem.layout.to_local[F], bucket=rows)
+        faces, mask = pad_to_bucket(problem.layout.to_local[F], bucket=face_rows)
         zeros = np.zeros(faces.shape[0], dtype=bool)
         return mv.FoldBarrier(jnp.asarray(faces), jnp.zeros(faces.shape, jnp.float64),
                               jnp.ones(faces.shape[0], jnp.float64), jnp.asarray(zeros), jnp.asarray(zeros),
@@ -461,14 +461,14 @@ def fold_barrier(problem: GTTProblem) -> mv.FoldBarrier:
             raise ArgumentError(f"guard.areas must be a finite ({F.shape[0]},) array, one per face")
         guarded, projected = areas > 0, areas
     edge = float(np.mean(np.linalg.norm(V[F] - V[np.roll(F, 1, axis=1)], axis=2)))
-    faces, mask = pad_to_bucket(problem.layout.to_local[F], bucket=rows)
+    faces, mask = pad_to_bucket(problem.layout.to_local[F], bucket=face_rows)
     mask &= np.concatenate([guarded, np.zeros(mask.size - guarded.size, dtype=bool)])
     soft = np.zeros(F.shape[0], dtype=bool) if guard.soft is None else np.asarray(guard.soft, dtype=bool)
     if soft.shape != (F.shape[0],):
         raise ArgumentError(f"guard.soft must be a ({F.shape[0]},) bool array, one per face")
-    soft, _ = pad_to_bucket(soft, bucket=rows)
-    inv_area, _ = pad_to_bucket(np.where(guarded, 1.0 / np.where(guarded, projected, 1.0), 0.0), bucket=rows)
-    normals, _ = pad_to_bucket(normals, bucket=rows)
+    soft, _ = pad_to_bucket(soft, bucket=face_rows)
+    inv_area, _ = pad_to_bucket(np.where(guarded, 1.0 / np.where(guarded, projected, 1.0), 0.0), bucket=face_rows)
+    normals, _ = pad_to_bucket(normals, bucket=face_rows)
     return mv.FoldBarrier(jnp.asarray(faces), jnp.asarray(normals), jnp.asarray(inv_area), jnp.asarray(mask),
                           jnp.asarray(soft), jnp.asarray(weight * edge, dtype=jnp.float64), jnp.asarray(threshold, dtype=jnp.float64))
 

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import gttjax
-from gttjax.geometry import build_one_rings, size_bucket
+from gttjax.geometry import build_one_rings, fixed_bucket, size_bucket
+from gttjax.geometry.dirichlet import dirichlet_layout
 
 from .conftest import load
 
@@ -49,6 +50,28 @@ def test_size_bucket_is_monotone_and_tight():
     b = np.array([size_bucket(int(n)) for n in sizes])
     assert np.all(b >= sizes) and np.all(np.diff(b) >= 0)
     assert np.all(b[sizes > 64] <= 1.25 * sizes[sizes > 64] + 1)
+
+
+def test_fixed_bucket_is_a_power_of_two_and_the_face_bucket_holds_a_disks_faces():
+    sizes = np.arange(0, 5000)
+    b = np.array([fixed_bucket(int(n)) for n in sizes])
+    assert np.all(b >= np.maximum(sizes, 64)) and np.all(np.diff(b) >= 0)
+    assert np.all((b & (b - 1)) == 0) and np.all(b[sizes > 64] < 2 * sizes[sizes > 64])
+    assert len(set(b[(sizes >= 32) & (sizes <= 56)])) == 1  # one row bucket's boundaries: one shape
+    # A square grid and a disk cut from it: their faces fit the layout's face bucket.
+    for n, cut in ((12, False), (31, False), (40, True)):
+        V, F = gttjax.heightmap_mesh(np.zeros((n, n)))
+        if cut:
+            centre = V[:, :2].mean(axis=0)
+            inside = np.linalg.norm(V[F][:, :, :2].mean(axis=1) - centre, axis=1) < 0.45 * np.ptp(V[:, 0])
+            F = F[inside]
+            used = np.unique(F)
+            remap = -np.ones(len(V), dtype=np.int64)
+            remap[used] = np.arange(used.size)
+            V, F = V[used], remap[F]
+        (loop,) = build_one_rings(F, len(V)).boundary_loops
+        layout = dirichlet_layout(F, len(V), loop)
+        assert layout.n_fixed_bucket == fixed_bucket(loop.size) and F.shape[0] <= layout.face_bucket
 
 
 def test_boundary_loop_of_grid_is_counter_clockwise():
