@@ -468,6 +468,34 @@ def test_vertex_blocked_matrices_factor_in_nested_dissection_order(monkeypatch):
     assert np.abs(X2 - X).max() < 1e-10 * np.abs(X).max()
 
 
+def test_large_scalar_matrices_factor_in_nested_dissection_order_with_superlu_only():
+    # The flat-texture matrix of a large texture (a scalar matrix, one row per vertex): SuperLU
+    # factors it in METIS's order of its graph from ND_MIN_SCALAR_ROWS rows on, in its own
+    # below; CHOLMOD orders it itself. The solves are those of the factor in SuperLU's order.
+    import scipy.sparse as sp
+
+    from gttjax.solvers import cholesky
+
+    k = 150
+    L = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(k, k))
+    G = sp.kron(L, sp.eye(k)) + sp.kron(sp.eye(k), L)  # a 150 x 150 grid's Laplacian
+    A = (G @ G + 0.1 * sp.eye(k * k)).tocsc()  # a 2-ring stencil, as (I - W)ᵀ(I - W)
+    assert A.shape[0] >= cholesky.ND_MIN_SCALAR_ROWS
+    order = cholesky.nested_dissection(A)
+    assert np.array_equal(np.sort(order), np.arange(k * k))
+    assert np.array_equal(order, cholesky.nested_dissection(A, block=1))  # deterministic, the default block
+    small = sp.csc_matrix(A[: cholesky.ND_MIN_SCALAR_ROWS - 1, : cholesky.ND_MIN_SCALAR_ROWS - 1])
+    assert cholesky.nested_dissection(small) is None
+    B = np.random.default_rng(4).standard_normal((k * k, 3))
+    nd = cholesky.SparseCholesky(A, backend="superlu")
+    assert np.array_equal(nd._perm, order)
+    assert cholesky.SparseCholesky(small, backend="superlu")._perm is None
+    X = nd.solve(B)
+    assert np.abs(A @ X - B).max() < 1e-9 * np.abs(B).max()
+    if "cholmod" in cholesky.available_backends():
+        assert np.abs(cholesky.SparseCholesky(A, backend="cholmod").solve(B) - X).max() < 1e-9 * np.abs(X).max()
+
+
 @pytest.mark.parametrize("precision", ["double", "single"])
 def test_a_refactored_factor_is_the_fresh_factor_of_its_matrix_and_consumes_the_old_one(precision):
     # A preconditioner refresh factors a matrix of one pattern again: refactored() reuses the

@@ -23,15 +23,18 @@ CHOLMOD, GPL Supernodal module included) and pypardiso (Intel MKL, proprietary l
 
 SuperLU orders a matrix of 3-vectors coupled vertex to vertex (``block=3``: the Gauss-Newton
 matrix of MVE) by METIS's nested dissection of the vertex graph (``pymetis``, MIT; METIS itself
-is Apache-2.0), and everything else by its own minimum degree; CHOLMOD is given the same order
-for those matrices (it keeps its own AMD order where that would fill less) and orders the rest
-itself. A preconditioner refresh after a solve's first reuses the analysis of the factor it
+is Apache-2.0), a scalar matrix of ``ND_MIN_SCALAR_ROWS`` rows or more (the flat-texture
+matrix of a texture from about 141² on) by METIS's order of its own graph, and smaller ones by
+its own minimum degree; CHOLMOD is given the same order for the matrices of 3-vectors (it keeps
+its own AMD order where that would fill less) and orders every scalar matrix itself. A preconditioner refresh after a solve's first reuses the analysis of the factor it
 replaces (:meth:`SparseCholesky.refactored`). ``benchmarks/factorization.py`` on the
 Gauss-Newton matrix of the quarter-cylinder gravel (2 cores, latest run): SuperLU in double
 3.26 s in METIS's order against 5.75 s in its own at 150², 8.21 s against 13.9 s at 200²;
 CHOLMOD 1.18 s against 1.33 s in its own AMD order at 150² (2.38 s against 2.64 s at 200²), and
-refactored 0.51 s against 0.90 s (1.11 s against 2.06 s). On a scalar 20k-row matrix METIS's
-order made SuperLU slower (0.37 s against 0.25 s), so it is not used there.
+refactored 0.51 s against 0.90 s (1.11 s against 2.06 s). On the scalar flat-texture matrix
+``benchmarks/ordering.py`` times both orders, METIS's call included: SuperLU's own order is the
+faster below about 20k rows, METIS's above (its section of ``benchmarks/RESULTS.md``); CHOLMOD's
+AMD order was the faster at every size there once METIS's call is counted.
 
 A factor that only preconditions an iterative solve need not be exact: ``precision="single"``
 factors in float32 with SuperLU (half the memory) and solves in float32, returning float64.
@@ -198,8 +201,10 @@ def resolve_backend(backend: str | None = "auto") -> str:
     return backend
 
 
-# Below this many rows SuperLU's own ordering is as good and METIS's call costs more than it saves.
+# Below this many rows SuperLU's own ordering is as good and METIS's call costs more than it saves:
+# for matrices of 3-vectors (block 3), and for scalar ones (benchmarks/ordering.py).
 ND_MIN_ROWS = 2000
+ND_MIN_SCALAR_ROWS = 20000
 
 
 def nested_dissection(A: sp.spmatrix, block: int = 1) -> np.ndarray | None:
@@ -207,10 +212,12 @@ def nested_dissection(A: sp.spmatrix, block: int = 1) -> np.ndarray | None:
     are ``block`` coordinates of ``n = rows / block`` vertices, coordinate-major (all first
     coordinates, then all second ...), coupled vertex to vertex: METIS's nested dissection of
     the vertex graph (``block²`` times smaller than ``A``'s), each vertex's coordinates kept
-    together. ``None`` for ``block < 2`` (see the module), a small ``A``, or without pymetis.
+    together (``block=1``: a scalar matrix, the graph of its own off-diagonal entries). ``None``
+    for a small ``A`` (under ``ND_MIN_ROWS`` rows, ``ND_MIN_SCALAR_ROWS`` for a scalar one: see
+    the module), or without pymetis.
     """
     N = A.shape[0]
-    if block < 2 or N < ND_MIN_ROWS or N % block:
+    if block < 1 or N < (ND_MIN_ROWS if block > 1 else ND_MIN_SCALAR_ROWS) or N % block:
         return None
     try:
         import pymetis
@@ -280,9 +287,10 @@ class SparseCholesky:
         if precision == "single" and self.backend == "superlu" and self._factor_superlu_single(A):
             return
         if self.backend == "cholmod":
-            # CHOLMOD takes the nested-dissection order too (and keeps its own AMD order where
-            # that fills less): see the module's figures.
-            order = None if _analysis is not None else nested_dissection(A, block)
+            # CHOLMOD takes the nested-dissection order of a matrix of 3-vectors too (and keeps
+            # its own AMD order where that fills less), and orders a scalar one itself: see the
+            # module's figures.
+            order = None if _analysis is not None or block < 2 else nested_dissection(A, block)
             self._factor_cholmod(A, _analysis, order)
         else:
             self._factor_superlu(A)
