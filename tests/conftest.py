@@ -23,6 +23,27 @@ jax.config.update("jax_enable_x64", True)
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
+# XLA:CPU's older loop emitters instead of its MLIR fusion emitters: the Gauss-Newton step
+# (jit(_step)) compiles in about half the time with them (5.8-6.6 s against 11.7-13.9 s for a
+# 32² transfer's step, alternating runs on 2 busy cores). That program calls back into Python for
+# its preconditioner, and JAX never caches such a program on disk, so every process of the suite
+# (both workers, each command-line subprocess) compiles each variant of it anew. Results may
+# differ from the fusion emitters' in the last bits (a reduction's order, a transcendental
+# function's code), as they may between optimisation levels; no test compares across the two.
+# Older jaxlibs lack the flag (XLA refuses an unknown flag outright), so it is tried once in a
+# subprocess; the workers and subprocesses inherit the result through the environment.
+_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+if "GTTJAX_TESTS_XLA_EMITTERS" not in os.environ and "xla_cpu_use_fusion_emitters" not in os.environ["XLA_FLAGS"]:
+    import subprocess
+    import sys
+
+    probe = subprocess.run([sys.executable, "-c", "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"],
+                           env={**os.environ, "XLA_FLAGS": os.environ["XLA_FLAGS"] + " " + _EMITTERS},
+                           capture_output=True, timeout=300)
+    os.environ["GTTJAX_TESTS_XLA_EMITTERS"] = "1" if probe.returncode == 0 else "0"
+    if probe.returncode == 0:
+        os.environ["XLA_FLAGS"] += " " + _EMITTERS
+
 # A compilation cache for this test session only (empty at the start, deleted at the end).
 # Many tests build their own closures around the same solver loops: XLA then sees identical
 # programs and the cache hands back the executable instead of compiling it again (the

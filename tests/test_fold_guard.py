@@ -244,18 +244,50 @@ def test_optimistix_solvers_do_not_step_through_the_barrier(bunny_back_guarded, 
     assert folded_faces(problem, result.vertices).size == 0
 
 
-def test_a_stop_right_after_a_step_cut_far_short_waits_for_a_careful_step(monkeypatch):
-    # Bricks (64²) on the bunny's back, guarded, with SuperLU (the default backend; the path of
-    # a guarded solve depends on the factor's rounding and on the patch: this is the geodesic
-    # disk of radius 0.2 x its size around vertex 3310 as smoothed before the smoothing removed
-    # spikes of two faces, pinned in tests/data; the disk smoothed now, and five others tried
-    # at radii 0.18-0.22, smoothed or not, have no such stop or end 2e-5 above the minimum):
-    # the line search cuts steps far short
-    # here (faces above the barrier's threshold, where its Gauss-Newton model is flat, would
-    # fold at the full step). The rule before stopped on the energy test right after a step cut
-    # to 1/64, 1.4e-3 above the minimum that a solve continued from there reaches (measured);
-    # such a stop now waits for a careful step (the barrier's whole curvature, faces that would
-    # fold stiffened), and the solve ends at that minimum (measured 1.6e-8 above it).
+def _assert_careful_steps_follow_the_rule(history):
+    # Every careful step came right after a step cut below CUT, and no stop comes right after
+    # such a step unless that step was a careful one.
+    from gttjax.solvers.gauss_newton import CUT
+
+    assert len(history["careful"]) == len(history["alpha"])
+    for k, careful in enumerate(history["careful"]):
+        if careful:
+            assert k > 0 and history["alpha"][k - 1] < CUT
+    assert history["alpha"][-1] >= CUT or history["careful"][-1]
+
+
+def test_a_stop_right_after_a_step_cut_far_short_waits_for_a_careful_step():
+    # One handle of a guarded cylinder pulled 6 edge lengths along the surface: the faces
+    # around it, above the barrier's threshold (where its Gauss-Newton model is flat), would
+    # fold at the full step, and the line search cuts step after step far short. The energy
+    # test is then met right after a cut step; the rule before stopped there. Now such a stop
+    # waits for a careful step (the barrier's whole curvature, faces that would fold
+    # stiffened), and the stop comes after it. (Which step meets the test depends on
+    # round-off: measured with XLA's fusion emitters and its loop emitters alike.)
+    P = cylinder_problem(16, rate=20)
+    edge = np.mean(np.linalg.norm(P.exact[P.F_source[:, 0]] - P.exact[P.F_source[:, 1]], axis=1))
+    ids = np.asarray(P.handle_ids)
+    k = int(np.argmin(np.linalg.norm(P.exact[ids] - P.exact[ids].mean(axis=0), axis=1)))
+    targets = np.array(P.handle_targets, dtype=np.float64)
+    targets[k, 0] += 6 * edge
+    prob = build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids, targets, lam=10.0)
+    prob = dataclasses.replace(prob, guard=FoldGuard(face_normals(P.exact, P.F_source), np.array([0.0, 0.0, 1.0])))
+    result = solve_mve(prob, init=P.exact[prob.layout.unknown_ids], tol=1e-4, max_iterations=80)
+    h = result.history
+    assert result.converged and folded_faces(prob, result.vertices).size == 0
+    assert len(h["alpha"]) == result.iterations
+    assert any(h["careful"]), f"no careful step: this case no longer stops after a cut step (alphas {h['alpha']})"
+    _assert_careful_steps_follow_the_rule(h)
+
+
+def test_a_guarded_transfer_with_steps_cut_far_short_ends_at_its_minimum(monkeypatch):
+    # Bricks (64²) on the bunny's back, guarded, with SuperLU (the geodesic disk of radius
+    # 0.2 x its size around vertex 3310 as smoothed before the smoothing removed spikes of
+    # two faces, pinned in tests/data): the line search cuts steps far short here. The rule
+    # before stopped on the energy test right after a step cut to 1/64, 1.4e-3 above the
+    # minimum that a solve continued from there reaches (measured); now the solve ends at
+    # that minimum (measured 1.6e-8 above it with XLA's fusion emitters, where its path takes
+    # a careful step, and 5.9e-7 with its loop emitters, where the path needs none).
     from gttjax.geometry.patch import patch_from_faces
     from gttjax.solvers import cholesky
     from gttjax.solvers.gauss_newton import CUT
@@ -268,22 +300,20 @@ def test_a_stop_right_after_a_step_cut_far_short_waits_for_a_careful_step(monkey
     h, q = result.solve.history, result.quality
     assert result.report["fold_guard"]["used"] and result.report["converged"]
     assert q["flipped_faces"] == 0 and q["self_intersections"] == 0 and q["ok"], q["problems"]
-    assert len(h["careful"]) == len(h["alpha"]) == result.solve.iterations
-    assert any(h["careful"]), "no careful step: this case no longer stops after a cut step (check the path)"
-    # Every careful step came right after a step cut below CUT, and no stop comes right after
-    # such a step unless that step was a careful one.
-    for k, careful in enumerate(h["careful"]):
-        if careful:
-            assert k > 0 and h["alpha"][k - 1] < CUT
-    assert h["alpha"][-1] >= CUT or h["careful"][-1]
+    assert len(h["alpha"]) == result.solve.iterations
+    assert min(h["alpha"]) < CUT, "no step cut far short: this case no longer tests the barrier's cuts"
+    _assert_careful_steps_follow_the_rule(h)
     further = solve_mve(result.problem, init=result.solve.vertices, tol=1e-8, max_iterations=100)
     assert further.converged and further.energy <= result.solve.energy
     assert result.solve.energy - further.energy < 1e-5 * further.energy
 
 
-def test_careful_steps_leave_a_solve_without_a_guard_bit_for_bit_as_it_was(monkeypatch):
+def test_careful_steps_leave_a_solve_without_a_guard_as_it_was(monkeypatch):
     # The careful step's machinery is in every compiled Gauss-Newton step, but a problem
-    # without a guard never takes one: its solve is the same, bit for bit, with it switched off.
+    # without a guard never takes one: its solve is the same with it switched off — the same
+    # steps and CG iterations, and the same vertices and energies up to the round-off of two
+    # compiled programs (bit for bit with XLA's fusion emitters, 1 ulp apart with its loop
+    # emitters, which order some sums differently).
     from gttjax.solvers import gauss_newton
 
     P = cylinder_problem(24, rate=20)
@@ -292,8 +322,9 @@ def test_careful_steps_leave_a_solve_without_a_guard_bit_for_bit_as_it_was(monke
     monkeypatch.setattr(gauss_newton, "BARRIER_ROUNDS", 0)
     off = solve_mve(prob, tol=1e-8)
     assert on.converged and not any(on.history["careful"])
-    np.testing.assert_array_equal(on.vertices, off.vertices)
-    assert on.history["energy"] == off.history["energy"]
+    assert on.iterations == off.iterations and on.history["cg_iterations"] == off.history["cg_iterations"]
+    np.testing.assert_allclose(on.vertices, off.vertices, rtol=0, atol=1e-13 * np.abs(off.vertices).max())
+    np.testing.assert_allclose(on.history["energy"], off.history["energy"], rtol=1e-13)
 
 
 def test_a_crawl_stop_ends_a_guarded_solve_after_its_run_of_cut_steps():
