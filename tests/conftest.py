@@ -24,12 +24,14 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
 
 # XLA:CPU's older loop emitters instead of its MLIR fusion emitters: the Gauss-Newton step
-# (jit(_step)) compiles in about half the time with them (5.8-6.6 s against 11.7-13.9 s for a
-# 32² transfer's step, alternating runs on 2 busy cores). That program calls back into Python for
-# its preconditioner, and JAX never caches such a program on disk, so every process of the suite
-# (both workers, each command-line subprocess) compiles each variant of it anew. Results may
-# differ from the fusion emitters' in the last bits (a reduction's order, a transcendental
-# function's code), as they may between optimisation levels; no test compares across the two.
+# (jit(_step)) compiles markedly faster with them (a scratch timing of a 32² transfer's step).
+# That program calls back into Python for its preconditioner, and JAX never caches such a
+# program on disk, so every process of the suite (both workers, each command-line subprocess)
+# compiles each variant of it anew. Results may differ from the fusion emitters' in the last
+# bits (a reduction's order, a transcendental function's code), as they may between
+# optimisation levels; no test compares across the two, and the tests whose solve paths
+# depend on round-off (the fold guard's careful steps) pass with either
+# (GTTJAX_TESTS_XLA_EMITTERS=0 keeps the fusion emitters).
 # Older jaxlibs lack the flag (XLA refuses an unknown flag outright), so it is tried once in a
 # subprocess; the workers and subprocesses inherit the result through the environment.
 _EMITTERS = "--xla_cpu_use_fusion_emitters=false"
