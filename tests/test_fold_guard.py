@@ -246,30 +246,33 @@ def test_optimistix_solvers_do_not_step_through_the_barrier(bunny_back_guarded, 
 
 def _assert_careful_steps_follow_the_rule(history):
     # Every careful step came right after a step cut below CUT, and no stop comes right after
-    # such a step unless that step was a careful one.
+    # such a step unless that step was a careful one. (A step cut to CUT itself may count as
+    # below it: the descent measures the cut as the length moved over the full step's, which
+    # round-off puts on either side of 1/8.)
     from gttjax.solvers.gauss_newton import CUT
 
     assert len(history["careful"]) == len(history["alpha"])
     for k, careful in enumerate(history["careful"]):
         if careful:
-            assert k > 0 and history["alpha"][k - 1] < CUT
+            assert k > 0 and history["alpha"][k - 1] <= CUT
     assert history["alpha"][-1] >= CUT or history["careful"][-1]
 
 
 def test_a_stop_right_after_a_step_cut_far_short_waits_for_a_careful_step():
-    # One handle of a guarded cylinder pulled 6 edge lengths along the surface: the faces
+    # One handle of a guarded cylinder pulled 7 edge lengths along the surface: the faces
     # around it, above the barrier's threshold (where its Gauss-Newton model is flat), would
     # fold at the full step, and the line search cuts step after step far short. The energy
     # test is then met right after a cut step; the rule before stopped there. Now such a stop
     # waits for a careful step (the barrier's whole curvature, faces that would fold
     # stiffened), and the stop comes after it. (Which step meets the test depends on
-    # round-off: measured with XLA's fusion emitters and its loop emitters alike.)
+    # round-off: with 5 or 6 edge lengths some of SuperLU, CHOLMOD and XLA's fusion and loop
+    # emitters take no careful step; with 7 all four ways take one.)
     P = cylinder_problem(16, rate=20)
     edge = np.mean(np.linalg.norm(P.exact[P.F_source[:, 0]] - P.exact[P.F_source[:, 1]], axis=1))
     ids = np.asarray(P.handle_ids)
     k = int(np.argmin(np.linalg.norm(P.exact[ids] - P.exact[ids].mean(axis=0), axis=1)))
     targets = np.array(P.handle_targets, dtype=np.float64)
-    targets[k, 0] += 6 * edge
+    targets[k, 0] += 7 * edge
     prob = build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids, targets, lam=10.0)
     prob = dataclasses.replace(prob, guard=FoldGuard(face_normals(P.exact, P.F_source), np.array([0.0, 0.0, 1.0])))
     result = solve_mve(prob, init=P.exact[prob.layout.unknown_ids], tol=1e-4, max_iterations=80)
@@ -328,15 +331,17 @@ def test_careful_steps_leave_a_solve_without_a_guard_as_it_was(monkeypatch):
 
 
 def test_a_crawl_stop_ends_a_guarded_solve_after_its_run_of_cut_steps():
-    # Handle targets that shrink the cylinder to half its size pull every face towards a
+    # Handle targets that shrink the cylinder to 0.3 of its size pull every face towards a
     # guard (threshold 0.99) that lets none shrink: the line search cuts step after step
     # (the pipeline's crawl, where texture handles hold a displacement mapping that folds).
+    # (At half its size the cuts come in shorter runs, which round-off places: with SuperLU
+    # and XLA's loop emitters no run of 8 in 40 moves.)
     # With crawl=(8, 1/2) the solve stops, unconverged, at the end of the first run of 8
     # moves each cut to 1/2 or less, on the same path as the solve without it.
     P = cylinder_problem(16, rate=20)
     c = P.exact.mean(axis=0)
     prob = build_problem(P.V_source, P.F_source, P.fixed_ids, P.fixed_positions, P.handle_ids,
-                         c + 0.5 * (P.handle_targets - c), lam=10.0)
+                         c + 0.3 * (P.handle_targets - c), lam=10.0)
     prob = dataclasses.replace(prob, guard=FoldGuard(face_normals(P.exact, P.F_source), np.array([0.0, 0.0, 1.0]),
                                                      threshold=0.99))
     start = P.exact[prob.layout.unknown_ids]
