@@ -26,8 +26,9 @@ matrix of MVE) by METIS's nested dissection of the vertex graph (``pymetis``, MI
 is Apache-2.0), a scalar matrix of ``ND_MIN_SCALAR_ROWS`` rows or more (the flat-texture
 matrix of a texture from about 141² on) by METIS's order of its own graph, and smaller ones by
 its own minimum degree; CHOLMOD is given the same order for the matrices of 3-vectors (it keeps
-its own AMD order where that would fill less) and orders every scalar matrix itself. A preconditioner refresh after a solve's first reuses the analysis of the factor it
-replaces (:meth:`SparseCholesky.refactored`). ``benchmarks/factorization.py`` on the
+its own AMD order where that would fill less) and orders every scalar matrix itself. A
+preconditioner refresh after a solve's first reuses the analysis of the factor it replaces
+(:meth:`SparseCholesky.refactored`). ``benchmarks/factorization.py`` on the
 Gauss-Newton matrix of the quarter-cylinder gravel (2 cores, latest run): SuperLU in double
 3.26 s in METIS's order against 5.75 s in its own at 150², 8.21 s against 13.9 s at 200²;
 CHOLMOD 1.18 s against 1.33 s in its own AMD order at 150² (2.38 s against 2.64 s at 200²), and
