@@ -43,19 +43,15 @@ def _cholmod(metis: bool):
     def make(M):
         if not metis:
             return SparseCholesky(M, backend="cholmod").solve
-        # SparseCholesky hands CHOLMOD METIS's order only for matrices of 3-vectors: the same
-        # factorisation, given the order of the scalar matrix's graph.
-        saved = cholesky.ND_MIN_SCALAR_ROWS
+        # gttjax gives CHOLMOD METIS's order only for matrices of 3-vectors (cholesky.fill_order):
+        # here it gets the scalar matrix's too.
+        saved = cholesky.fill_order, cholesky.ND_MIN_SCALAR_ROWS
+        cholesky.fill_order = lambda backend, A, block=1: cholesky.nested_dissection(A, block)
         cholesky.ND_MIN_SCALAR_ROWS = 0
         try:
-            order = cholesky.nested_dissection(M)
+            return SparseCholesky(M, backend="cholmod").solve
         finally:
-            cholesky.ND_MIN_SCALAR_ROWS = saved
-        f = SparseCholesky.__new__(SparseCholesky)
-        f.n, f.backend, f.precision, f._perm, f._symbolic, f.reused = M.shape[0], "cholmod", "double", None, None, False
-        f._pattern = None
-        f._factor_cholmod(cholesky._canonical_csc(M), None, order)
-        return f.solve
+            cholesky.fill_order, cholesky.ND_MIN_SCALAR_ROWS = saved
     return make
 
 
@@ -96,7 +92,7 @@ def main():
                   "matrices perturbed between repeats. The matrix every solve factors first "
                   f"(`mve_model(...).lls.normal_matrix`, quarter cylinder). gttjax gives SuperLU METIS's order "
                   f"from {cholesky.ND_MIN_SCALAR_ROWS:,} rows on (`cholesky.ND_MIN_SCALAR_ROWS`) and lets "
-                  "CHOLMOD order scalar matrices itself. Residual: the larger of the two orders' "
+                  "CHOLMOD order scalar matrices itself (`cholesky.fill_order`). Residual: the larger of the two orders' "
                   "max |Mx - b| / max |b|.\n\n" + text)
 
 

@@ -237,6 +237,15 @@ def nested_dissection(A: sp.spmatrix, block: int = 1) -> np.ndarray | None:
     return (order[:, None] + n * np.arange(block)[None, :]).ravel()
 
 
+def fill_order(backend: str, A: sp.spmatrix, block: int = 1) -> np.ndarray | None:
+    """The fill-reducing order ``backend`` is given for ``A`` (``None``: its own): METIS's
+    (:func:`nested_dissection`) for SuperLU, and for CHOLMOD only on a matrix of 3-vectors
+    (``block > 1``; it orders a scalar matrix faster itself, see the module)."""
+    if backend == "cholmod" and block < 2:
+        return None
+    return nested_dissection(A, block)
+
+
 def _canonical_csc(A) -> sp.csc_matrix:
     """``A`` as a float64 CSC matrix with sorted indices and no duplicates (its pattern then
     names the matrix's structure, for :meth:`SparseCholesky.refactored`)."""
@@ -280,18 +289,17 @@ class SparseCholesky:
         self._pattern = (A.indptr, A.indices)
         self._perm = None
         self._symbolic = None  # CHOLMOD: the cvxopt matrix and its lower-triangle mask
+        # (A reused analysis carries its order: SuperLU's permutation, CHOLMOD's symbolic factor.)
+        order = None if _analysis is not None else fill_order(self.backend, A, block)
         if self.backend == "superlu":
-            # CHOLMOD orders for itself; SuperLU gets the nested-dissection order, if any.
-            self._perm = _analysis["perm"] if _analysis is not None else nested_dissection(A, block)
+            # SuperLU factors the matrix permuted to the order; CHOLMOD takes it as an argument
+            # (and keeps its own AMD order where that fills less).
+            self._perm = _analysis["perm"] if _analysis is not None else order
             if self._perm is not None:
                 A = A[self._perm][:, self._perm].tocsc()
         if precision == "single" and self.backend == "superlu" and self._factor_superlu_single(A):
             return
         if self.backend == "cholmod":
-            # CHOLMOD takes the nested-dissection order of a matrix of 3-vectors too (and keeps
-            # its own AMD order where that fills less), and orders a scalar one itself: see the
-            # module's figures.
-            order = None if _analysis is not None or block < 2 else nested_dissection(A, block)
             self._factor_cholmod(A, _analysis, order)
         else:
             self._factor_superlu(A)
