@@ -8,7 +8,7 @@ CHOLMOD: AMD) and in METIS's nested dissection of the matrix's graph (``pymetis`
 timed with the factorisation, as a user pays for it. gttjax gives SuperLU METIS's order from
 ``cholesky.ND_MIN_SCALAR_ROWS`` rows on, and lets CHOLMOD order scalar matrices itself.
 
-    python benchmarks/ordering.py [--sizes 100 128 160 200 300] [--repeats 3]
+    python benchmarks/ordering.py [--sizes 100 128 160 200 230 260 300] [--repeats 3]
 
 Prints a table and rewrites its section of RESULTS.md.
 """
@@ -57,7 +57,7 @@ def _cholmod(metis: bool):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--sizes", type=int, nargs="+", default=[100, 128, 160, 200, 300])
+    p.add_argument("--sizes", type=int, nargs="+", default=[100, 128, 160, 200, 230, 260, 300])
     p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args()
     ways = {"superlu": (_superlu(False), _superlu(True))}

@@ -468,13 +468,16 @@ def test_vertex_blocked_matrices_factor_in_nested_dissection_order(monkeypatch):
     assert np.abs(X2 - X).max() < 1e-10 * np.abs(X).max()
 
 
-def test_large_scalar_matrices_factor_in_nested_dissection_order_with_superlu_only():
+def test_large_scalar_matrices_factor_in_nested_dissection_order_with_superlu_only(monkeypatch):
     # The flat-texture matrix of a large texture (a scalar matrix, one row per vertex): SuperLU
     # factors it in METIS's order of its graph from ND_MIN_SCALAR_ROWS rows on, in its own
     # below; CHOLMOD orders it itself. The solves are those of the factor in SuperLU's order.
+    # (The threshold lowered to 20k rows, so that a 150 x 150 grid crosses it.)
     import scipy.sparse as sp
 
     from gttjax.solvers import cholesky
+
+    monkeypatch.setattr(cholesky, "ND_MIN_SCALAR_ROWS", 20000)
 
     k = 150
     L = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(k, k))

@@ -24,7 +24,7 @@ CHOLMOD, GPL Supernodal module included) and pypardiso (Intel MKL, proprietary l
 SuperLU orders a matrix of 3-vectors coupled vertex to vertex (``block=3``: the Gauss-Newton
 matrix of MVE) by METIS's nested dissection of the vertex graph (``pymetis``, MIT; METIS itself
 is Apache-2.0), a scalar matrix of ``ND_MIN_SCALAR_ROWS`` rows or more (the flat-texture
-matrix of a texture from about 141² on) by METIS's order of its own graph, and smaller ones by
+matrix of a texture from about 245² on) by METIS's order of its own graph, and smaller ones by
 its own minimum degree; CHOLMOD is given the same order for the matrices of 3-vectors (it keeps
 its own AMD order where that would fill less) and orders every scalar matrix itself. A
 preconditioner refresh after a solve's first reuses the analysis of the factor it replaces
@@ -33,9 +33,10 @@ Gauss-Newton matrix of the quarter-cylinder gravel (2 cores, latest run): SuperL
 3.26 s in METIS's order against 5.75 s in its own at 150², 8.21 s against 13.9 s at 200²;
 CHOLMOD 1.18 s against 1.33 s in its own AMD order at 150² (2.38 s against 2.64 s at 200²), and
 refactored 0.51 s against 0.90 s (1.11 s against 2.06 s). On the scalar flat-texture matrix
-``benchmarks/ordering.py`` times both orders, METIS's call included: SuperLU's own order is the
-faster below about 20k rows, METIS's above (its section of ``benchmarks/RESULTS.md``); CHOLMOD's
-AMD order was the faster at every size there once METIS's call is counted.
+``benchmarks/ordering.py`` times both orders, METIS's call included: between 25k and 52k rows
+(160²-230²) neither was ahead in every run, SuperLU's own order was the faster below, and
+METIS's from 66k rows (260²) on in every run (its section of ``benchmarks/RESULTS.md``);
+CHOLMOD's AMD order was the faster at every size there once METIS's call is counted.
 
 A factor that only preconditions an iterative solve need not be exact: ``precision="single"``
 factors in float32 with SuperLU (half the memory) and solves in float32, returning float64.
@@ -205,7 +206,7 @@ def resolve_backend(backend: str | None = "auto") -> str:
 # Below this many rows SuperLU's own ordering is as good and METIS's call costs more than it saves:
 # for matrices of 3-vectors (block 3), and for scalar ones (benchmarks/ordering.py).
 ND_MIN_ROWS = 2000
-ND_MIN_SCALAR_ROWS = 20000
+ND_MIN_SCALAR_ROWS = 60000
 
 
 def nested_dissection(A: sp.spmatrix, block: int = 1) -> np.ndarray | None:
