@@ -1,9 +1,9 @@
-"""Why ``vmap`` of the differentiable solve does not pay on XLA:CPU: the layout of batched gathers.
+"""``vmap`` against a loop on XLA:CPU: batched one-ring gathers, and the MVE residual's derivatives.
 
     python benchmarks/batched_gather.py [--size 64] [--batch 16] [--repeats 20]
 
 ``benchmarks/batching.py`` finds ``jax.vmap`` of 16 solves slower than a Python loop over
-them. This measures the two kinds of work a solve repeats, on the one-rings of an n x n
+them. This measures two kinds of work a solve repeats, on the one-rings of an n x n
 texture (``gttjax.examples.cylinder_problem``), for ``--batch`` members:
 
 * *one-ring product*: ``r = v - Σ_j w_ij v_j`` gathered over each vertex's ring and its
@@ -14,11 +14,11 @@ texture (``gttjax.examples.cylinder_problem``), for ``--batch`` members:
   beforehand; the residual's primal is recomputed at each call), through ``jax.jvp`` and
   ``jax.vjp``.
 
-Each is timed as a loop of one jitted call per member, as one jitted ``vmap`` (JAX batches a
-gather by putting the batch axis first: each gathered row is then ``batch`` strided pieces),
-and for the one-ring product also written by hand with the batch as the minor axis (``(n, 3,
-batch)``: each gathered row is one contiguous block) and as ``vmap`` would run with a batching
-rule that gathers and scatters in that layout (transposes around them). Medians of
+Each is timed as a loop of one jitted call per member and as one jitted ``vmap`` (whose arrays
+carry the batch as their leading axis, so that a gathered row is ``batch`` pieces far apart in
+memory); the one-ring product also written by hand with the batch as the minor axis (``(n, 3,
+batch)``: a gathered row is one contiguous block), and as ``vmap`` would run it with a
+batching rule that gathers and scatters in that layout (transposes around them). Medians of
 ``--repeats`` warm calls; the last column is per-member throughput against the loop.
 """
 
