@@ -5,6 +5,11 @@
   the handle targets, the boundary and λ together (one adjoint solve), warm, median.
 * Batch throughput: ``jax.vmap`` over 1, 4, 16 textures of 64 x 64, solves per second.
 
+Each row twice, with the solve's residual as it is (``"block"``: its JVP in the unknowns the
+block-sparse one-ring Jacobian, :func:`gttjax.solvers.gauss_newton.differentiable_residual`)
+and with the plain residual that autodiff linearises (``"autodiff"``, what
+``transfer_solve`` used before), in the same run.
+
     python benchmarks/gradients.py [--sizes 100 200] [--batches 1 4 16] [--repeats 3]
 """
 
@@ -17,8 +22,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from _common import fmt, machine, median_time, table, write_section
+import gttjax.differentiable as differentiable
 from gttjax.differentiable import heightmap_source, transfer_solve, transfer_topology
 from gttjax.examples import cylinder_problem
+
+
+BLOCK = differentiable._RESIDUAL_FNS["mve"]
+RESIDUALS = {"autodiff": differentiable._plain_residual_fn("mve"), "block": BLOCK}
+
+
+def use(residual):
+    """Make ``transfer_solve``'s MVE solves use ``residual`` (traces and compilations dropped)."""
+    differentiable._RESIDUAL_FNS["mve"] = RESIDUALS[residual]
+    jax.clear_caches()
 
 
 def _setup(n):
@@ -29,7 +45,8 @@ def _setup(n):
 
 def gradient_vs_forward(sizes, repeats):
     rows = []
-    for n in sizes:
+    for n, residual in [(n, r) for n in sizes for r in RESIDUALS]:
+        use(residual)
         P, topo = _setup(n)
         V_flat = jnp.asarray(P.V_source)
         heights = V_flat[:, 2]
@@ -46,7 +63,7 @@ def gradient_vs_forward(sizes, repeats):
         jax.block_until_ready(grad(*args))
         t_f, _ = median_time(lambda: jax.block_until_ready(fwd(*args)), repeats)
         t_g, _ = median_time(lambda: jax.block_until_ready(grad(*args)), repeats)
-        rows.append([f"{n}²", fmt(t_f), fmt(t_g), fmt(t_g / t_f)])
+        rows.append([f"{n}²", residual, fmt(t_f), fmt(t_g), fmt(t_g / t_f)])
         print(rows[-1], flush=True)
     return rows
 
@@ -59,13 +76,14 @@ def batch_throughput(batches, repeats, n=64):
     def solve(h):
         return transfer_solve(topo, heightmap_source(V_flat, h), P.fixed_positions, P.handle_targets, 1.0, tol=1e-8)
 
-    batched = jax.jit(jax.vmap(solve))
     rows = []
-    for b in batches:
+    for b, residual in [(b, r) for b in batches for r in RESIDUALS]:
+        use(residual)
+        batched = jax.jit(jax.vmap(solve))
         hs = jnp.asarray(V_flat[:, 2][None] * rng.uniform(0.5, 1.5, (b, 1)))
         jax.block_until_ready(batched(hs))
         t, _ = median_time(lambda: jax.block_until_ready(batched(hs)), repeats)
-        rows.append([b, f"{n}²", fmt(t), fmt(b / t)])
+        rows.append([b, f"{n}²", residual, fmt(t), fmt(b / t)])
         print(rows[-1], flush=True)
     return rows
 
@@ -76,9 +94,11 @@ def main():
     p.add_argument("--batches", type=int, nargs="+", default=[1, 4, 16])
     p.add_argument("--repeats", type=int, default=3)
     args = p.parse_args()
-    g = table(["texture", "forward (s)", "gradient, 4 inputs (s)", "gradient / forward"],
+    g = table(["texture", "residual", "forward (s)", "gradient, 4 inputs (s)", "gradient / forward"],
               gradient_vs_forward(args.sizes, args.repeats))
-    b = table(["batch", "texture", "wall time (s)", "solves / s"], batch_throughput(args.batches, args.repeats))
+    b = table(["batch", "texture", "residual", "wall time (s)", "solves / s"],
+              batch_throughput(args.batches, args.repeats))
+    use("block")
     print(g), print(b)
     write_section("gradients", f"## Gradients (`python benchmarks/gradients.py`)\n\n{machine()}; float64, "
                   f"jitted, warm, median of {args.repeats}. `gttjax.differentiable.transfer_solve` (GTT-MVE, "

@@ -7,9 +7,12 @@ the GTT energy ``E(x; θ)`` (GTT-MVE (26) or GTT-LAP (24); see :mod:`gttjax.mode
 :class:`~gttjax.solvers.gauss_newton.InexactNewtonDescent`: Newton descent, Armijo
 backtracking, stop at ``||∇E|| <= tol ||∇E(x0)||``), the solver the pipeline runs (there with
 the forcing term, the preconditioner refresh and the step/energy stopping rule too). GTT-MVE's residual is the pipeline's
-(:func:`gttjax.solvers.mve_system.residuals`). Each step solves ``(JᵀJ + 2λSᵀS) p = -∇E`` by
+(:func:`gttjax.solvers.mve_system.residuals`), wrapped as
+:func:`~gttjax.solvers.gauss_newton.differentiable_residual`: its JVP in ``x`` is the
+block-sparse one-ring Jacobian (closed-form blocks assembled once per linearisation, as the
+pipeline's steps use), its JVP in ``θ`` autodiff's. Each step solves ``(JᵀJ + 2λSᵀS) p = -∇E`` by
 :class:`~gttjax.solvers.gauss_newton.NormalPCG` — conjugate gradients on JVP/VJP
-products of the residual (autodiff), preconditioned by a sparse factor of
+products of the residual (GTT-LAP and GTT-NCC: autodiff's), preconditioned by a sparse factor of
 ``(I - W)ᵀ(I - W) + 2λ SᵀS`` (``W`` the source's weights), factored once per solve on the host
 and applied by token (:mod:`gttjax.solvers.preconditioner`).
 
@@ -52,7 +55,8 @@ from .descriptors.sparse import weight_matrix_from_arrays
 from .errors import ArgumentError
 from .solvers import mve_system as mv
 from .solvers import preconditioner
-from .solvers.gauss_newton import ArmijoGaussNewton, InexactNewtonDescent, NormalPCG, SymmetricPCG
+from .solvers.gauss_newton import (ArmijoGaussNewton, InexactNewtonDescent, NormalPCG, SymmetricPCG,
+                                   differentiable_residual)
 from .solvers.linear import DirichletLeastSquares
 
 METHODS = ("mve", "lap", "ncc")
@@ -176,7 +180,7 @@ class SolveInfo(NamedTuple):
     line_search_failed: Array  # Armijo found no decrease (30 halvings, result nonlinear_divergence)
 
 
-def _residual_fn(method):
+def _plain_residual_fn(method):
     def fn(x, args):
         topo, data = args
         return _residuals(x, topo, data, method)
@@ -184,7 +188,45 @@ def _residual_fn(method):
     return fn
 
 
+def _residual_fn(method):
+    if method == "mve":
+        # The solve's residual: its JVP in x is the block-sparse one-ring product (CG's products
+        # are the blocks', not the linearised descriptor kernels), in the data autodiff's.
+        residual = differentiable_residual()
+
+        def fn(x, args):
+            return residual(x, args[1]["system"])[0]
+
+        return fn
+    return _plain_residual_fn(method)
+
+
 _RESIDUAL_FNS = {m: _residual_fn(m) for m in METHODS}  # one function object per method
+def _plain_rewrite(optimum, _, inputs):
+    """optimistix's least-squares rewrite, ``∇_x ½||r(x; θ)||²``, of the plain residual: for
+    GTT-MVE :func:`gttjax.solvers.mve_system.residuals` itself (the same function as the solve's
+    ``fn``, whose derivatives are then autodiff's), else the solve's ``fn`` (a global
+    function, as ``optimistix.implicit_jvp`` asks; ``inputs[3]`` is the solve's ``args``)."""
+    fn, args = inputs[0], inputs[3]
+    data = args[1]
+
+    def objective(y):
+        r = mv.residuals(y, data["system"]) if "system" in data else fn(y, args)[0]
+        return 0.5 * sum(jnp.sum(a * a) for a in jax.tree.leaves(r))
+
+    return jax.grad(objective)(optimum)
+
+
+class _PlainAdjoint(optx.ImplicitAdjoint):
+    """``optimistix.ImplicitAdjoint`` whose implicit-function-theorem solves differentiate the
+    plain residual: the solve's own residual has the block-sparse JVP in ``x``
+    (:func:`~gttjax.solvers.gauss_newton.differentiable_residual`), whose second derivatives
+    (the Hessian-vector products of the adjoint's CG) go through the closed-form blocks' and
+    cost more than autodiff's of the residual itself; the value and the derivative are the same
+    (``benchmarks/gradients.py``)."""
+
+    def apply(self, primal_fn, rewrite_fn, inputs, tags):
+        return super().apply(primal_fn, _plain_rewrite, inputs, tags)
 
 
 def _gradient_norm(x, topo, data, method):
@@ -202,8 +244,7 @@ def _solve(x0, topo, theta, method, tol, max_steps, cg_steps, throw):
     g0 = jax.lax.stop_gradient(_gradient_norm(x0, topo, data, method))
     inner = NormalPCG(rtol=GN_CG_RTOL, max_steps=cg_steps, token=token, truncated_ok=True)
     solver = ArmijoGaussNewton(rtol=0.0, atol=0.0, descent=InexactNewtonDescent(linear_solver=inner, gtol=tol * g0))
-    adjoint = optx.ImplicitAdjoint(linear_solver=SymmetricPCG(rtol=ADJOINT_RTOL, max_steps=20 * cg_steps,
-                                                              token=token))
+    adjoint = _PlainAdjoint(linear_solver=SymmetricPCG(rtol=ADJOINT_RTOL, max_steps=20 * cg_steps, token=token))
     sol = optx.least_squares(_RESIDUAL_FNS[method], solver, x0, args=(topo, data), max_steps=max_steps,
                              adjoint=adjoint, throw=throw)
     x = sol.value

@@ -4,16 +4,20 @@ from __future__ import annotations
 
 from functools import partial
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 import pytest
 
+import gttjax.differentiable as differentiable
 from gttjax.differentiable import heightmap_source, transfer_solve, transfer_topology, unknown_rows
 from gttjax.examples import cylinder_problem
 from gttjax.errors import ArgumentError
 from gttjax.models import BaseSurface, build_problem, solve_lap, solve_mve
+from gttjax.solvers import mve_system as mv
+from gttjax.solvers.gauss_newton import differentiable_residual
 
 # Fourth-order central differences with step 1e-3: truncation O(ε⁴) ~ 1e-12 relative, while
 # the forward solves (stopped at a gradient norm 1e-12 of the initial one) leave ~1e-9 noise
@@ -172,6 +176,59 @@ def test_gradient_of_an_independent_input_is_exactly_zero(problem, gradients):
     assert np.array_equal(np.asarray(g_x0), np.zeros_like(g_x0))
     # While the real slots do matter.
     assert np.abs(np.asarray(g_fixed[:k])).max() > 1e-6 and np.abs(np.asarray(g_targets[:m])).max() > 1e-6
+
+
+# The solve's MVE residual (block-sparse JVP in x, autodiff's in the data) against the plain
+# residual's own derivatives: first order in x and in the data, reverse mode, and the second
+# order the implicit derivative's Hessian solves use. Compiled once each (module level).
+def _plain(x, system):
+    return mv.residuals(x, system)
+
+
+def _solve_residual(x, system):
+    return differentiable_residual()(x, system)[0]
+
+
+def _derivatives(residual, x, system, dx, dsystem, u):
+    _, by_x = jax.jvp(lambda y: residual(y, system), (x,), (dx,))
+    _, both = jax.jvp(residual, (x, system), (dx, dsystem))
+    energy = lambda y, s: 0.5 * sum(jnp.sum(a * a) for a in residual(y, s))
+    grad_x, grad_data = jax.grad(energy, argnums=(0, 1), allow_int=True)(x, system)
+    hvp = jax.jvp(lambda y: jax.grad(energy)(y, system), (x,), (dx,))[1]
+    mixed = jax.jvp(lambda s: jax.grad(energy)(x, s), (system,), (dsystem,))[1]
+    vjp = jax.vjp(lambda y: residual(y, system), x)[1](u)[0]
+    return by_x, both, grad_x, (grad_data.w, grad_data.b, grad_data.fixed, grad_data.lam), hvp, mixed, vjp
+
+
+_derivatives_plain = jax.jit(partial(_derivatives, _plain))
+_derivatives_solve = jax.jit(partial(_derivatives, _solve_residual))
+
+
+def test_the_solve_residual_has_the_plain_residuals_derivatives(problem):
+    P, topo = problem
+    args, _ = _padded_args(P, topo)
+    theta = (jnp.asarray(P.V_source), args[1], args[2], jnp.asarray(1.0), None)
+    system = differentiable._prepare(topo, theta, "mve")["system"]
+    rng = np.random.default_rng(8)
+    rows = topo.rings.row_mask[:, None]
+    x = jnp.where(rows, jnp.asarray(P.V_source)[topo.unknown_ids] + 0.01 * rng.standard_normal((rows.shape[0], 3)),
+                  0.0)
+    dx = jnp.where(rows, jnp.asarray(rng.standard_normal(x.shape)), 0.0)
+    dsystem = jax.tree.map(lambda a: jnp.zeros_like(a) if jnp.issubdtype(a.dtype, jnp.inexact) else
+                           np.zeros(a.shape, jax.dtypes.float0), system)
+    dsystem = eqx.tree_at(lambda s: (s.w, s.b, s.fixed, s.lam), dsystem,
+                          (jnp.asarray(rng.standard_normal(system.w.shape)) * topo.rings.mask,
+                           jnp.asarray(rng.standard_normal(system.b.shape)) * topo.rings.mask,
+                           jnp.asarray(rng.standard_normal(system.fixed.shape)) * topo.fixed_mask[:, None],
+                           jnp.asarray(0.3)))
+    u = tuple(jnp.asarray(rng.standard_normal(a.shape)) for a in _plain(x, system))
+    np.testing.assert_array_equal(np.asarray(_solve_residual(x, system)[0]), np.asarray(_plain(x, system)[0]))
+    ours, plain = _derivatives_solve(x, system, dx, dsystem, u), _derivatives_plain(x, system, dx, dsystem, u)
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(plain)):
+        a, b = np.asarray(a), np.asarray(b)
+        assert np.abs(a - b).max() <= 1e-10 * max(np.abs(b).max(), 1e-300), (np.abs(a - b).max(), np.abs(b).max())
+    data_part = np.asarray(plain[1][0]) - np.asarray(plain[0][0])
+    assert np.abs(data_part).max() > 0 and np.abs(np.asarray(plain[5])).max() > 0  # the data's terms count
 
 
 def test_vmap_over_a_batch_equals_the_loop(problem):

@@ -266,6 +266,58 @@ def residual_with_block_jvp(jacobian: str, assembly: str):
     return with_aux
 
 
+@functools.lru_cache(maxsize=None)
+def differentiable_residual(jacobian: str = "full", assembly: str = "analytic"):
+    """The stacked MVE residual ``(r, c, q)`` of :func:`mve_system.residuals` whose JVP in ``x``
+    is the block-sparse one-ring product (as :func:`residual_with_block_jvp`'s), and whose JVP
+    in ``system`` (the problem data: weights, heights, boundary, targets, λ) is autodiff's.
+
+    For :func:`gttjax.differentiable.transfer_solve`: its CG's products ``J v`` and ``Jᵀu`` are
+    the blocks' (assembled once per linearisation) instead of the linearised descriptor
+    kernels, and the implicit derivative still sees every input. A tangent that is zero (the
+    data's, while solving) costs nothing (symbolic zeros).
+    """
+
+    @jax.custom_jvp
+    def residual(x, system):
+        return mv.residuals(x, system)
+
+    def _jvp(primals, tangents):
+        x, system = primals
+        dx, dsystem = tangents
+        out = mv.residuals(x, system)
+        zero = jax.custom_derivatives.SymbolicZero
+        parts = []
+        if not isinstance(dx, zero):
+            V = mv.full_vertices(x, system)
+            blocks = jacobian_blocks(V, system.rings, system.w, system.b, jacobian, assembly)
+            J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
+            dq = jax.jvp(lambda y: mv.barrier_residual(mv.full_vertices(y, system), system.barrier), (x,), (dx,))[1]
+            parts.append((J.mv(dx), mv.handle_tangent(dx, system), dq))
+        leaves, tree = jax.tree.flatten(dsystem, is_leaf=lambda t: isinstance(t, zero))
+        if not all(isinstance(t, zero) for t in leaves):
+            real = [not isinstance(t, zero) for t in leaves]
+            primal = jax.tree.leaves(system)
+
+            def of_data(*changed):
+                it = iter(changed)
+                return mv.residuals(x, jax.tree.unflatten(tree, [next(it) if r else p
+                                                                for p, r in zip(primal, real)]))
+
+            parts.append(jax.jvp(of_data, tuple(p for p, r in zip(primal, real) if r),
+                                 tuple(t for t, r in zip(leaves, real) if r))[1])
+        if not parts:
+            return out, jax.tree.map(jnp.zeros_like, out)
+        return out, jax.tree.map(lambda *t: sum(t), *parts)
+
+    residual.defjvp(_jvp, symbolic_zeros=True)
+
+    def with_aux(x, system):
+        return residual(x, system), None
+
+    return with_aux
+
+
 
 def _energy_terms(residual):
     """``(R, λ g, B)`` of the solver's stacked residual :func:`mve_system.search_residuals`
