@@ -1,6 +1,6 @@
 """``vmap`` against a loop on XLA:CPU: batched one-ring gathers, and the MVE residual's derivatives.
 
-    python benchmarks/batched_gather.py [--size 64] [--batch 16] [--repeats 20]
+    python benchmarks/batched_gather.py [--size 64] [--batch 16] [--repeats 40]
 
 ``benchmarks/batching.py`` finds ``jax.vmap`` of 16 solves slower than a Python loop over
 them. This measures two kinds of work a solve repeats, on the one-rings of an n x n
@@ -19,18 +19,21 @@ carry the batch as their leading axis, so that a gathered row is ``batch`` piece
 memory); the one-ring product also written by hand with the batch as the minor axis (``(n, 3,
 batch)``: a gathered row is one contiguous block), and as ``vmap`` would run it with a
 batching rule that gathers and scatters in that layout (transposes around them). Medians of
-``--repeats`` warm calls; the last column is per-member throughput against the loop.
+``--repeats`` warm calls, the cases taken in turn (one call of each per round); the last
+column is per-member throughput against the loop.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import fmt, machine, median_time, table, write_section
+from _common import fmt, machine, table, write_section
 import gttjax.differentiable as differentiable
 from gttjax.differentiable import heightmap_source, transfer_topology
 from gttjax.examples import cylinder_problem
@@ -40,7 +43,7 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--size", type=int, default=64)
     p.add_argument("--batch", type=int, default=16)
-    p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--repeats", type=int, default=40)
     args = p.parse_args()
     B = args.batch
     P = cylinder_problem(args.size, rate=20.0)
@@ -97,10 +100,6 @@ def main():
     mone, mmany = jax.jit(normal_product), jax.jit(jax.vmap(normal_product))
     np.testing.assert_allclose(np.stack([mone(*m) for m in members]), mmany(*stacked), rtol=1e-9, atol=1e-12)
 
-    def timed(fn):
-        jax.block_until_ready(fn())
-        return median_time(lambda: jax.block_until_ready(fn()), args.repeats)[0]
-
     cases = [
         ("one-ring product", "loop of jitted calls", lambda: [one(v) for v in V]),
         ("one-ring product", "jit(vmap) (batch-major gathers)", lambda: many(V)),
@@ -109,7 +108,17 @@ def main():
         ("MVE residual, JVP + VJP", "loop of jitted calls", lambda: [mone(*m) for m in members]),
         ("MVE residual, JVP + VJP", "jit(vmap) (batch-major gathers)", lambda: mmany(*stacked)),
     ]
-    times = {(k, how): timed(fn) for k, how, fn in cases}
+    # Round robin (every case once per round, medians over the rounds): a slow spell of this
+    # shared machine then falls on every case alike.
+    samples = {(k, how): [] for k, how, _ in cases}
+    for _, _, fn in cases:
+        jax.block_until_ready(fn())
+    for _ in range(args.repeats):
+        for k, how, fn in cases:
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            samples[(k, how)].append(time.perf_counter() - t0)
+    times = {key: statistics.median(v) for key, v in samples.items()}
     out = []
     for k, how, _ in cases:
         t = times[(k, how)]
@@ -119,7 +128,7 @@ def main():
     print(text)
     write_section("batched_gather", f"## Batched gathers on XLA:CPU (`python benchmarks/batched_gather.py`)\n\n"
                   f"{machine()}; {args.size}² texture ({rows} rows in its size bucket, rings of up to "
-                  f"{rings.neighbors.shape[1]}), {B} members, float64, warm, medians of {args.repeats}.\n\n"
+                  f"{rings.neighbors.shape[1]}), {B} members, float64, warm, medians of {args.repeats} rounds.\n\n"
                   f"{text}\n")
 
 
