@@ -104,7 +104,9 @@ def main():
                   f"jitted, warm, median of {args.repeats}. `gttjax.differentiable.transfer_solve` (GTT-MVE, "
                   f"tol 1e-10), quarter-cylinder height maps, 20% handles, λ = 1. The gradient is taken with "
                   f"respect to heights, handle targets, boundary and λ at once (one forward solve plus one "
-                  f"adjoint solve).\n\n{g}\n\nBatch throughput (`jax.vmap`, tol 1e-8):\n\n{b}\n")
+                  f"adjoint solve). *block*: the solve's residual (its JVP in the unknowns the block-sparse "
+                  f"one-ring Jacobian, the default); *autodiff*: the plain residual, which autodiff "
+                  f"linearises (the default before commit ef3a774), in the same run.\n\n{g}\n\nBatch throughput (`jax.vmap`, tol 1e-8):\n\n{b}\n")
 
 
 if __name__ == "__main__":
