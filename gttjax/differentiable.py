@@ -202,6 +202,8 @@ def _residual_fn(method):
 
 
 _RESIDUAL_FNS = {m: _residual_fn(m) for m in METHODS}  # one function object per method
+
+
 def _plain_rewrite(optimum, _, inputs):
     """optimistix's least-squares rewrite, ``∇_x ½||r(x; θ)||²``, of the plain residual: for
     GTT-MVE :func:`gttjax.solvers.mve_system.residuals` itself (the same function as the solve's

@@ -235,6 +235,18 @@ class SymmetricPCG(lx.AbstractLinearSolver):
         return True
 
 
+def _block_jvp(residuals, x, system, dx, jacobian, assembly):
+    """``residuals(x, system)`` and its tangent in ``x``, ``(J dx, S dx, J_q dx)``, with the
+    one-ring Jacobian ``J`` as the block-sparse product of ``jacobian``'s blocks."""
+    V = mv.full_vertices(x, system)
+    blocks = jacobian_blocks(V, system.rings, system.w, system.b, jacobian, assembly)
+    J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
+    out = residuals(x, system)
+    dc = mv.handle_tangent(dx, system)
+    dq = jax.jvp(lambda y: mv.barrier_residual(mv.full_vertices(y, system), system.barrier), (x,), (dx,))[1]
+    return out, (J.mv(dx), dc, dq)
+
+
 @functools.lru_cache(maxsize=None)
 def residual_with_block_jvp(jacobian: str, assembly: str):
     """The stacked MVE residual ``(r, c, q)`` whose JVP is the block-sparse Jacobian model.
@@ -251,14 +263,7 @@ def residual_with_block_jvp(jacobian: str, assembly: str):
     @residual.defjvp
     def _jvp(primals, tangents):
         x, system = primals
-        dx = tangents[0]
-        V = mv.full_vertices(x, system)
-        blocks = jacobian_blocks(V, system.rings, system.w, system.b, jacobian, assembly)
-        J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
-        out = mv.search_residuals(x, system)
-        dc = mv.handle_tangent(dx, system)
-        dq = jax.jvp(lambda y: mv.barrier_residual(mv.full_vertices(y, system), system.barrier), (x,), (dx,))[1]
-        return out, (J.mv(dx), dc, dq)
+        return _block_jvp(mv.search_residuals, x, system, tangents[0], jacobian, assembly)
 
     def with_aux(x, system):
         return residual(x, system), None
@@ -285,15 +290,13 @@ def differentiable_residual(jacobian: str = "full", assembly: str = "analytic"):
     def _jvp(primals, tangents):
         x, system = primals
         dx, dsystem = tangents
-        out = mv.residuals(x, system)
         zero = jax.custom_derivatives.SymbolicZero
         parts = []
-        if not isinstance(dx, zero):
-            V = mv.full_vertices(x, system)
-            blocks = jacobian_blocks(V, system.rings, system.w, system.b, jacobian, assembly)
-            J = BlockSparseJacobian.from_blocks(blocks, system.rings, system.reverse_slot, system.rings.row_mask)
-            dq = jax.jvp(lambda y: mv.barrier_residual(mv.full_vertices(y, system), system.barrier), (x,), (dx,))[1]
-            parts.append((J.mv(dx), mv.handle_tangent(dx, system), dq))
+        if isinstance(dx, zero):
+            out = mv.residuals(x, system)
+        else:
+            out, by_x = _block_jvp(mv.residuals, x, system, dx, jacobian, assembly)
+            parts.append(by_x)
         leaves, tree = jax.tree.flatten(dsystem, is_leaf=lambda t: isinstance(t, zero))
         if not all(isinstance(t, zero) for t in leaves):
             real = [not isinstance(t, zero) for t in leaves]
@@ -316,7 +319,6 @@ def differentiable_residual(jacobian: str = "full", assembly: str = "analytic"):
         return residual(x, system), None
 
     return with_aux
-
 
 
 def _energy_terms(residual):
