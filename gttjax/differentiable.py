@@ -205,30 +205,26 @@ _RESIDUAL_FNS = {m: _residual_fn(m) for m in METHODS}  # one function object per
 
 
 def _plain_rewrite(optimum, _, inputs):
-    """optimistix's least-squares rewrite, ``∇_x ½||r(x; θ)||²``, of the plain residual: for
-    GTT-MVE :func:`gttjax.solvers.mve_system.residuals` itself (the same function as the solve's
-    ``fn``, whose derivatives are then autodiff's), else the solve's ``fn`` (a global
-    function, as ``optimistix.implicit_jvp`` asks; ``inputs[3]`` is the solve's ``args``)."""
-    fn, args = inputs[0], inputs[3]
-    data = args[1]
-
-    def objective(y):
-        r = mv.residuals(y, data["system"]) if "system" in data else fn(y, args)[0]
-        return 0.5 * sum(jnp.sum(a * a) for a in jax.tree.leaves(r))
-
-    return jax.grad(objective)(optimum)
+    """optimistix's least-squares rewrite, ``∇_x ½||r(x; θ)||²``, of GTT-MVE's plain residual
+    (:func:`energy`: :func:`gttjax.solvers.mve_system.residuals`, the same function as the
+    solve's ``fn``, whose derivatives are then autodiff's). A global function, as
+    ``optimistix.implicit_jvp`` asks; ``inputs[3]`` is the solve's ``args``."""
+    topo, data = inputs[3]
+    return jax.grad(energy)(optimum, topo, data, "mve")
 
 
 class _PlainAdjoint(optx.ImplicitAdjoint):
     """``optimistix.ImplicitAdjoint`` whose implicit-function-theorem solves differentiate the
-    plain residual: the solve's own residual has the block-sparse JVP in ``x``
+    plain residual: GTT-MVE's solve residual has the block-sparse JVP in ``x``
     (:func:`~gttjax.solvers.gauss_newton.differentiable_residual`), whose second derivatives
     (the Hessian-vector products of the adjoint's CG) go through the closed-form blocks' and
     cost more than autodiff's of the residual itself; the value and the derivative are the same
-    (``benchmarks/gradients.py``)."""
+    (``benchmarks/gradients.py``). GTT-LAP's and GTT-NCC's residuals (their data has no
+    ``system``) keep optimistix's own rewrite."""
 
     def apply(self, primal_fn, rewrite_fn, inputs, tags):
-        return super().apply(primal_fn, _plain_rewrite, inputs, tags)
+        mve = "system" in inputs[3][1]
+        return super().apply(primal_fn, _plain_rewrite if mve else rewrite_fn, inputs, tags)
 
 
 def _gradient_norm(x, topo, data, method):

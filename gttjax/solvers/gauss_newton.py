@@ -279,8 +279,10 @@ def differentiable_residual(jacobian: str = "full", assembly: str = "analytic"):
 
     For :func:`gttjax.differentiable.transfer_solve`: its CG's products ``J v`` and ``Jᵀu`` are
     the blocks' (assembled once per linearisation) instead of the linearised descriptor
-    kernels, and the implicit derivative still sees every input. A tangent that is zero (the
-    data's, while solving) costs nothing (symbolic zeros).
+    kernels, and a derivative through it in the data is exact too (``transfer_solve``'s
+    implicit derivative differentiates the plain residual instead, which is cheaper at second
+    order: ``differentiable._PlainAdjoint``). A tangent that is zero (the data's, while
+    solving) costs nothing (symbolic zeros).
     """
 
     @jax.custom_jvp
