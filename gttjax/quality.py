@@ -127,8 +127,11 @@ def _segments_cross_triangles(P, Q, A, B, C, tol) -> np.ndarray:
     return straddles & inside
 
 
-def _candidate_pairs(V, F, query) -> np.ndarray:
+def _candidate_pairs(V, F, query):
     """Face pairs ``(a, b)``, ``a < b``, one of them in ``query``, whose bounding boxes overlap.
+
+    Returns ``(pairs, reach, P)``: the pairs as indices into ``reach``, the faces that can
+    pair at all (ascending face ids), and their corners ``V[F[reach]]``.
 
     Faces are binned by bounding radius into octaves, KD-trees of centroids per bin (its
     query faces, its others), so a few large base faces next to many small texture faces do
@@ -160,41 +163,46 @@ def _candidate_pairs(V, F, query) -> np.ndarray:
     in_query = in_query[reach]
     # Per bin, its query faces and its other faces, a tree of each: every unordered pair is
     # searched once (query-query pairs within a bin by query_pairs, across bins i < j only).
+    # Pairs are kept as indices into reach (ascending, so their order is the face ids' order).
     bins = [np.flatnonzero(level == lv) for lv in np.unique(level)]
     q_bins = [b[in_query[b]] for b in bins]
     o_bins = [b[~in_query[b]] for b in bins]
     q_trees = [cKDTree(centre[b]) if b.size else None for b in q_bins]
     o_trees = [cKDTree(centre[b]) if b.size else None for b in o_bins]
-    pairs = []
+    first, second = [], []
 
-    def add(qb, members, local_pairs):
-        if local_pairs.size:
-            pairs.append(np.stack([reach[qb[local_pairs[:, 0]]], reach[members[local_pairs[:, 1]]]], axis=1))
+    def add(qb, members, i, j):
+        if i.size:
+            first.append(qb[i])
+            second.append(members[j])
 
     def across(tree_a, a, tree_b, b):
         hits = tree_a.sparse_distance_matrix(tree_b, radius[a].max() + radius[b].max(), output_type="ndarray")
-        add(a, b, np.stack([hits["i"], hits["j"]], axis=1) if hits.size else np.zeros((0, 2), np.int64))
+        if hits.size:
+            add(a, b, hits["i"], hits["j"])
 
     for i, qb in enumerate(q_bins):
         if qb.size == 0:
             continue
         if qb.size > 1:
-            add(qb, qb, q_trees[i].query_pairs(2 * radius[qb].max(), output_type="ndarray"))
+            local = q_trees[i].query_pairs(2 * radius[qb].max(), output_type="ndarray")
+            add(qb, qb, local[:, 0], local[:, 1])
         for j in range(len(bins)):
             if j > i and q_bins[j].size:
                 across(q_trees[i], qb, q_trees[j], q_bins[j])
             if o_bins[j].size:
                 across(q_trees[i], qb, o_trees[j], o_bins[j])
-    if not pairs:
-        return np.zeros((0, 2), dtype=np.int64)
-    pairs = np.concatenate(pairs)
-    a, b = np.minimum(pairs[:, 0], pairs[:, 1]), np.maximum(pairs[:, 0], pairs[:, 1])
-    key = np.sort(a * F.shape[0] + b)  # 1-D keys sort far faster than rows (each pair is there once)
-    pairs = np.stack([key // F.shape[0], key % F.shape[0]], axis=1)
-    local = np.searchsorted(reach, pairs)  # every paired face is one of reach (ascending)
-    a, b = local[:, 0], local[:, 1]
-    overlap = np.all((lo_r[a] <= hi_r[b]) & (lo_r[b] <= hi_r[a]), axis=1)
-    return pairs[overlap]
+    if not first:
+        return np.zeros((0, 2), dtype=np.int64), reach, P
+    first, second = np.concatenate(first), np.concatenate(second)
+    a, b = np.minimum(first, second), np.maximum(first, second)
+    key = np.sort(a * reach.size + b)  # 1-D keys sort far faster than rows (each pair is there once)
+    a, b = key // reach.size, key % reach.size
+    # Boxes overlap on every axis (written out per axis: NumPy's reductions along a short
+    # last axis cost more than the comparisons).
+    overlap = ((lo_r[a, 0] <= hi_r[b, 0]) & (lo_r[b, 0] <= hi_r[a, 0]) & (lo_r[a, 1] <= hi_r[b, 1])
+               & (lo_r[b, 1] <= hi_r[a, 1]) & (lo_r[a, 2] <= hi_r[b, 2]) & (lo_r[b, 2] <= hi_r[a, 2]))
+    return np.stack([a[overlap], b[overlap]], axis=1), reach, P
 
 
 def self_intersecting_pairs(V, F, faces=None) -> np.ndarray:
@@ -212,35 +220,51 @@ def self_intersecting_pairs(V, F, faces=None) -> np.ndarray:
     query = np.arange(F.shape[0]) if faces is None else np.unique(np.asarray(faces, dtype=np.int64))
     if query.size == 0 or F.shape[0] < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs = _candidate_pairs(V, F, query)
+    pairs, reach, P = _candidate_pairs(V, F, query)
     if pairs.size == 0:
-        return pairs
-    Fa, Fb = F[pairs[:, 0]], F[pairs[:, 1]]
-    shared = (Fa[:, :, None] == Fb[:, None, :]).any(axis=2).sum(axis=1)
+        return np.zeros((0, 2), dtype=np.int64)
+    # Per face of reach (gathered per pair below): its corners' ids, edge vectors from its
+    # first corner, and its longest edge.
+    Fr = F[reach]
+    u_r, v_r = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+    longest = np.linalg.norm(P - np.roll(P, 1, axis=1), axis=2).max(axis=1)
+    a, b = pairs[:, 0], pairs[:, 1]
+    Fa, Fb = Fr[a], Fr[b]
+    shared = np.zeros(a.size, dtype=np.int64)
+    for i in range(3):
+        shared += (Fa[:, i] == Fb[:, 0]) | (Fa[:, i] == Fb[:, 1]) | (Fa[:, i] == Fb[:, 2])
     keep = shared < 2
-    pairs, Fa, Fb = pairs[keep], Fa[keep], Fb[keep]
-    if pairs.size == 0:
-        return pairs
-    edge_len = np.linalg.norm(V[Fa] - V[np.roll(Fa, 1, axis=1)], axis=2).max(axis=1)
-    edge_len = np.maximum(edge_len, np.linalg.norm(V[Fb] - V[np.roll(Fb, 1, axis=1)], axis=2).max(axis=1))
+    a, b, Fa, Fb = a[keep], b[keep], Fa[keep], Fb[keep]
+    if a.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
     # Volumes scale with length cubed; 1e-12 of it is far below any real crossing and far
     # above the round-off of a vertex lying on the other face's plane.
-    tol = 1e-12 * edge_len**3
+    tol = 1e-12 * np.maximum(longest[a], longest[b]) ** 3
     # A triangle entirely on one side of the other's plane (touching it at most) cannot
     # cross it: most candidate pairs end here, after six volumes instead of thirty.
-    straddle = np.ones(pairs.shape[0], dtype=bool)
-    for tri_e, tri_f in ((Fa, Fb), (Fb, Fa)):
-        A, B, C = (V[tri_f[:, k]] for k in range(3))
-        d = np.stack([_orient(A, B, C, V[tri_e[:, k]]) for k in range(3)], axis=1)
-        straddle &= ~(np.all(d <= tol[:, None], axis=1) | np.all(d >= -tol[:, None], axis=1))
-    pairs, Fa, Fb, tol = pairs[straddle], Fa[straddle], Fb[straddle], tol[straddle]
-    hit = np.zeros(pairs.shape[0], dtype=bool)
-    for tri_e, tri_f in ((Fa, Fb), (Fb, Fa)):
-        A, B, C = (V[tri_f[:, k]] for k in range(3))
+    straddle = np.ones(a.size, dtype=bool)
+    for e, f, tri_e in ((b, a, Fb), (a, b, Fa)):
+        A, u, v = P[f, 0], u_r[f], v_r[f]
+        d = [_orient_uv(A, u, v, V[tri_e[:, k]]) for k in range(3)]
+        below = (d[0] <= tol) & (d[1] <= tol) & (d[2] <= tol)
+        above = (d[0] >= -tol) & (d[1] >= -tol) & (d[2] >= -tol)
+        straddle &= ~(below | above)
+    a, b, Fa, Fb, tol = a[straddle], b[straddle], Fa[straddle], Fb[straddle], tol[straddle]
+    hit = np.zeros(a.size, dtype=bool)
+    for tri_e, f in ((Fa, b), (Fb, a)):
+        A, B, C = P[f, 0], P[f, 1], P[f, 2]
         for k in range(3):
-            P, Q = V[tri_e[:, k]], V[tri_e[:, (k + 1) % 3]]
-            hit |= _segments_cross_triangles(P, Q, A, B, C, tol)
-    return pairs[hit]
+            Pk, Qk = V[tri_e[:, k]], V[tri_e[:, (k + 1) % 3]]
+            hit |= _segments_cross_triangles(Pk, Qk, A, B, C, tol)
+    return reach[np.stack([a[hit], b[hit]], axis=1)]
+
+
+def _orient_uv(a, u, v, d) -> np.ndarray:
+    """:func:`_orient` ``(a, b, c, d)`` given ``u = b - a`` and ``v = c - a`` (the same arithmetic)."""
+    w = d - a
+    return (u[:, 0] * (v[:, 1] * w[:, 2] - v[:, 2] * w[:, 1])
+            - u[:, 1] * (v[:, 0] * w[:, 2] - v[:, 2] * w[:, 0])
+            + u[:, 2] * (v[:, 0] * w[:, 1] - v[:, 1] * w[:, 0]))
 
 
 # Thresholds of the verdict. A seam face is a face with a vertex on the glued boundary.

@@ -99,7 +99,8 @@ def test_candidate_pairs_are_every_box_overlap_with_a_query_face(subset):
     in_query = np.isin(np.arange(m), query)
     a, b = np.nonzero(np.triu(overlap, 1) & (in_query[:, None] | in_query[None]))
     expected = np.stack([a, b], axis=1)
-    got = _candidate_pairs(V, F, query)
+    local, reach, _ = _candidate_pairs(V, F, query)
+    got = reach[local]
     assert expected.shape[0] > 100
     assert np.array_equal(got, expected)
 

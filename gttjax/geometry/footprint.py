@@ -170,17 +170,38 @@ def _zip_loops(XY, a_ids, b_ids):
 def neighbour_mean(X, F) -> np.ndarray:
     """Each vertex's mean of its edge neighbours in the faces ``F`` (itself where it has none);
     ``X`` has any number of columns (2D layouts, 3D positions)."""
-    nbr_sum = np.zeros_like(X)
-    deg = np.zeros(X.shape[0])
-    for a, b in ((0, 1), (1, 2), (2, 0)):
-        np.add.at(nbr_sum, F[:, a], X[F[:, b]])
-        np.add.at(nbr_sum, F[:, b], X[F[:, a]])
-        np.add.at(deg, F[:, a], 1)
-        np.add.at(deg, F[:, b], 1)
-    out = X.copy()
-    has = deg > 0
-    out[has] = nbr_sum[has] / deg[has, None]
-    return out
+    return _NeighbourMean(F, X.shape[0])(X)
+
+
+class _NeighbourMean:
+    """:func:`neighbour_mean` over one face list, for repeated use (the edges gathered once).
+
+    Sums by ``np.bincount`` over each face's three edges in both directions, in the order
+    ``np.add.at`` took them one edge slot at a time (so each vertex's sum adds the same terms
+    in the same order: the same bits), about 10x faster than ``np.add.at``.
+    """
+
+    def __init__(self, F, n_vertices: int):
+        F = np.asarray(F, dtype=np.int64)
+        dst, src = [], []
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            dst += [F[:, a], F[:, b]]
+            src += [F[:, b], F[:, a]]
+        self.dst, self.src, self.n = np.concatenate(dst), np.concatenate(src), int(n_vertices)
+        self.deg = np.bincount(self.dst, minlength=self.n).astype(np.float64)
+        self.has = self.deg > 0
+
+    def __call__(self, X) -> np.ndarray:
+        X = np.asarray(X)
+        gathered = X[self.src]
+        if X.ndim == 1:
+            nbr_sum = np.bincount(self.dst, weights=gathered, minlength=self.n)
+        else:
+            nbr_sum = np.stack([np.bincount(self.dst, weights=gathered[:, c], minlength=self.n)
+                                for c in range(X.shape[1])], axis=1)
+        out = X.copy()
+        out[self.has] = nbr_sum[self.has] / (self.deg[self.has, None] if X.ndim > 1 else self.deg[self.has])
+        return out
 
 
 def _improve_transition(XY, F, free, movable_faces, sweeps: int = 8):
@@ -193,9 +214,10 @@ def _improve_transition(XY, F, free, movable_faces, sweeps: int = 8):
     counter-clockwise. The outline and the grid's own positions never move.
     """
     F = F.copy()
+    mean = _NeighbourMean(F, XY.shape[0])
     for _ in range(sweeps):
         cand = XY.copy()
-        cand[free] = neighbour_mean(XY, F)[free]
+        cand[free] = mean(XY)[free]
         a, b, c = cand[F[:, 0]], cand[F[:, 1]], cand[F[:, 2]]
         area2 = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
         if np.all(area2 > 0):
