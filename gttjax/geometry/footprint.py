@@ -228,11 +228,20 @@ def _improve_transition(XY, F, free, movable_faces, sweeps: int = 8):
         for f in faces:
             for k in range(3):
                 edge_face[(int(F[f, k]), int(F[f, (k + 1) % 3]))] = (f, k)
+        entries = list(edge_face.items())
+        # The flip test's angle sum of every interior edge at the pass's start, vectorised:
+        # an edge whose sum is below pi by far more than round-off keeps its faces (the exact
+        # test below, one edge at a time, would say the same), unless a flip in this pass
+        # has changed one of them. Only the others take the exact test.
+        clearly_kept = _clearly_delaunay(XY, F, entries, edge_face)
+        touched = set()
         flipped = 0
-        for (u, v), (f, k) in list(edge_face.items()):
+        for i, ((u, v), (f, k)) in enumerate(entries):
             if u > v or (v, u) not in edge_face:
                 continue
             g, m = edge_face[(v, u)]
+            if clearly_kept[i] and f not in touched and g not in touched:
+                continue
             p = int(F[f, (k + 2) % 3])  # opposite u -> v in f
             q = int(F[g, (m + 2) % 3])
             if p == q:
@@ -245,6 +254,7 @@ def _improve_transition(XY, F, free, movable_faces, sweeps: int = 8):
                 continue
             F[f] = (p, u, q)
             F[g] = (q, v, p)
+            touched.update((f, g))
             flipped += 1
             for h in (f, g):
                 for kk in range(3):
@@ -252,6 +262,34 @@ def _improve_transition(XY, F, free, movable_faces, sweeps: int = 8):
         if flipped == 0:
             break
     return XY, F
+
+
+def _clearly_delaunay(XY, F, entries, edge_face) -> np.ndarray:
+    """For each ``((u, v), (f, k))`` of ``entries`` (directed edges of faces ``F``): whether it
+    is an interior edge whose two opposite angles add up to less than pi by a margin far above
+    round-off (``1e-9``), so that :func:`_improve_transition`'s exact test keeps it unflipped.
+    Other edges (boundary edges included) are ``False``: the exact test decides."""
+    out = np.zeros(len(entries), dtype=bool)
+    idx, opp_f, opp_g, us, vs = [], [], [], [], []
+    for i, ((u, v), (f, k)) in enumerate(entries):
+        twin = edge_face.get((v, u))
+        if u < v and twin is not None:
+            idx.append(i)
+            us.append(u)
+            vs.append(v)
+            opp_f.append(F[f, (k + 2) % 3])
+            opp_g.append(F[twin[0], (twin[1] + 2) % 3])
+    if not idx:
+        return out
+    u, v, p, q = (np.asarray(a, dtype=np.int64) for a in (us, vs, opp_f, opp_g))
+
+    def corner(P, Q, R):
+        a, b = Q - P, R - P
+        return np.arctan2(np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])
+
+    total = corner(XY[p], XY[u], XY[v]) + corner(XY[q], XY[v], XY[u])
+    out[np.asarray(idx)] = (p != q) & (total < np.pi - 1e-9)
+    return out
 
 
 def _corner(P, Q, R):
