@@ -168,6 +168,43 @@ def test_footprint_mesh_grades_a_real_uneven_boundary():
     assert triangle_angles(flat, F).min() > 5.0
 
 
+def test_footprint_flips_and_smoothing_match_their_one_edge_at_a_time_forms(monkeypatch):
+    # _improve_transition skips the exact flip test where a vectorised angle sum is clearly
+    # below pi, and neighbour_mean sums by np.bincount: both claim the results of the plain
+    # forms bit for bit (the exact test on every edge; np.add.at), here on an uneven boundary
+    # whose transition both flip and smooth.
+    from gttjax.geometry import footprint as fp
+
+    rng = np.random.default_rng(3)
+    lengths = rng.uniform(0.3, 3.0, 140)
+    frac = np.concatenate([[0.0], np.cumsum(lengths)[:-1]]) / lengths.sum()
+    heights = rng.random((48, 48))
+    fast = footprint_mesh(heights, "disk", frac)
+
+    X = rng.standard_normal((fast[0].shape[0] + 3, 2))  # three vertices in no face
+    nbr_sum, deg = np.zeros_like(X), np.zeros(X.shape[0])
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        np.add.at(nbr_sum, fast[1][:, a], X[fast[1][:, b]])
+        np.add.at(nbr_sum, fast[1][:, b], X[fast[1][:, a]])
+        np.add.at(deg, fast[1][:, a], 1)
+        np.add.at(deg, fast[1][:, b], 1)
+    plain_mean = X.copy()
+    plain_mean[deg > 0] = nbr_sum[deg > 0] / deg[deg > 0, None]
+    assert np.array_equal(fp.neighbour_mean(X, fast[1]), plain_mean)
+
+    flips = []
+    exact = fp._corner
+    monkeypatch.setattr(fp, "_corner", lambda *a: flips.append(1) or exact(*a))
+    footprint_mesh(heights, "disk", frac)
+    skipped_some = len(flips)
+    flips.clear()
+    monkeypatch.setattr(fp, "_clearly_delaunay", lambda XY, F, entries, edge_face: np.zeros(len(entries), bool))
+    plain = footprint_mesh(heights, "disk", frac)
+    assert 0 < skipped_some < len(flips)  # the exact test ran on fewer edges, not on none
+    for x, y in zip(fast, plain):
+        assert np.array_equal(x, y)
+
+
 @pytest.mark.parametrize("seed", [1, 3, 5])
 def test_footprint_mesh_grades_a_boundary_dense_on_one_side(seed):
     # Edges varying smoothly 14x round the loop (one side of the patch finely meshed, the other
