@@ -109,7 +109,13 @@ def dihedral_angles(V, F, edges) -> np.ndarray:
 
 def _orient(a, b, c, d) -> np.ndarray:
     """Six times the signed volume of the tetrahedra ``(a, b, c, d)`` (rows)."""
-    u, v, w = b - a, c - a, d - a
+    return _orient_uv(a, b - a, c - a, d)
+
+
+def _orient_uv(a, u, v, d) -> np.ndarray:
+    """:func:`_orient` ``(a, b, c, d)`` given ``u = b - a`` and ``v = c - a`` (a triangle's edge
+    vectors, computed once per face where it meets many points)."""
+    w = d - a
     return (u[:, 0] * (v[:, 1] * w[:, 2] - v[:, 2] * w[:, 1])
             - u[:, 1] * (v[:, 0] * w[:, 2] - v[:, 2] * w[:, 0])
             + u[:, 2] * (v[:, 0] * w[:, 1] - v[:, 1] * w[:, 0]))
@@ -243,7 +249,7 @@ def self_intersecting_pairs(V, F, faces=None) -> np.ndarray:
     # A triangle entirely on one side of the other's plane (touching it at most) cannot
     # cross it: most candidate pairs end here, after six volumes instead of thirty.
     straddle = np.ones(a.size, dtype=bool)
-    for e, f, tri_e in ((b, a, Fb), (a, b, Fa)):
+    for f, tri_e in ((a, Fb), (b, Fa)):  # face f's plane, the other face's corners
         A, u, v = P[f, 0], u_r[f], v_r[f]
         d = [_orient_uv(A, u, v, V[tri_e[:, k]]) for k in range(3)]
         below = (d[0] <= tol) & (d[1] <= tol) & (d[2] <= tol)
@@ -257,14 +263,6 @@ def self_intersecting_pairs(V, F, faces=None) -> np.ndarray:
             Pk, Qk = V[tri_e[:, k]], V[tri_e[:, (k + 1) % 3]]
             hit |= _segments_cross_triangles(Pk, Qk, A, B, C, tol)
     return reach[np.stack([a[hit], b[hit]], axis=1)]
-
-
-def _orient_uv(a, u, v, d) -> np.ndarray:
-    """:func:`_orient` ``(a, b, c, d)`` given ``u = b - a`` and ``v = c - a`` (the same arithmetic)."""
-    w = d - a
-    return (u[:, 0] * (v[:, 1] * w[:, 2] - v[:, 2] * w[:, 1])
-            - u[:, 1] * (v[:, 0] * w[:, 2] - v[:, 2] * w[:, 0])
-            + u[:, 2] * (v[:, 0] * w[:, 1] - v[:, 1] * w[:, 0]))
 
 
 # Thresholds of the verdict. A seam face is a face with a vertex on the glued boundary.

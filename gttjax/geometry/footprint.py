@@ -178,7 +178,7 @@ class _NeighbourMean:
 
     Sums by ``np.bincount`` over each face's three edges in both directions, in the order
     ``np.add.at`` took them one edge slot at a time (so each vertex's sum adds the same terms
-    in the same order: the same bits), about 10x faster than ``np.add.at``.
+    in the same order: the same bits), several times faster than ``np.add.at``.
     """
 
     def __init__(self, F, n_vertices: int):
