@@ -196,11 +196,11 @@ def test_footprint_flips_and_smoothing_match_their_one_edge_at_a_time_forms(monk
     exact = fp._corner
     monkeypatch.setattr(fp, "_corner", lambda *a: flips.append(1) or exact(*a))
     footprint_mesh(heights, "disk", frac)
-    skipped_some = len(flips)
+    exact_tests_with_shortcut = len(flips)
     flips.clear()
     monkeypatch.setattr(fp, "_clearly_delaunay", lambda XY, F, entries, edge_face: np.zeros(len(entries), bool))
     plain = footprint_mesh(heights, "disk", frac)
-    assert 0 < skipped_some < len(flips)  # the exact test ran on fewer edges, not on none
+    assert 0 < exact_tests_with_shortcut < len(flips)  # the exact test ran on fewer edges, not on none
     for x, y in zip(fast, plain):
         assert np.array_equal(x, y)
 

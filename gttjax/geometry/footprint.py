@@ -194,13 +194,10 @@ class _NeighbourMean:
     def __call__(self, X) -> np.ndarray:
         X = np.asarray(X)
         gathered = X[self.src]
-        if X.ndim == 1:
-            nbr_sum = np.bincount(self.dst, weights=gathered, minlength=self.n)
-        else:
-            nbr_sum = np.stack([np.bincount(self.dst, weights=gathered[:, c], minlength=self.n)
-                                for c in range(X.shape[1])], axis=1)
+        nbr_sum = np.stack([np.bincount(self.dst, weights=gathered[:, c], minlength=self.n)
+                            for c in range(X.shape[1])], axis=1)
         out = X.copy()
-        out[self.has] = nbr_sum[self.has] / (self.deg[self.has, None] if X.ndim > 1 else self.deg[self.has])
+        out[self.has] = nbr_sum[self.has] / self.deg[self.has, None]
         return out
 
 
@@ -281,13 +278,11 @@ def _clearly_delaunay(XY, F, entries, edge_face) -> np.ndarray:
             opp_g.append(F[twin[0], (twin[1] + 2) % 3])
     if not idx:
         return out
+    from ..quality import corner_angle
+
     u, v, p, q = (np.asarray(a, dtype=np.int64) for a in (us, vs, opp_f, opp_g))
-
-    def corner(P, Q, R):
-        a, b = Q - P, R - P
-        return np.arctan2(np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])
-
-    total = corner(XY[p], XY[u], XY[v]) + corner(XY[q], XY[v], XY[u])
+    P = np.column_stack([XY, np.zeros(XY.shape[0])])  # the layout in the plane z = 0
+    total = corner_angle(P[p], P[u], P[v]) + corner_angle(P[q], P[v], P[u])
     out[np.asarray(idx)] = (p != q) & (total < np.pi - 1e-9)
     return out
 
