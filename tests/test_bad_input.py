@@ -184,6 +184,37 @@ def test_ids_are_integers_in_range_never_truncated_or_wrapped(spot):
         build_problem(P.V_source, P.F_source, np.r_[P.fixed_ids[:-1], -1])
 
 
+def test_a_patch_made_on_another_mesh_is_refused_before_any_work(spot, grid, tmp_path):
+    # A Patch holds ids into the mesh it was made on. Spot saved as STL and loaded again has
+    # the same faces in another vertex numbering: before this check the transfer ran on the
+    # mismatched ids and stopped in the stitch with "internal error: 95 unreferenced vertices".
+    import dataclasses
+
+    import trimesh
+
+    V, F, patch = spot
+    path = tmp_path / "spot.stl"
+    trimesh.Trimesh(V, F, process=False).export(path)
+    V2, F2 = gttjax.load_mesh(path)
+    assert not np.array_equal(F2, F)  # renumbered: the case this test is about
+    heights = bumpy_heights(32, amplitude=0.05, seed=0)
+    with _quick(), pytest.raises(PatchError, match="vertex ids, faces, boundary differ.*made on"):
+        transfer(path, patch, heights, resolution=32)
+    with _quick(), pytest.raises(PatchError, match="give no patch.*another mesh"):
+        transfer(grid, patch, heights, resolution=32)  # face ids past this base's faces
+    # Each part is checked: a boundary that is not the patch's own loop, local faces that
+    # are not its faces.
+    loop = patch.boundary.copy()
+    loop[0] = patch.interior[0]
+    with _quick(), pytest.raises(PatchError, match="its boundary differ"):
+        transfer((V, F), dataclasses.replace(patch, boundary=loop), heights, resolution=32)
+    with _quick(), pytest.raises(PatchError, match="its faces differ"):
+        transfer((V, F), dataclasses.replace(patch, faces=patch.faces[:, [0, 2, 1]]), heights, resolution=32)
+    # The same patch made on the loaded STL fits it.
+    own = geodesic_disk_patch(V2, F2, np.array(DEMO_CENTER), DEMO_RADIUS)
+    assert transfer(path, own, heights, resolution=32).quality["ok"]
+
+
 def test_a_base_surface_must_match_the_source():
     # The base surface that bends the MVE encoding: one finite row per source vertex, unit normals.
     P = cylinder_problem(10)

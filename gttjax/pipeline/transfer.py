@@ -142,7 +142,26 @@ def _as_texture(texture, options) -> Texture:
 
 
 def _as_patch(F, patch) -> Patch:
-    return patch if isinstance(patch, Patch) else patch_from_faces(F, patch)
+    """The patch of ``F`` that ``patch`` names: face ids, or a :class:`Patch` — which holds ids
+    into the mesh it was made on, so it is checked against ``F`` (rebuilt from its face ids:
+    the same vertices, local faces and boundary, or a :class:`PatchError`)."""
+    if not isinstance(patch, Patch):
+        return patch_from_faces(F, patch)
+    given = [np.asarray(a) for a in (patch.face_ids, patch.vertex_ids, patch.faces, patch.boundary)]
+    try:
+        own = patch_from_faces(F, given[0])
+    except PatchError as e:
+        raise PatchError(f"the patch does not fit this base: its face ids, on this base's faces, give no patch "
+                         f"({e}); was it made on another mesh?") from e
+    same = [np.array_equal(a, b) for a, b in zip(given[:3], (own.face_ids, own.vertex_ids, own.faces))]
+    same.append(given[3].shape == own.boundary.shape and np.array_equal(np.sort(given[3]), np.sort(own.boundary)))
+    if not all(same):
+        what = [name for name, ok in zip(("face ids", "vertex ids", "faces", "boundary"), same) if not ok]
+        raise PatchError(f"the patch does not fit this base: its {', '.join(what)} differ from those this base's "
+                         "faces give for its face ids. A Patch holds ids into the mesh it was made on: make it "
+                         "on this base (the same file loaded in another format, an STL say, can number its "
+                         "vertices differently)")
+    return patch
 
 
 @needs_x64
