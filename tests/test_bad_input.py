@@ -215,6 +215,23 @@ def test_a_patch_made_on_another_mesh_is_refused_before_any_work(spot, grid, tmp
     assert transfer(path, own, heights, resolution=32).quality["ok"]
 
 
+def test_a_base_whose_faces_share_no_vertices_is_named_as_such(spot):
+    # A triangle soup (an STL's arrays as read, before merging): every face its own three
+    # vertices. Its patches are "not connected"; the error says why and what to do.
+    V, F, patch = spot
+    soup_V = V[F.ravel()]
+    soup_F = np.arange(soup_V.shape[0]).reshape(-1, 3)
+    heights = bumpy_heights(16, amplitude=0.05, seed=0)
+    with _quick(), pytest.raises(PatchError, match="not connected.*sit exactly where other vertices.*merge"):
+        transfer((soup_V, soup_F), patch.face_ids, heights, resolution=16)
+    with pytest.raises(PatchError, match="not a disk.*not connected.*sit exactly where other vertices.*merge"):
+        geodesic_disk_patch(soup_V, soup_F, np.array(DEMO_CENTER), DEMO_RADIUS)
+    # On a merged base a patch of two pieces is just that: no note.
+    far = int(np.argmax(np.linalg.norm(V[F].mean(axis=1) - np.array(DEMO_CENTER), axis=1)))
+    with pytest.raises(PatchError, match=r"not connected: its faces form 2 components$"):
+        transfer((V, F), np.r_[patch.face_ids, far], heights, resolution=16)
+
+
 def test_a_base_surface_must_match_the_source():
     # The base surface that bends the MVE encoding: one finite row per source vertex, unit normals.
     P = cylinder_problem(10)

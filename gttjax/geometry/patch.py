@@ -118,6 +118,24 @@ def patch_from_vertices(F_base, vertex_ids) -> Patch:
 EXACT_GEODESIC_LIMIT = 20_000  # vertices near the centre above which "auto" uses the heat method
 
 
+def unmerged_note(V_base, vertex_ids) -> str:
+    """A note for a patch error, where some of ``vertex_ids`` sit exactly where other vertices
+    of the base sit: faces there do not share their vertices (a triangle soup, an STL's
+    arrays as read, open UV seams), so faces that touch are not connected. Empty otherwise.
+    Sorts the whole base: for error paths only."""
+    V = np.asarray(V_base, dtype=np.float64)
+    ids = np.unique(np.asarray(vertex_ids, dtype=np.int64))
+    if ids.size == 0 or V.ndim != 2:
+        return ""
+    _, inverse, counts = np.unique(V, axis=0, return_inverse=True, return_counts=True)
+    shared = int(np.sum(counts[inverse.ravel()[ids]] > 1))
+    if not shared:
+        return ""
+    return (f"; {shared} of its vertices sit exactly where other vertices of the base do, so faces that touch "
+            "there share no vertex (a triangle soup, or open UV seams): merge duplicate vertices first "
+            "(gttjax.load_mesh does, as does trimesh's merge_vertices)")
+
+
 def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "auto",
                         smooth: bool = True) -> Patch:
     """The faces within geodesic distance ``radius`` of ``center`` (a vertex id or a point).
@@ -209,8 +227,10 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
                 best, lo = float(steps[mid]), mid + 1
         hint = (f"; around vertex {source} it is a disk up to radius {best:.6g} (largest found)" if best is not None
                 else "")
+        inside = dist <= radius
+        within = np.flatnonzero(inside[F[:, 0]] & inside[F[:, 1]] & inside[F[:, 2]])
         raise PatchError(f"the geodesic disk of radius {radius:.6g} around vertex {source} is not a disk: {exc}"
-                         f"{hint}") from exc
+                         f"{hint}{unmerged_note(V, F[within])}") from exc
 
 
 def _disk_within(V, F, dist, radius, source, near, smooth) -> Patch:

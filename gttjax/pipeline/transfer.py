@@ -13,7 +13,7 @@ from .. import _args as A
 from .._config import needs_x64
 from ..errors import GTTError, PatchError, QualityError, TextureError
 from ..geometry.io import load_mesh
-from ..geometry.patch import Patch, patch_from_faces
+from ..geometry.patch import Patch, patch_from_faces, unmerged_note
 from ..geometry.validation import validated_mesh
 from ..models import BaseSurface, build_problem, solve_lap, solve_mve, solve_ncc
 from ..quality import correspondence_stretch, relief_gain, self_intersecting_pairs
@@ -141,12 +141,19 @@ def _as_texture(texture, options) -> Texture:
     raise TextureError("texture must be a Texture, a file path, a 2D height array or a (V, F) pair")
 
 
-def _as_patch(F, patch) -> Patch:
-    """The patch of ``F`` that ``patch`` names: face ids, or a :class:`Patch` — which holds ids
-    into the mesh it was made on, so it is checked against ``F`` (rebuilt from its face ids:
-    the same vertices, local faces and boundary, or a :class:`PatchError`)."""
+def _as_patch(V, F, patch) -> Patch:
+    """The patch of ``(V, F)`` that ``patch`` names: face ids, or a :class:`Patch` — which holds
+    ids into the mesh it was made on, so it is checked against ``F`` (rebuilt from its face
+    ids: the same vertices, local faces and boundary, or a :class:`PatchError`)."""
     if not isinstance(patch, Patch):
-        return patch_from_faces(F, patch)
+        try:
+            return patch_from_faces(F, patch)
+        except PatchError as e:
+            ids = np.asarray(patch).astype(np.int64)  # (valid ids: the check that failed came after theirs)
+            note = unmerged_note(V, F[ids].ravel()) if "not connected" in str(e) else ""
+            if note:
+                raise PatchError(f"{e}{note}") from e
+            raise
     given = [np.asarray(a) for a in (patch.face_ids, patch.vertex_ids, patch.faces, patch.boundary)]
     try:
         own = patch_from_faces(F, given[0])
@@ -416,7 +423,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     say("patch")
     V_I, F_I, was_watertight = _as_base(base)
     V_base, F_base = V_I, F_I
-    P = _as_patch(F_I, patch)
+    P = _as_patch(V_I, F_I, patch)
     tex = _as_texture(texture, dict(height=height, relief=relief, resolution=resolution, footprint=footprint,
                                     falloff=falloff))
     times["patch"] = time.perf_counter() - t0
