@@ -298,20 +298,35 @@ def _transfer(args) -> int:
 
     _check_outputs([("-o/--output", args.output, MESH_SUFFIXES), ("--report", args.report, None),
                     ("--render", args.render, (".png",))], [args.base, args.texture, args.patch_faces])
+    if args.patch_center is not None and args.patch_radius is None:
+        raise CLIError("--patch-center needs --patch-radius")
     V, F = gttjax.load_mesh(args.base)
     if args.patch_center is not None:
-        if args.patch_radius is None:
-            raise CLIError("--patch-center needs --patch-radius")
         patch = geodesic_disk_patch(V, F, np.array(args.patch_center), args.patch_radius)
     else:
-        try:
-            ids = np.loadtxt(args.patch_faces, dtype=np.int64, ndmin=1)
-        except (OSError, ValueError) as exc:
-            raise CLIError(f"cannot read patch face ids from {args.patch_faces}: {exc}") from exc
-        patch = patch_from_faces(F, ids)
+        patch = patch_from_faces(F, read_face_ids(args.patch_faces))
     say(f"patch: {patch.n_vertices} vertices, {patch.boundary.size} on its boundary")
     result, problem = _run_transfer((V, F), patch, args.texture, args.method, args, say)
     return _finish(result, problem, args, lambda: _write_outputs(result, args.output, args.report, args.render, say))
+
+
+def read_face_ids(path) -> np.ndarray:
+    """The face ids of a ``--patch-faces`` file: integers separated by any whitespace, over any
+    number of lines (``#`` starts a comment)."""
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CLIError(f"cannot read patch face ids from {path}: {exc}") from exc
+    tokens = " ".join(line.split("#", 1)[0] for line in text.splitlines()).split()
+    ids = np.empty(len(tokens), dtype=np.int64)
+    for k, token in enumerate(tokens):
+        try:
+            ids[k] = int(token)
+        except (ValueError, OverflowError):
+            raise CLIError(f"{path}: value {k + 1}, {token!r}, is not a face id (a whole number)") from None
+    if ids.size == 0:
+        raise CLIError(f"{path} holds no face ids")
+    return ids
 
 
 CACHE_ENV = "GTTJAX_COMPILATION_CACHE"

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import gttjax
-from gttjax.cli import compilation_cache_dir, main
+from gttjax.cli import compilation_cache_dir, main, read_face_ids
 
 from .conftest import DATA
 
@@ -53,6 +53,23 @@ def test_bad_input_is_one_line_and_nonzero(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and err[0].startswith("gttjax: error: mesh file not found")
     assert not (tmp_path / "o.ply").exists()
+
+
+def test_patch_face_files_hold_ids_over_any_lines(tmp_path, capsys):
+    # "whitespace separated": lines of any length (np.loadtxt refused lines of unequal
+    # length, "the number of columns changed"), comments after #.
+    ids = np.arange(40, 75)
+    path = tmp_path / "faces.txt"
+    path.write_text("# the patch\n" + " ".join(map(str, ids[:7])) + "\n" + "\t".join(map(str, ids[7:10]))
+                    + "  # three\n\n" + "\n".join(map(str, ids[10:])) + "\n")
+    np.testing.assert_array_equal(read_face_ids(path), ids)
+    for text, message in (("1 2 3\n4 five\n", "value 5, 'five', is not a face id"),
+                          ("1 2.5\n", "value 2, '2.5', is not a face id"), ("# none\n\n", "holds no face ids")):
+        path.write_text(text)
+        code = main(["transfer", str(DATA / "bunny.off"), "--texture", "x.png", "--patch-faces", str(path),
+                     "-o", str(tmp_path / "o.ply")])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and message in err[0], err
 
 
 def test_never_overwrites_an_input(tmp_path, capsys):
