@@ -187,7 +187,10 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
     base : path, trimesh.Trimesh or (V, F)
         The base mesh ``M_I`` (any genus, with or without boundary).
     patch : Patch or (k,) int array of face ids
-        The patch ``P``; see :func:`gttjax.geometry.geodesic_disk_patch` to make one.
+        The patch ``P``; see :func:`gttjax.geometry.geodesic_disk_patch` to make one. A
+        :class:`~gttjax.geometry.Patch` holds ids into the mesh it was made on: it must be
+        made on this base (checked; a mesh loaded from another format may number its
+        vertices differently).
     texture : Texture, path, 2D height array, or (V, F) detail mesh
         The geometric texture ``M_S``.
     method : ``"mve"`` | ``"ncc"`` | ``"lap"``
