@@ -118,16 +118,21 @@ def patch_from_vertices(F_base, vertex_ids) -> Patch:
 EXACT_GEODESIC_LIMIT = 20_000  # vertices near the centre above which "auto" uses the heat method
 
 
-def unmerged_note(V_base, vertex_ids) -> str:
-    """A note for a patch error, where some of ``vertex_ids`` sit exactly where other vertices
-    of the base sit: faces there do not share their vertices (a triangle soup, an STL's
-    arrays as read, open UV seams), so faces that touch are not connected. Empty otherwise.
-    Sorts the whole base: for error paths only."""
-    V = np.asarray(V_base, dtype=np.float64)
-    ids = np.unique(np.asarray(vertex_ids, dtype=np.int64))
-    if ids.size == 0 or V.ndim != 2:
+def unmerged_note(V_base, F_base, face_ids) -> str:
+    """A note for a patch error, where some vertices of the faces ``face_ids`` sit exactly
+    where other vertices of the base sit: faces there do not share their vertices (a triangle
+    soup, an STL's arrays as read, open UV seams), so faces that touch are not connected.
+    Empty otherwise, and for ids that name no faces of ``F_base``. Sorts the whole base: for
+    error paths only."""
+    try:
+        face_ids = index_array("patch face ids", face_ids, len(F_base), what="face ids", error=PatchError)
+    except PatchError:
         return ""
-    _, inverse, counts = np.unique(V, axis=0, return_inverse=True, return_counts=True)
+    ids = np.unique(np.asarray(F_base)[face_ids])
+    if ids.size == 0:
+        return ""
+    _, inverse, counts = np.unique(np.asarray(V_base, dtype=np.float64), axis=0, return_inverse=True,
+                                   return_counts=True)
     shared = int(np.sum(counts[inverse.ravel()[ids]] > 1))
     if not shared:
         return ""
@@ -227,16 +232,19 @@ def geodesic_disk_patch(V_base, F_base, center, radius: float, method: str = "au
                 best, lo = float(steps[mid]), mid + 1
         hint = (f"; around vertex {source} it is a disk up to radius {best:.6g} (largest found)" if best is not None
                 else "")
-        inside = dist <= radius
-        within = np.flatnonzero(inside[F[:, 0]] & inside[F[:, 1]] & inside[F[:, 2]])
         raise PatchError(f"the geodesic disk of radius {radius:.6g} around vertex {source} is not a disk: {exc}"
-                         f"{hint}{unmerged_note(V, F[within])}") from exc
+                         f"{hint}{unmerged_note(V, F, _faces_within(F, dist, radius))}") from exc
+
+
+def _faces_within(F, dist, radius) -> np.ndarray:
+    """The faces whose three vertices lie within ``dist <= radius``."""
+    inside = dist <= radius
+    return np.flatnonzero(inside[F[:, 0]] & inside[F[:, 1]] & inside[F[:, 2]])
 
 
 def _disk_within(V, F, dist, radius, source, near, smooth) -> Patch:
     """The patch of the faces whose three vertices lie within ``dist <= radius``, holes filled."""
-    inside = dist <= radius
-    faces = np.flatnonzero(inside[F[:, 0]] & inside[F[:, 1]] & inside[F[:, 2]])
+    faces = _faces_within(F, dist, radius)
     # Keep the component around the centre: a radius can also catch far-away pieces.
     touching = (F[faces] == source).any(axis=1)
     if touching.any():

@@ -149,8 +149,7 @@ def _as_patch(V, F, patch) -> Patch:
         try:
             return patch_from_faces(F, patch)
         except PatchError as e:
-            ids = np.asarray(patch).astype(np.int64)  # (valid ids: the check that failed came after theirs)
-            note = unmerged_note(V, F[ids].ravel()) if "not connected" in str(e) else ""
+            note = unmerged_note(V, F, patch)
             if note:
                 raise PatchError(f"{e}{note}") from e
             raise
