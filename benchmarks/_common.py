@@ -47,18 +47,6 @@ def cylinder(n: int, seed: int = 0, rough: bool = False):
     return P, prob
 
 
-def timed_into(totals: dict, name: str, fn):
-    """``fn`` wrapped to add its wall time to ``totals[name]`` at every call (for host callbacks,
-    which run on XLA's threads where cProfile does not look; wrap before the first trace)."""
-    def wrapped(*a):
-        t0 = time.perf_counter()
-        out = fn(*a)
-        totals[name] += time.perf_counter() - t0
-        return out
-
-    return wrapped
-
-
 def median_time(fn, repeats: int = 3):
     """Median wall time of ``fn()`` over ``repeats`` runs, and the last result."""
     times, out = [], None

@@ -20,21 +20,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import fmt, machine, median_time, table, timed_into, write_section
-import gttjax.differentiable as differentiable
-import gttjax.solvers.preconditioner as preconditioner
+from _common import fmt, machine, median_time, table, write_section
+from gttjax.solvers import host_call
 from gttjax.differentiable import heightmap_source, transfer_solve, transfer_topology
 from gttjax.examples import cylinder_problem
 
+# The host side of every solve (factorisations and preconditioner applications), as gttjax
+# times it (host_call.host_time), by the names of its host functions.
+HOST = ("factor_differentiable", "preconditioner_apply")
 
-HOST = {"factor": 0.0, "apply": 0.0}
+
+def _host_seconds(before, after):
+    return sum(after.get(n, (0, 0.0))[1] - before.get(n, (0, 0.0))[1] for n in HOST)
 
 
 def main():
-    # Time the host side (factorisations and preconditioner applications) of every solve: the
-    # callbacks are looked up when the solves are traced, so wrap them before compiling.
-    differentiable._build_factor = timed_into(HOST, "factor", differentiable._build_factor)
-    preconditioner._apply_host = timed_into(HOST, "apply", preconditioner._apply_host)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--size", type=int, default=64)
     p.add_argument("--batch", type=int, default=16)
@@ -64,12 +64,12 @@ def main():
 
     loop()
     vmapped()  # compile both
-    HOST.update(factor=0.0, apply=0.0)
+    before = host_call.host_time()
     t_loop, outs = median_time(loop, args.repeats)
-    host_loop = (HOST["factor"] + HOST["apply"]) / args.repeats
-    HOST.update(factor=0.0, apply=0.0)
+    middle = host_call.host_time()
     t_vmap, (xs, its, conv) = median_time(vmapped, args.repeats)
-    host_vmap = (HOST["factor"] + HOST["apply"]) / args.repeats
+    host_loop = _host_seconds(before, middle) / args.repeats
+    host_vmap = _host_seconds(middle, host_call.host_time()) / args.repeats
     looped = np.stack([np.asarray(o[0]) for o in outs])
     diff = float(np.abs(np.asarray(xs) - looped).max() / np.abs(looped).max())
     assert bool(np.all(conv)) and all(bool(o[2]) for o in outs)

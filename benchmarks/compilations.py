@@ -1,8 +1,7 @@
 """How often a sweep of transfers compiles the Gauss-Newton step, under two bucket policies.
 
-The compiled Gauss-Newton step (``jit(_step)``) calls back into Python for its
-preconditioner, so JAX never keeps it in its on-disk compilation cache: every process compiles
-it once per padded shape. The shapes are set by the texture's unknown rows, its fixed
+A process without a compilation cache (the two here have none) compiles the Gauss-Newton step
+(``jit(_step)``) once per padded shape. The shapes are set by the texture's unknown rows, its fixed
 (boundary) vertices and its faces. This script runs one sweep of GTT-MVE transfers on Spot
 (the bundled gravel at several resolutions, geodesic disks of several radii around the demo's
 centre) in two fresh processes:

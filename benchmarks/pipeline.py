@@ -81,8 +81,8 @@ def main():
                  ["solve: setup (s)", "solve: iterations (s)"], rows)
     note = (f"`gttjax demo --no-render` as a fresh process (imports, JIT compilation and all): {fresh[0]:.2f} s "
             f"the first time, {fresh[1]:.2f} s once the command line's compilation cache holds the programs of "
-            "that first run (the Gauss-Newton step, which calls back into Python for its preconditioner, is "
-            "compiled in every process).")
+            "that first run (the Gauss-Newton step included; a process still traces and lowers each program "
+            "to find it there).")
     print(text), print(note)
     # One section per factorisation backend: the default (SuperLU) and any optional one run with
     # GTTJAX_FACTORIZATION=..., side by side.

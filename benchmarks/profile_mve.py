@@ -9,18 +9,19 @@ import argparse
 import cProfile
 import pstats
 
-from _common import cylinder, fmt, machine, table, timed_into, write_section
+from _common import cylinder, fmt, machine, table, write_section
 from gttjax.models import solve_mve
-from gttjax.solvers import gauss_newton, preconditioner
+from gttjax.solvers import host_call
 
-# Host callbacks run on XLA's threads, which cProfile does not see: timed by wrappers instead
-# (installed before the first solve traces them).
-HOST = {"apply": 0.0, "refresh": 0.0}
+# Host calls run on XLA's threads, which cProfile does not see: gttjax times them itself
+# (host_call.host_time), by the name each host function is registered under.
+HOST = {"apply": ("preconditioner_apply",),
+        "refresh": ("factor_gauss_newton_matrix_double", "factor_gauss_newton_matrix_single")}
 
 
-preconditioner._apply_host = timed_into(HOST, "apply", preconditioner._apply_host)
-for _p, _f in list(gauss_newton._FACTOR_IN.items()):
-    gauss_newton._FACTOR_IN[_p] = timed_into(HOST, "refresh", _f)
+def _host_seconds(before, after, names):
+    return sum(after.get(n, (0, 0.0))[1] - before.get(n, (0, 0.0))[1] for n in names)
+
 
 COMPONENTS = {
     "set-up (`mve_model`: encoding, checks, weight matrix, factorisation)": ("models.py", "mve_model"),
@@ -28,8 +29,8 @@ COMPONENTS = {
     "  CHOLMOD numeric factorisation": ("~", "<built-in method cvxopt.cholmod.numeric>"),
     "Gauss-Newton loop (`gauss_newton.solve`)": ("gauss_newton.py", "solve"),
     "  compiled optimistix steps (linearise, CG, line search)": ("equinox/_jit.py", "__call__"),
-    "    preconditioner applications (host callback)": ("host", "apply"),
-    "    Gauss-Newton matrix refreshes (host callback: assemble + factor)": ("host", "refresh"),
+    "    preconditioner applications (host call)": ("host", "apply"),
+    "    Gauss-Newton matrix refreshes (host call: assemble + factor)": ("host", "refresh"),
 }
 
 
@@ -39,25 +40,26 @@ def main():
     args = p.parse_args()
     _, prob = cylinder(args.size)
     solve_mve(prob, tol=1e-8)  # warm: compile
-    HOST.update(apply=0.0, refresh=0.0)
+    before = host_call.host_time()
     prof = cProfile.Profile()
     prof.enable()
     res = solve_mve(prob, tol=1e-8)
     prof.disable()
+    after = host_call.host_time()
     stats = pstats.Stats(prof).stats
     total = res.timings["total"]
     rows = []
     for label, (file, func) in COMPONENTS.items():
         if file == "host":
-            cum = HOST[func]
+            cum = _host_seconds(before, after, HOST[func])
         else:
             cum = sum(v[3] for (f, _, name), v in stats.items() if name == func and (file == "~" or f.endswith(file)))
         rows.append([label, fmt(cum), f"{100 * cum / total:.0f}%"])
     text = table(["component", "seconds", "share of the solve"], rows)
     note = (f"Total {total:.2f} s (setup {res.timings['setup']:.2f} s, iterations {res.timings['solve']:.2f} s), "
             f"{res.iterations} Gauss-Newton iterations, {sum(res.history['cg_iterations'])} CG iterations in all. "
-            "Indented rows are part of the row above them; the host callbacks run on XLA's threads and are "
-            "timed by wrappers (cProfile sees only the main thread).")
+            "Indented rows are part of the row above them; the host calls run on XLA's threads and are "
+            "timed by gttjax itself (`host_call.host_time`; cProfile sees only the main thread).")
     print(text), print(note)
     write_section("profile", f"## Where a {args.size}² GTT-MVE solve spends its time (`python benchmarks/profile_mve.py`)\n\n"
                   f"{machine()}; warm, one profiled solve (cProfile adds some overhead).\n\n{text}\n\n{note}\n")

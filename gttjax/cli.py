@@ -352,9 +352,9 @@ def compilation_cache_dir(environ=None, jax_dir=None) -> str | None:
 
 def _enable_compilation_cache(jax) -> None:
     """Keep compiled programs between runs (a later ``gttjax`` process loads them instead of
-    compiling; see ``benchmarks/pipeline.py``). Programs that call back into Python — the
-    Gauss-Newton step, whose preconditioner is a host factor — are not cacheable by JAX and
-    are compiled in every process. A folder that cannot be made means no cache, not an error."""
+    compiling; see ``benchmarks/pipeline.py``), the Gauss-Newton step among them (its
+    preconditioner is a host call that JAX can cache: :mod:`gttjax.solvers.host_call`). A
+    folder that cannot be made means no cache, not an error."""
     folder = compilation_cache_dir(jax_dir=jax.config.jax_compilation_cache_dir)
     if folder is None:
         return

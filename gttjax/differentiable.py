@@ -151,6 +151,7 @@ def energy(x, topo, data, method):
 
 
 # ---------------------------------------------------------------- host preconditioner
+@preconditioner.factor_builder("differentiable")
 def _build_factor(w, nbr, mask, row_mask, handle_rows, handle_mask, lam):
     """The factor of ``A_uᵀA_u + 2λSᵀS``: the same matrix as :class:`DirichletLeastSquares`."""
     n = int(row_mask.sum())

@@ -25,9 +25,7 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
 
 # XLA:CPU's older loop emitters instead of its MLIR fusion emitters: the Gauss-Newton step
 # (jit(_step)) compiles markedly faster with them (a scratch timing of a 32² transfer's step).
-# That program calls back into Python for its preconditioner, and JAX never caches such a
-# program on disk, so every process of the suite (both workers, each command-line subprocess)
-# compiles each variant of it anew. Results may differ from the fusion emitters' in the last
+# Results may differ from the fusion emitters' in the last
 # bits (a reduction's order, a transcendental function's code), as they may between
 # optimisation levels; no test compares across the two, and the tests whose solve paths
 # depend on round-off (the fold guard's careful steps) pass with either

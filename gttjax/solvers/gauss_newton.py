@@ -12,7 +12,7 @@ and :func:`gttjax.differentiable.transfer_solve` (which runs :class:`ArmijoGauss
   inexact-Newton forcing term, whose preconditioner is refreshed when it is poor, and which
   holds the stopping tests (below);
 * :class:`NormalPCG` — a lineax solver: preconditioned CG on ``AᵀA`` (never formed), the
-  preconditioner a host sparse factor reached through ``jax.pure_callback`` by a token
+  preconditioner a host sparse factor reached through a host call by a token
   (:mod:`gttjax.solvers.preconditioner`: no shared slot, so concurrent solves keep their own
   factors); :class:`SymmetricPCG` — the same for the implicit derivative's Hessian solves;
 * the residual wrapped in ``jax.custom_jvp`` whose JVP is the block-sparse one-ring product
@@ -108,7 +108,7 @@ from ..geometry.topology import column_colouring
 from ..jacobians.blocks import jacobian_blocks
 from ..jacobians.operator import BlockSparseJacobian, FaceJacobian
 from . import mve_system as mv
-from . import preconditioner
+from . import host_call, preconditioner
 from ._compile import CompileTimer
 from .cg import pcg, tree_dot
 from .cholesky import SparseCholesky
@@ -449,7 +449,8 @@ class _BlockSolve:
 
 # One host function per precision (stable objects: the compiled step that calls back into
 # one is reused from problem to problem).
-_FACTOR_IN = {p: functools.partial(_factor_gauss_newton_matrix, precision=p) for p in ("double", "single")}
+_FACTOR_IN = {p: preconditioner.factor_builder(f"gauss_newton_matrix_{p}")(
+    functools.partial(_factor_gauss_newton_matrix, precision=p)) for p in ("double", "single")}
 
 
 class GaussNewtonModel(eqx.Module):
@@ -982,7 +983,10 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
     fn = residual_with_block_jvp("full", assembly)
     converged, reason, refreshes = False, "max_iterations", 0
     ours = solver != "optimistix-lm"
-    with preconditioner.registered(model.lls.factor.solve, n) as token, CompileTimer() as ct:
+    # A host function's exception (a refresh that does not factor, say) fails the compiled step;
+    # reraise_host_errors raises it as itself.
+    with preconditioner.registered(model.lls.factor.solve, n) as token, CompileTimer() as ct, \
+            host_call.reraise_host_errors():
         opt = make_solver(solver, tol=tol, length=length, token=token, system=system,
                           colours=model.problem.layout.column_colours if ours else None,
                           jacobian=jacobian,

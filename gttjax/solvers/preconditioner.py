@@ -1,9 +1,11 @@
 """Host-side sparse factors as preconditioners of jitted solves: one mechanism, no shared slot.
 
-A jitted Krylov loop applies ``M⁻¹ r`` through ``jax.pure_callback``. The factor lives on the
-host (:class:`~gttjax.solvers.cholesky.SparseCholesky`), and the compiled program must not
-close over it — that would compile once per problem. Instead the program carries a **token**,
-an ``int64`` scalar naming the factor in a registry; the callback looks the token up.
+A jitted Krylov loop applies ``M⁻¹ r`` through a host call (:mod:`gttjax.solvers.host_call`:
+an XLA FFI target on CPU, so that JAX caches the compiled step on disk; ``jax.pure_callback``
+elsewhere). The factor lives on the host (:class:`~gttjax.solvers.cholesky.SparseCholesky`),
+and the compiled program must not close over it — that would compile once per problem.
+Instead the program carries a **token**, an ``int64`` scalar naming the factor in a registry;
+the host function looks the token up.
 Concurrent solves (threads, or the members of a ``vmap``) hold different tokens, so they
 never see each other's factors: two solves in two threads give the answers they give one
 after the other (``tests/test_solvers.py``).
@@ -13,9 +15,11 @@ Two ways to get a token:
 * :func:`registered` — a context manager around a solve whose factor is known on the host
   (the optimistix path);
 * :func:`factor_token` — inside a jitted function whose matrix is traced data (the
-  differentiable path): the factorisation itself runs in a callback and returns the token.
+  differentiable path, a preconditioner refresh): the factorisation itself runs in a host
+  call and returns the token. Its ``build`` is a module-level function made a
+  :func:`factor_builder` (a host call names its function, it does not close over it).
 
-Under ``vmap`` every callback is called once for the whole batch (``vmap_method=
+Under ``vmap`` every host call is made once for the whole batch (``vmap_method=
 "broadcast_all"``): one host call per CG iteration serves all members, and members sharing a
 factor are solved as one multi-right-hand-side solve.
 """
@@ -33,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import GTTError
+from . import host_call
 
 # Factors made by factor_token() stay until this many newer ones exist (least recently used
 # first out); registered() factors are released when their block ends.
@@ -96,6 +101,7 @@ def _lookup(token: int):
     return entry
 
 
+@host_call.host_function("preconditioner_apply")
 def _apply_host(token, r):
     token = np.asarray(token)
     r = np.asarray(r)
@@ -122,31 +128,47 @@ def _apply_host(token, r):
 def apply(token, r):
     """``M⁻¹ r`` on the first ``n`` rows of ``r`` with the factor named by ``token`` (identity on
     the padding rows below). Jittable and vmappable."""
-    return jax.pure_callback(_apply_host, jax.ShapeDtypeStruct(r.shape, r.dtype), token, r,
-                             vmap_method="broadcast_all")
+    return host_call.call(_apply_host, jax.ShapeDtypeStruct(r.shape, r.dtype), token, r)
+
+
+def _token_of(built) -> int:
+    return int(built) if isinstance(built, (int, np.integer)) else register(*built, pinned=False)
+
+
+def factor_builder(name: str):
+    """Decorator: make ``build`` (see :func:`factor_token`) a host function named ``name``.
+
+    The host side takes the arguments' per-member ranks first: under ``vmap`` its arrays come
+    with the batch's axes in front (the ranks array too, which so carries the batch's shape),
+    and it factors once per member."""
+
+    def decorate(build: Callable) -> Callable:
+        def host(ranks, *arrays):
+            batch = ranks.shape[:-1]
+            ranks = ranks.reshape(-1, ranks.shape[-1])[0]
+            if batch == ():
+                return np.asarray(_token_of(build(*arrays)), dtype=np.int64)
+            out = np.empty(batch, dtype=np.int64)
+            for idx in np.ndindex(*batch):
+                out[idx] = _token_of(build(*[a[idx] if a.ndim > s else a for a, s in zip(arrays, ranks)]))
+            return out
+
+        host.__name__ = host.__qualname__ = f"factor_{name}"
+        build.factor_host = host_call.host_function(f"factor_{name}")(host)
+        return build
+
+    return decorate
 
 
 def factor_token(build: Callable, *arrays):
     """Factor on the host from (traced) ``arrays`` and return the token of the factor.
 
-    ``build(*numpy_arrays)`` returns ``(solve, n)``, or an ``int``: an existing token, handed
-    back as it is (the build declined to factor). Jittable and vmappable (one factor per batch
-    member, in one host call).
+    ``build(*numpy_arrays)`` (a :func:`factor_builder`) returns ``(solve, n)``, or an ``int``:
+    an existing token, handed back as it is (the build declined to factor). Jittable and
+    vmappable (one factor per batch member, in one host call).
     """
-    ranks = [np.ndim(a) for a in arrays]  # per member: under vmap the host sees batch axes in front
-
-    def token_of(built):
-        return int(built) if isinstance(built, (int, np.integer)) else register(*built, pinned=False)
-
-    def host(*arrays):
-        arrays = [np.asarray(a) for a in arrays]
-        batch = np.broadcast_shapes(*[a.shape[: a.ndim - s] for a, s in zip(arrays, ranks)])
-        if batch == ():
-            return np.asarray(token_of(build(*arrays)), dtype=np.int64)
-        out = np.empty(batch, dtype=np.int64)
-        for idx in np.ndindex(*batch):
-            member = [a[idx] if a.ndim > s else a for a, s in zip(arrays, ranks)]
-            out[idx] = token_of(build(*member))
-        return out
-
-    return jax.pure_callback(host, jax.ShapeDtypeStruct((), jnp.int64), *arrays, vmap_method="broadcast_all")
+    host = getattr(build, "factor_host", None)
+    if host is None:
+        raise ValueError(f"{build!r} is not a factor_builder")
+    ranks = jnp.asarray([np.ndim(a) for a in arrays], dtype=jnp.int64)
+    return host_call.call(host, jax.ShapeDtypeStruct((), jnp.int64), ranks, *arrays)
