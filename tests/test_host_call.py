@@ -91,6 +91,20 @@ def test_where_no_ffi_target_serves_pure_callback_does_the_same(monkeypatch):
             jax.block_until_ready(use(jnp.full((2, 3), -1000.0), jnp.zeros(2)))
 
 
+def test_a_jaxlib_whose_ffi_the_handler_cannot_read_falls_back_to_pure_callback_with_a_warning(monkeypatch):
+    # The first host call of a process checks the FFI (the header's API version, a probe
+    # program); where that fails, every host call is a pure_callback, and the user is told.
+    assert host_call._check_ffi() is None  # this jaxlib passes
+    monkeypatch.setattr(host_call, "_usable", None)
+    monkeypatch.setattr(host_call, "_check_ffi", lambda: "jaxlib's XLA FFI API is 1.x, gttjax reads 0.x")
+    use = jax.jit(lambda x, k: _use(x, k))
+    x = jnp.arange(6.0).reshape(2, 3)
+    with pytest.warns(RuntimeWarning, match=r"fall back to jax.pure_callback \(jaxlib's XLA FFI API is 1.x"):
+        text = use.lower(x, jnp.zeros(2)).as_text()
+    assert "python_cpu_callback" in text and "gttjax_test_affine" not in text
+    assert np.array_equal(np.asarray(use(x, jnp.ones(2))[0]), 2 * np.asarray(x) + 1)
+
+
 def test_a_host_function_must_be_registered_once():
     with pytest.raises(ValueError, match="not a registered host function"):
         host_call.call(lambda x: x, jax.ShapeDtypeStruct((1,), jnp.float64), jnp.zeros(1))

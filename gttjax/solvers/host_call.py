@@ -8,12 +8,15 @@ every process compiled the step anew, the costliest compilation of a transfer.
 
 Here a host function is registered once, at import, as an XLA FFI custom-call target with a
 fixed name (``gttjax_<name>``), its handler a ``ctypes`` function that reads XLA's call frame
-(the stable C API of ``xla/ffi/api/c_api.h``, shipped with jaxlib) and calls the Python
-function on NumPy views of the buffers. The program then names its callee instead of pointing
+(the stable C API of ``xla/ffi/api/c_api.h``, shipped with jaxlib), calls the Python
+function on NumPy copies of the argument buffers and writes its results into XLA's. The program then names its callee instead of pointing
 at it, so it is cached like any other, and a later process that imports gttjax finds the same
 target under the same name. :func:`call` chooses at lowering time
 (``jax.lax.platform_dependent``): the FFI target on CPU, ``jax.pure_callback`` on any other
-platform (and everywhere if registration failed), so the code stays device-agnostic.
+platform, so the code stays device-agnostic. The first host call of a process checks that the
+handler can read this jaxlib's FFI (the API version of the headers jaxlib ships, then a probe
+program through a target); where it cannot, every host call is a ``pure_callback`` and a
+``RuntimeWarning`` says so.
 
 Both forms behave alike: the function gets NumPy copies of its arguments (under ``vmap`` with
 ``vmap_method="broadcast_all"`` the whole batch at once), returns arrays of the declared shapes
@@ -29,8 +32,10 @@ import itertools
 import re
 import threading
 import time
+import warnings
 from collections import OrderedDict
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Callable
 
 import jax
@@ -270,6 +275,56 @@ def host_function(name: str):
     return register
 
 
+# Whether the FFI targets work with this jaxlib: checked once, at the first host call of a
+# process (the header's API version, then one small program through a probe target).
+_usable: bool | None = None
+
+
+@host_function("probe")
+def _probe(x):
+    return 2.0 * x + 1.0
+
+
+def _probe_program(x):
+    return jax.ffi.ffi_call(_target("probe"), jax.ShapeDtypeStruct(x.shape, x.dtype))(x)
+
+
+def _check_ffi() -> str | None:
+    """Why the FFI targets cannot be used here, or ``None`` when they can."""
+    if _registered.get("probe") is None:
+        return "registering an XLA FFI target failed"
+    header = Path(jax.ffi.include_dir()) / "xla" / "ffi" / "api" / "c_api.h"
+    try:
+        major = re.search(r"#define XLA_FFI_API_MAJOR (\d+)", header.read_text())
+    except OSError:
+        major = None  # no headers shipped: the probe decides
+    if major is not None and int(major.group(1)) != _API_MAJOR:
+        return f"jaxlib's XLA FFI API is {major.group(1)}.x, gttjax reads {_API_MAJOR}.x"
+    x = np.arange(4.0)
+    try:
+        with jax.ensure_compile_time_eval():
+            y = np.asarray(jax.jit(_probe_program)(jax.device_put(x, jax.devices("cpu")[0])))
+    except Exception as exc:  # noqa: BLE001
+        return f"a probe through it failed ({type(exc).__name__}: {exc})"
+    if not np.array_equal(y, 2.0 * x + 1.0):
+        return "a probe through it returned wrong values"
+    return None
+
+
+def _ffi_usable() -> bool:
+    global _usable
+    if _usable is None:
+        with _register_lock:
+            if _usable is None:
+                why = _check_ffi()
+                if why is not None:
+                    warnings.warn(f"gttjax: host calls fall back to jax.pure_callback ({why}); programs "
+                                  "that call them are not kept in JAX's compilation cache", RuntimeWarning,
+                                  stacklevel=3)
+                _usable = why is None
+    return _usable
+
+
 def call(fn: Callable, result_shape_dtypes, *args, vmap_method: str = "broadcast_all"):
     """``fn(*args)`` on the host from a traced program, as ``jax.pure_callback`` would call it;
     ``fn`` must have been registered with :func:`host_function`."""
@@ -280,7 +335,7 @@ def call(fn: Callable, result_shape_dtypes, *args, vmap_method: str = "broadcast
     def by_callback(*a):
         return jax.pure_callback(_callbacks[name], result_shape_dtypes, *a, vmap_method=vmap_method)
 
-    if _registered[name] is None:
+    if _registered[name] is None or not _ffi_usable():
         return by_callback(*args)
 
     def by_target(*a):
