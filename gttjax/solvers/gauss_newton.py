@@ -447,8 +447,8 @@ class _BlockSolve:
         return self.factor.solve(B).reshape(3, n, k).transpose(1, 2, 0).reshape(n, 3 * k)
 
 
-# One host function per precision (stable objects: the compiled step that calls back into
-# one is reused from problem to problem).
+# One registered host function per precision (preconditioner.factor_builder): the compiled
+# step names it, so one compilation serves every problem of a size bucket.
 _FACTOR_IN = {p: preconditioner.factor_builder(f"gauss_newton_matrix_{p}")(
     functools.partial(_factor_gauss_newton_matrix, precision=p)) for p in ("double", "single")}
 
