@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._args import index_array, real
+from ._arrays import device_array
 from ._config import needs_x64
 from .descriptors import (
     bent_mve_heights,
@@ -66,7 +67,6 @@ def _mve_encoding_with_checks(V, rings):
 
 
 _mve_encoding_jit = jax.jit(_mve_encoding_with_checks)
-_fold_measure_jit = jax.jit(mv.fold_measure)
 
 
 @dataclass(frozen=True, eq=False)
@@ -157,11 +157,11 @@ class GTTProblem:
         """Per-vertex rows ``X`` (mesh order) in the local index space (padded)."""
         L = self.layout
         X = np.asarray(X)
-        return jnp.asarray(np.concatenate([L.pad_unknowns(X[L.unknown_ids]), L.pad_fixed(X[L.fixed_ids])]))
+        return device_array(np.concatenate([L.pad_unknowns(X[L.unknown_ids]), L.pad_fixed(X[L.fixed_ids])]))
 
     def target_local(self, x_padded) -> jnp.ndarray:
         """Local vertices with unknowns ``x`` and the Dirichlet *target* positions."""
-        return jnp.concatenate([jnp.asarray(x_padded), jnp.asarray(self.layout.pad_fixed(self.fixed_positions))])
+        return device_array(np.concatenate([np.asarray(x_padded), self.layout.pad_fixed(self.fixed_positions)]))
 
     def split_columns(self, A):
         """``(A_u, A_f)``: unknown and fixed columns of a local weight matrix."""
@@ -413,14 +413,14 @@ def mve_model(problem: GTTProblem) -> MVEModel:
         targets, _ = pad_to_bucket(problem.handle_targets)
     system = mv.MVESystem(
         rings=topo.rings,
-        reverse_slot=jnp.asarray(L.reverse_slot),
+        reverse_slot=device_array(L.reverse_slot),
         w=w,
         b=b,
-        fixed=jnp.asarray(L.pad_fixed(problem.fixed_positions)),
-        handle_rows=jnp.asarray(rows),
-        handle_targets=jnp.asarray(targets),
-        handle_mask=jnp.asarray(handle_mask),
-        lam=jnp.asarray(problem.lam, dtype=jnp.float64),
+        fixed=device_array(L.pad_fixed(problem.fixed_positions)),
+        handle_rows=device_array(rows),
+        handle_targets=device_array(targets),
+        handle_mask=device_array(handle_mask),
+        lam=device_array(problem.lam, dtype=np.float64),
         barrier=fold_barrier(problem),
         handles_by_row=by_row,
     )
@@ -439,9 +439,9 @@ def fold_barrier(problem: GTTProblem) -> mv.FoldBarrier:
     if guard is None:
         faces, mask = pad_to_bucket(problem.layout.to_local[F], bucket=face_rows)
         zeros = np.zeros(faces.shape[0], dtype=bool)
-        return mv.FoldBarrier(jnp.asarray(faces), jnp.zeros(faces.shape, jnp.float64),
-                              jnp.ones(faces.shape[0], jnp.float64), jnp.asarray(zeros), jnp.asarray(zeros),
-                              jnp.asarray(0.0, dtype=jnp.float64), jnp.asarray(0.1, dtype=jnp.float64))
+        return mv.FoldBarrier(device_array(faces), device_array(np.zeros(faces.shape)),
+                              device_array(np.ones(faces.shape[0])), device_array(zeros), device_array(zeros),
+                              device_array(0.0, dtype=np.float64), device_array(0.1, dtype=np.float64))
     normals = np.asarray(guard.normals, dtype=np.float64)
     up = np.asarray(guard.source_normal, dtype=np.float64)
     if normals.shape != F.shape or not np.isfinite(normals).all():
@@ -469,8 +469,9 @@ def fold_barrier(problem: GTTProblem) -> mv.FoldBarrier:
     soft, _ = pad_to_bucket(soft, bucket=face_rows)
     inv_area, _ = pad_to_bucket(np.where(guarded, 1.0 / np.where(guarded, projected, 1.0), 0.0), bucket=face_rows)
     normals, _ = pad_to_bucket(normals, bucket=face_rows)
-    return mv.FoldBarrier(jnp.asarray(faces), jnp.asarray(normals), jnp.asarray(inv_area), jnp.asarray(mask),
-                          jnp.asarray(soft), jnp.asarray(weight * edge, dtype=jnp.float64), jnp.asarray(threshold, dtype=jnp.float64))
+    return mv.FoldBarrier(device_array(faces), device_array(normals), device_array(inv_area), device_array(mask),
+                          device_array(soft), device_array(weight * edge, dtype=np.float64),
+                          device_array(threshold, dtype=np.float64))
 
 
 def source_projected_areas(problem: GTTProblem, up) -> tuple[np.ndarray, np.ndarray]:
@@ -491,7 +492,7 @@ def folded_faces(problem: GTTProblem, x_unknown, soft: bool = False) -> np.ndarr
     barrier = fold_barrier(problem)
     X = problem.target_local(problem.layout.pad_unknowns(x_unknown))
     m = problem.faces.shape[0]
-    d = np.asarray(call(_fold_measure_jit, X, barrier))[:m]
+    d = np.asarray(call(mv.fold_measure_jit, X, barrier))[:m]
     guarded = np.asarray(barrier.mask)[:m] & (soft | ~np.asarray(barrier.soft)[:m])
     return np.flatnonzero(guarded & (d <= 0))
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 
-import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
+from .._arrays import device_array
 from .._config import needs_x64
 from ..descriptors.rings import OneRings, Rings
 from ..errors import NonManifoldError, OrientationError, PatchError
@@ -230,7 +230,7 @@ def _pad(ring, valence, interior, nv, loops, vertex_bucket) -> OneRings:
         "mask": pad_rows(mask),
         "row_mask": np.arange(rows) < n,
     }
-    rings = Rings(**{k: jnp.asarray(v) for k, v in arrays.items()})
+    rings = Rings(**{k: device_array(v) for k, v in arrays.items()})
     return OneRings(
         n_vertices=nv,
         interior=interior,

@@ -904,7 +904,7 @@ def _guarded(problem, corr, heights, F_S, up):
 
     def measure(t, barrier):
         X = problem.target_local(problem.layout.pad_unknowns(start(t)))
-        return np.asarray(mv.fold_measure(X, barrier))[:m]
+        return np.asarray(mv.fold_measure_jit(X, barrier))[:m]
 
     # d against the source's areas, times the source area: the flat placement's own areas.
     flat_area = measure(0.0, source) * source_area

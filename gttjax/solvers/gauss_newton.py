@@ -102,6 +102,7 @@ import numpy as np
 import optimistix as optx
 import scipy.sparse as sp
 
+from .._arrays import device_array
 from .._memory import available_memory
 from ..errors import FactorizationError
 from ..geometry.topology import column_colouring
@@ -964,10 +965,12 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
     start = time.perf_counter()
     n = model.problem.n_unknown
     centre = np.asarray(x0)[:n].mean(axis=0) if n else np.zeros(3)
-    real = model.system.rings.row_mask[:, None]
+    # (in NumPy: op by op in JAX, each operation would be a program compiled per shape)
+    real = np.asarray(model.system.rings.row_mask)[:, None]
     system = eqx.tree_at(lambda s: (s.fixed, s.handle_targets), model.system,
-                         (model.system.fixed - centre, model.system.handle_targets - centre))
-    y = jnp.where(real, jnp.asarray(x0) - centre, 0.0)
+                         (device_array(np.asarray(model.system.fixed) - centre),
+                          device_array(np.asarray(model.system.handle_targets) - centre)))
+    y = device_array(np.where(real, np.asarray(x0) - centre, 0.0))
     length = rms_radius(np.asarray(x0)[:n]) * np.sqrt(max(n, 1))
     keys = ("energy", "reconstruction", "constraint", "barrier")
     hist = {k: [] for k in keys + ("step", "alpha", "cg_iterations", "careful", "stiffened_faces")}

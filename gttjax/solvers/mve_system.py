@@ -67,6 +67,11 @@ def fold_measure(V, barrier: FoldBarrier):
     return jnp.sum(n * barrier.normals, axis=-1) * barrier.inv_area
 
 
+# fold_measure as one compiled program for callers outside a trace (op by op, each of its dozen
+# operations is a program of its own, compiled for every new shape).
+fold_measure_jit = jax.jit(fold_measure)
+
+
 def _barrier_parts(V, barrier: FoldBarrier):
     def on():
         d = fold_measure(V, barrier)

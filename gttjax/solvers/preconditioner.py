@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._arrays import device_array
 from ..errors import GTTError
 from . import host_call
 
@@ -85,7 +86,7 @@ def registered(solve: Callable, n: int):
     """``with registered(factor.solve, n) as token:`` — a JAX token for :func:`apply`."""
     token = register(solve, n)
     try:
-        yield jnp.asarray(token, dtype=jnp.int64)
+        yield device_array(token, dtype=np.int64)
     finally:
         release(token)
 
