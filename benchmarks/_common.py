@@ -47,6 +47,12 @@ def cylinder(n: int, seed: int = 0, rough: bool = False):
     return P, prob
 
 
+def host_seconds(before, after, names) -> float:
+    """Seconds the host functions ``names`` spent between two ``host_call.host_time()`` readings
+    (host calls run on XLA's threads, where cProfile does not look)."""
+    return sum(after.get(n, (0, 0.0))[1] - before.get(n, (0, 0.0))[1] for n in names)
+
+
 def median_time(fn, repeats: int = 3):
     """Median wall time of ``fn()`` over ``repeats`` runs, and the last result."""
     times, out = [], None

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from _common import fmt, machine, median_time, table, write_section
+from _common import fmt, host_seconds, machine, median_time, table, write_section
 from gttjax.solvers import host_call
 from gttjax.differentiable import heightmap_source, transfer_solve, transfer_topology
 from gttjax.examples import cylinder_problem
@@ -28,10 +28,6 @@ from gttjax.examples import cylinder_problem
 # The host side of every solve (factorisations and preconditioner applications), as gttjax
 # times it (host_call.host_time), by the names of its host functions.
 HOST = ("factor_differentiable", "preconditioner_apply")
-
-
-def _host_seconds(before, after):
-    return sum(after.get(n, (0, 0.0))[1] - before.get(n, (0, 0.0))[1] for n in HOST)
 
 
 def main():
@@ -68,8 +64,8 @@ def main():
     t_loop, outs = median_time(loop, args.repeats)
     middle = host_call.host_time()
     t_vmap, (xs, its, conv) = median_time(vmapped, args.repeats)
-    host_loop = _host_seconds(before, middle) / args.repeats
-    host_vmap = _host_seconds(middle, host_call.host_time()) / args.repeats
+    host_loop = host_seconds(before, middle, HOST) / args.repeats
+    host_vmap = host_seconds(middle, host_call.host_time(), HOST) / args.repeats
     looped = np.stack([np.asarray(o[0]) for o in outs])
     diff = float(np.abs(np.asarray(xs) - looped).max() / np.abs(looped).max())
     assert bool(np.all(conv)) and all(bool(o[2]) for o in outs)

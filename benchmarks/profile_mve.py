@@ -9,7 +9,7 @@ import argparse
 import cProfile
 import pstats
 
-from _common import cylinder, fmt, machine, table, write_section
+from _common import cylinder, fmt, host_seconds, machine, table, write_section
 from gttjax.models import solve_mve
 from gttjax.solvers import host_call
 
@@ -17,10 +17,6 @@ from gttjax.solvers import host_call
 # (host_call.host_time), by the name each host function is registered under.
 HOST = {"apply": ("preconditioner_apply",),
         "refresh": ("factor_gauss_newton_matrix_double", "factor_gauss_newton_matrix_single")}
-
-
-def _host_seconds(before, after, names):
-    return sum(after.get(n, (0, 0.0))[1] - before.get(n, (0, 0.0))[1] for n in names)
 
 
 COMPONENTS = {
@@ -51,7 +47,7 @@ def main():
     rows = []
     for label, (file, func) in COMPONENTS.items():
         if file == "host":
-            cum = _host_seconds(before, after, HOST[func])
+            cum = host_seconds(before, after, HOST[func])
         else:
             cum = sum(v[3] for (f, _, name), v in stats.items() if name == func and (file == "~" or f.endswith(file)))
         rows.append([label, fmt(cum), f"{100 * cum / total:.0f}%"])

@@ -485,14 +485,20 @@ def source_projected_areas(problem: GTTProblem, up) -> tuple[np.ndarray, np.ndar
     return projected, projected > 1e-2 * np.linalg.norm(cross, axis=1)
 
 
+def fold_measures(problem: GTTProblem, x_unknown, barrier: mv.FoldBarrier) -> np.ndarray:
+    """``d_f`` (:func:`~gttjax.solvers.mve_system.fold_measure`) of every source face at unknowns
+    ``x`` (the fixed vertices at their targets), against ``barrier``."""
+    X = problem.target_local(problem.layout.pad_unknowns(x_unknown))
+    return np.asarray(call(mv.fold_measure_jit, X, barrier))[: problem.faces.shape[0]]
+
+
 def folded_faces(problem: GTTProblem, x_unknown, soft: bool = False) -> np.ndarray:
     """Source faces that are folded at unknowns ``x`` against ``problem.guard``'s normals: the
     faces the barrier guards whose projected area is ``<= 0`` (with ``soft``, the softly
     guarded ones too)."""
     barrier = fold_barrier(problem)
-    X = problem.target_local(problem.layout.pad_unknowns(x_unknown))
     m = problem.faces.shape[0]
-    d = np.asarray(call(mv.fold_measure_jit, X, barrier))[:m]
+    d = fold_measures(problem, x_unknown, barrier)
     guarded = np.asarray(barrier.mask)[:m] & (soft | ~np.asarray(barrier.soft)[:m])
     return np.flatnonzero(guarded & (d <= 0))
 

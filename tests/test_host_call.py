@@ -79,7 +79,7 @@ def test_a_refresh_that_fails_inside_the_compiled_step_raises_its_own_error(monk
 
 def test_where_no_ffi_target_serves_pure_callback_does_the_same(monkeypatch):
     # Off CPU (or where the target could not be registered) a host call is a pure_callback.
-    monkeypatch.setitem(host_call._registered, "test_affine", None)
+    monkeypatch.setattr(host_call, "_targets", host_call._targets - {"test_affine"})
     use = jax.jit(lambda x, k: _use(x, k))  # traced afresh (jit shares the traces of one function)
     x = jnp.arange(6.0).reshape(2, 3)
     assert "python_cpu_callback" in use.lower(x, jnp.zeros(2)).as_text()

@@ -890,21 +890,18 @@ def _guarded(problem, corr, heights, F_S, up):
     lines cross), and the barrier needs an unfolded start, with a margin (Gauss-Newton crawls
     on a barrier it starts against).
     """
-    from ..models import FoldGuard, fold_barrier, source_projected_areas
-    from ..solvers import mve_system as mv
+    from ..models import FoldGuard, fold_barrier, fold_measures, source_projected_areas
 
     ref = corr.base_normals[F_S].sum(axis=1)
     source = fold_barrier(dataclasses.replace(problem, guard=FoldGuard(ref, up)))
     source_area, mask = source_projected_areas(problem, up)
     ids = problem.layout.unknown_ids
-    m = F_S.shape[0]
 
     def start(t):
         return (corr.base_points + (t * heights)[:, None] * corr.base_normals)[ids]
 
     def measure(t, barrier):
-        X = problem.target_local(problem.layout.pad_unknowns(start(t)))
-        return np.asarray(mv.fold_measure_jit(X, barrier))[:m]
+        return fold_measures(problem, start(t), barrier)
 
     # d against the source's areas, times the source area: the flat placement's own areas.
     flat_area = measure(0.0, source) * source_area

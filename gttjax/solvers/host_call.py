@@ -196,8 +196,8 @@ def reraise_host_errors():
 
 
 # --------------------------------------------------------------- registration
-_registered: dict[str, Callable] = {}  # name -> fn, or None where only pure_callback serves it
-_callbacks: dict[str, Callable] = {}  # name -> fn for pure_callback
+_callbacks: dict[str, Callable] = {}  # every registered name -> its function for pure_callback
+_targets: set[str] = set()  # the names an FFI target serves (registration may fail)
 _handlers: list = []  # the ctypes handlers must outlive every program that calls them
 _register_lock = threading.Lock()
 
@@ -242,14 +242,13 @@ def _handler(name: str, fn: Callable):
     return _HANDLER(handler)
 
 
-def _register(name: str, fn: Callable) -> bool:
+def _register(name: str, fn: Callable) -> None:
     handler = _handler(name, fn)
     new_capsule = C.pythonapi.PyCapsule_New
     new_capsule.restype, new_capsule.argtypes = C.py_object, [C.c_void_p, C.c_char_p, C.c_void_p]
     capsule = new_capsule(C.cast(handler, C.c_void_p), None, None)
     jax.ffi.register_ffi_target(_target(name), capsule, platform="cpu", api_version=1)
     _handlers.append(handler)
-    return True
 
 
 def _target(name: str) -> str:
@@ -261,13 +260,13 @@ def host_function(name: str):
 
     def register(fn):
         with _register_lock:
-            if name in _registered:
+            if name in _callbacks:
                 raise ValueError(f"host function {name!r} is registered already")
             try:
-                ok = _register(name, fn)
+                _register(name, fn)
+                _targets.add(name)
             except Exception:  # an unexpected jaxlib: pure_callback everywhere  # noqa: BLE001
-                ok = False
-            _registered[name] = fn if ok else None
+                pass
             _callbacks[name] = _tagging(name, fn)
         fn.host_call_name = name
         return fn
@@ -291,7 +290,7 @@ def _probe_program(x):
 
 def _check_ffi() -> str | None:
     """Why the FFI targets cannot be used here, or ``None`` when they can."""
-    if _registered.get("probe") is None:
+    if "probe" not in _targets:
         return "registering an XLA FFI target failed"
     header = Path(jax.ffi.include_dir()) / "xla" / "ffi" / "api" / "c_api.h"
     try:
@@ -329,13 +328,13 @@ def call(fn: Callable, result_shape_dtypes, *args, vmap_method: str = "broadcast
     """``fn(*args)`` on the host from a traced program, as ``jax.pure_callback`` would call it;
     ``fn`` must have been registered with :func:`host_function`."""
     name = getattr(fn, "host_call_name", None)
-    if name is None or name not in _registered:
+    if name is None or name not in _callbacks:
         raise ValueError(f"{fn!r} is not a registered host function (decorate it with host_function)")
 
     def by_callback(*a):
         return jax.pure_callback(_callbacks[name], result_shape_dtypes, *a, vmap_method=vmap_method)
 
-    if _registered[name] is None or not _ffi_usable():
+    if name not in _targets or not _ffi_usable():
         return by_callback(*args)
 
     def by_target(*a):
