@@ -54,7 +54,6 @@ def _loss(V_source, fixed, targets, lam, x0, topo, weights, method):
     return jnp.sum(weights * x) + 0.5 * jnp.sum(x * x)
 
 
-_loss_jit = jax.jit(_loss, static_argnames="method")
 _grad_jit = jax.jit(jax.grad(_loss, argnums=(0, 1, 2, 3, 4)), static_argnames="method")
 
 
@@ -155,7 +154,10 @@ def test_gradients_match_central_differences(problem, gradients, method, wrt):
     def at(t):
         moved = list(args)
         moved[index] = args[index] + t * direction
-        return float(_loss_jit(*moved, topo, weights, method))
+        # (the loss summed here around the compiled solve, which the forward tests share: a
+        # jitted loss would compile the same solve loop once more per method)
+        x = np.asarray(_solve(topo, *moved, method))
+        return float(np.sum(np.asarray(weights) * x) + 0.5 * np.sum(x * x))
 
     eps = EPS_LAMBDA if wrt == "lambda" else EPS
     fd = (-at(2 * eps) + 8 * at(eps) - 8 * at(-eps) + at(-2 * eps)) / (12 * eps)

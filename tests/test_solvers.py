@@ -98,7 +98,7 @@ def test_every_initial_guess_reaches_the_same_minimiser(small, reference, init):
 
 @pytest.mark.parametrize("jacobian", ["full", "frozen", "block-diagonal"])
 def test_gauss_newton_energy_decreases_monotonically(jacobian):
-    _, prob = _problem(n=24, seed=2)
+    _, prob = _problem(seed=2)  # the size of `small`: the same compiled steps
     res = solve_mve(prob, init="source", jacobian=jacobian, tol=1e-10, max_iterations=100)
     E = np.asarray(res.history["energy"])
     assert E[0] > 100 * E[-1]  # it had work to do
@@ -312,9 +312,9 @@ def _malloc_in_use():
 def test_superlu_factors_made_in_other_threads_give_their_memory_back():
     # SciPy registers SuperLU's allocations per thread (scipy/scipy#15921): a factor made in one
     # thread and freed in another leaked all of it (the preconditioner refreshes run in XLA's
-    # callback threads: 12 GB on one rough transfer). 8 factors of a 14.7k-row matrix made in
-    # short-lived threads and dropped here: the former cholesky.py kept 1.2 GB of C heap, this one
-    # under the bound.
+    # callback threads: 12 GB on one rough transfer). 4 factors of a 14.7k-row matrix made in
+    # short-lived threads and dropped here: the former cholesky.py kept 1.2 GB of C heap after 8
+    # (about 150 MB a factor, so some 600 MB after these 4), this one under the bound of 40 MB.
     import gc
     import threading
 
@@ -337,7 +337,7 @@ def test_superlu_factors_made_in_other_threads_give_their_memory_back():
 
     factor_in_a_thread()
     before = _malloc_in_use()
-    for _ in range(8):
+    for _ in range(4):
         factor_in_a_thread()
     assert (_malloc_in_use() - before) / 2**20 < 40
 
