@@ -20,11 +20,14 @@ def test_rings_follow_face_orientation(name):
     rows = topo.n_interior
     # Every consecutive pair (centre, nbr[k], next[k]) must be a face of the mesh, with the
     # same cyclic orientation: this is what "counter-clockwise consistent with faces" means.
-    faces = {tuple(np.roll(f, -np.argmin(f))) for f in F.tolist()}
+    def canonical(T):  # each triangle rotated to start at its smallest id, as one integer key
+        T = np.asarray(T, dtype=np.int64)
+        T = np.take_along_axis(T, (np.arange(3) + np.argmin(T, axis=1)[:, None]) % 3, axis=1)
+        return (T[:, 0] * len(V) + T[:, 1]) * len(V) + T[:, 2]
+
     centre = np.repeat(topo.interior[:, None], nb["neighbors"].shape[1], axis=1)
     tri = np.stack([centre, nb["neighbors"][:rows], nb["next"][:rows]], axis=-1)[nb["mask"][:rows]]
-    canon = [tuple(np.roll(t, -np.argmin(t))) for t in tri.tolist()]
-    assert all(c in faces for c in canon)
+    assert np.isin(canonical(tri), canonical(F)).all()
     # Valence equals the number of incident faces for interior vertices.
     counts = np.bincount(F.ravel(), minlength=len(V))
     np.testing.assert_array_equal(topo.valence, counts[topo.interior])
