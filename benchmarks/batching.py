@@ -8,8 +8,9 @@ to its default tolerance. The loop calls one jitted solve per member; the batch 
 ``vmap`` of it. Under vmap the host preconditioner is applied to all members in one callback
 per CG iteration and every member is factored in one callback; the while loop runs until
 the slowest member has converged. Both are timed warm (compiled), medians of ``--repeats``.
-The last columns give the share of the wall time spent on the host (the factorisations and
-the preconditioner's callbacks; the rest is the compiled JAX work).
+The preconditioner applications per member (a CG iteration each) show the lockstep's extra
+work; the last columns give the share of the wall time spent on the host (the factorisations
+and the preconditioner's callbacks; the rest is the compiled JAX work).
 """
 
 from __future__ import annotations
@@ -64,16 +65,26 @@ def main():
     t_loop, outs = median_time(loop, args.repeats)
     middle = host_call.host_time()
     t_vmap, (xs, its, conv) = median_time(vmapped, args.repeats)
+    after = host_call.host_time()
     host_loop = host_seconds(before, middle, HOST) / args.repeats
-    host_vmap = host_seconds(middle, host_call.host_time(), HOST) / args.repeats
+    host_vmap = host_seconds(middle, after, HOST) / args.repeats
+    # Preconditioner applications (a CG iteration each, and any made for the start), counted by
+    # their host calls: one per member and application in the loop; one per application for the
+    # whole batch under vmap, whose members iterate in lockstep (each runs as many CG iterations
+    # as the slowest member needs, step by step).
+    applies = "preconditioner_apply"
+    cg_loop = (middle[applies][0] - before.get(applies, (0, 0.0))[0]) / (args.repeats * args.batch)
+    cg_vmap = (after[applies][0] - middle[applies][0]) / args.repeats
     looped = np.stack([np.asarray(o[0]) for o in outs])
     diff = float(np.abs(np.asarray(xs) - looped).max() / np.abs(looped).max())
     assert bool(np.all(conv)) and all(bool(o[2]) for o in outs)
     rows = [[f"{args.size}²", args.batch, fmt(t_loop), fmt(t_vmap), f"{t_loop / t_vmap:.2f}x",
              f"{int(min(o[1] for o in outs))}-{int(max(o[1] for o in outs))}", f"{int(np.max(its))}",
-             f"{diff:.1e}", f"{100 * host_loop / t_loop:.0f}%", f"{100 * host_vmap / t_vmap:.0f}%"]]
+             f"{cg_loop:.1f}", f"{cg_vmap:.0f}", f"{diff:.1e}", f"{100 * host_loop / t_loop:.0f}%",
+             f"{100 * host_vmap / t_vmap:.0f}%"]]
     text = table(["texture", "batch", "loop of jitted solves (s)", "jit(vmap) (s)", "throughput gain",
-                  "GN iterations (loop)", "GN iterations (vmap, slowest)", "max relative difference",
+                  "GN iterations (loop)", "GN iterations (vmap, slowest)", "preconditioner applications per member (loop, mean)",
+                  "(vmap, lockstep)", "max relative difference",
                   "host factor + preconditioner share (loop)", "(vmap)"], rows)
     print(text)
     write_section("batching", f"## Batched differentiable solves (`python benchmarks/batching.py`)\n\n"
