@@ -83,8 +83,8 @@ def main():
              f"{cg_loop:.1f}", f"{cg_vmap:.0f}", f"{diff:.1e}", f"{100 * host_loop / t_loop:.0f}%",
              f"{100 * host_vmap / t_vmap:.0f}%"]]
     text = table(["texture", "batch", "loop of jitted solves (s)", "jit(vmap) (s)", "throughput gain",
-                  "GN iterations (loop)", "GN iterations (vmap, slowest)", "preconditioner applications per member (loop, mean)",
-                  "(vmap, lockstep)", "max relative difference",
+                  "GN iterations (loop)", "GN iterations (vmap, slowest)",
+                  "preconditioner applications per member (loop, mean)", "(vmap, lockstep)", "max relative difference",
                   "host factor + preconditioner share (loop)", "(vmap)"], rows)
     print(text)
     write_section("batching", f"## Batched differentiable solves (`python benchmarks/batching.py`)\n\n"
