@@ -535,9 +535,11 @@ def test_relief_squeezed_below_the_one_asked_is_raised_and_a_raise_that_folds_is
     unguarded = transfer((V, F), patch, heights, fold_guard=False, **kw)
     assert unguarded.report["match_relief"]["applied"]
     np.testing.assert_array_equal(unguarded.vertices, on.vertices)
-    # A raise that folds is undone: provoked by a local gain of 1/20 everywhere, allowed in full.
-    monkeypatch.setattr(T, "RELIEF_MATCH_MAX", 20.0)
-    monkeypatch.setattr(T, "_local_gain", lambda asked, *args: np.full(asked.shape, 0.05))
+    # A raise that folds is undone: provoked by a local gain of 1/8 everywhere, allowed in full
+    # (the relief raised 8x folds 347 faces with CHOLMOD and 387 with SuperLU; 20x, before,
+    # took over 3x the time to fold more).
+    monkeypatch.setattr(T, "RELIEF_MATCH_MAX", 8.0)
+    monkeypatch.setattr(T, "_local_gain", lambda asked, *args: np.full(asked.shape, 0.125))
     undone = transfer((V, F), patch, heights, **kw)
     u = undone.report["match_relief"]
     assert not u["applied"] and u["vertices"] == 0 and u["largest_factor"] == 1.0
