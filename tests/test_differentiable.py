@@ -49,9 +49,12 @@ def _solve(topo, V_source, fixed, targets, lam, x0, method):
     return _solve_with_info(topo, V_source, fixed, targets, lam, x0, method)[0]
 
 
-def _loss(V_source, fixed, targets, lam, x0, topo, weights, method):
-    x = _solve(topo, V_source, fixed, targets, lam, x0, method)
+def _objective(x, weights):
     return jnp.sum(weights * x) + 0.5 * jnp.sum(x * x)
+
+
+def _loss(V_source, fixed, targets, lam, x0, topo, weights, method):
+    return _objective(_solve(topo, V_source, fixed, targets, lam, x0, method), weights)
 
 
 _grad_jit = jax.jit(jax.grad(_loss, argnums=(0, 1, 2, 3, 4)), static_argnames="method")
@@ -154,10 +157,9 @@ def test_gradients_match_central_differences(problem, gradients, method, wrt):
     def at(t):
         moved = list(args)
         moved[index] = args[index] + t * direction
-        # (the loss summed here around the compiled solve, which the forward tests share: a
-        # jitted loss would compile the same solve loop once more per method)
-        x = np.asarray(_solve(topo, *moved, method))
-        return float(np.sum(np.asarray(weights) * x) + 0.5 * np.sum(x * x))
+        # (the loss around the compiled solve, which the forward tests share: a jitted loss
+        # would compile the same solve loop once more per method)
+        return float(_objective(_solve(topo, *moved, method), weights))
 
     eps = EPS_LAMBDA if wrt == "lambda" else EPS
     fd = (-at(2 * eps) + 8 * at(eps) - 8 * at(-eps) + at(-2 * eps)) / (12 * eps)
