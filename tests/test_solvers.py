@@ -879,6 +879,9 @@ def test_a_test_that_no_accurate_solve_can_confirm_ends_the_solve_unconfirmed(mo
     prob = _rough_cylinder(16, 0.3)
     good = solve_mve(prob, tol=1e-8)
     assert good.converged and good.history["preconditioner_refreshes"] >= 1
+    # Per move, the history says which moves' linear solves factored (they add up to the count).
+    assert len(good.history["factorizations"]) == good.iterations
+    assert sum(good.history["factorizations"]) == good.history["preconditioner_refreshes"]
 
     class Jacobi:
         def __init__(self, M):
@@ -900,6 +903,8 @@ def test_a_test_that_no_accurate_solve_can_confirm_ends_the_solve_unconfirmed(mo
     assert crawl.reason in ("line_search", "max_iterations") and not crawl.converged
     assert crawl.iterations > poor.iterations
     assert crawl.history["preconditioner_refreshes"] > poor.history["preconditioner_refreshes"]
+    # (stopped by its iteration limit, it had also factored for the step it then did not take)
+    assert sum(crawl.history["factorizations"]) <= crawl.history["preconditioner_refreshes"]
 
 
 def test_a_refresh_that_would_not_fit_in_memory_is_refused_and_the_solve_still_converges(monkeypatch):
@@ -914,7 +919,7 @@ def test_a_refresh_that_would_not_fit_in_memory_is_refused_and_the_solve_still_c
     held = set(preconditioner._factors)
     refused = solve_mve(prob, tol=1e-8)
     assert refused.converged, refused.reason
-    assert refused.history["preconditioner_refreshes"] == 0
+    assert refused.history["preconditioner_refreshes"] == 0 and not any(refused.history["factorizations"])
     assert max(refused.history["cg_iterations"]) > 60  # CG had its full budget, not the refresh's
     assert abs(refused.energy - refreshed.energy) <= 1e-8 * refreshed.energy
     assert set(preconditioner._factors) == held  # no factor left behind

@@ -973,7 +973,7 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
     y = device_array(np.where(real, np.asarray(x0) - centre, 0.0))
     length = rms_radius(np.asarray(x0)[:n]) * np.sqrt(max(n, 1))
     keys = ("energy", "reconstruction", "constraint", "barrier")
-    hist = {k: [] for k in keys + ("step", "alpha", "cg_iterations", "careful", "stiffened_faces")}
+    hist = {k: [] for k in keys + ("step", "alpha", "cg_iterations", "factorizations", "careful", "stiffened_faces")}
 
     def record(terms):
         R, G, B = (float(v) for v in terms)
@@ -1003,6 +1003,7 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
         if max_iterations > 0:
             moves, rejected, pending_cg = -1, 0, 0  # the first accepted "step" is the start itself
             pending_careful = (False, 0)
+            pending_factors, factored = 0, 0
             for _ in range((max_iterations + 1) * (opt.max_backtracks + 2 if ours else 4)):
                 y, state, done, result, terms = _step(fn, opt, y, system, state)
                 if int(state.num_steps_since_acceptance) == 0:
@@ -1011,6 +1012,7 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
                         E = record(terms)
                         hist["alpha"].append(0.5 ** rejected)
                         hist["cg_iterations"].append(pending_cg)
+                        hist["factorizations"].append(pending_factors)
                         hist["careful"].append(pending_careful[0])
                         hist["stiffened_faces"].append(pending_careful[1])
                         ds = state.descent_state
@@ -1025,6 +1027,9 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
                             break
                     rejected = 0
                     pending_cg = int(state.descent_state.cg_steps) if ours else 0
+                    if ours:
+                        total = int(state.descent_state.refreshes)
+                        pending_factors, factored = total - factored, total
                     if ours:
                         pending_careful = (bool(state.descent_state.stiff), int(state.descent_state.stiffened))
                 else:

@@ -36,8 +36,10 @@ class SolveResult:
     history : dict of lists
         Per iterate (the initial guess first): ``energy`` (J), ``reconstruction`` (R(V)),
         ``constraint`` (λ g(V)), and where defined ``step`` (relative step), ``cg_iterations``,
-        ``alpha`` (line-search step) and, per Gauss-Newton move, ``careful`` and
-        ``stiffened_faces`` (a careful step on the fold barrier: :mod:`gttjax.solvers.gauss_newton`).
+        ``alpha`` (line-search step) and, per Gauss-Newton move, ``factorizations`` (the
+        preconditioner refreshes its linear solves made; a solve stopped by its iteration
+        limit may have made more, for a step it did not take), ``careful`` and ``stiffened_faces``
+        (a careful step on the fold barrier: :mod:`gttjax.solvers.gauss_newton`).
     timings : dict
         Seconds: ``setup`` (preprocessing, factorisations), ``compile`` (XLA compilation),
         ``solve`` (the iterations), ``total``.
