@@ -94,6 +94,15 @@ def load_case(mesh, centre, radius):
     return V, F, geodesic_disk_patch(V, F, center, r)
 
 
+def _guard_start(report):
+    """Where the fold guard's solve started, for the table."""
+    if not report.get("used"):
+        return "—"
+    if report.get("start") == "paper's minimiser":
+        return "paper's minimiser"
+    return f"displacement x {fmt(report['start_relief'])}"
+
+
 def run(V, F, patch, texture, **kw):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -196,7 +205,7 @@ def main():
                 guard_rows.append([label, tname, u["quality"]["flipped_faces"], g["quality"]["flipped_faces"],
                                    u["quality"]["self_intersections"], g["quality"]["self_intersections"],
                                    fmt(u["quality"]["relief_gain"]), fmt(g["quality"]["relief_gain"]),
-                                   u["iterations"], g["iterations"], fmt(g["fold_guard"]["start_relief"]),
+                                   u["iterations"], g["iterations"], _guard_start(g["fold_guard"]),
                                    fmt(sec_u), fmt(kept_time[(label, tname)])])
         if label.startswith("spot (demo"):
             detail, sec = run(V, F, patch, mesh_texture(*gttjax.load_mesh(DATA / "three_peaks.off")))
@@ -209,7 +218,8 @@ def main():
                          ("bunny (back)", "gravel (bundled)")):
         result = kept[(label, tname)][3]
         problem = result.problem
-        # The pipeline's own start: the displacement mapping, scaled by the fold guard's start_relief.
+        # A start under the barrier: the displacement mapping scaled by the fold guard's start_relief
+        # (the guard's own start where its restart from the paper's minimiser leaves a fold).
         t = result.report["fold_guard"].get("start_relief") or 1.0
         start = result.correspondence.displaced(t * result.correspondence.offsets)[problem.layout.unknown_ids]
         default = solve_mve(problem, tol=1e-8, init=start, max_iterations=200)
@@ -249,9 +259,9 @@ def main():
         "row.\n\n"
         + table(HEADER, rows)
         + "\n\n### The fold guard (default) against the paper's energy alone (`fold_guard=False, limit_relief=False`), MVE\n\n"
-        + "*start relief*: the fraction of the displacement mapping the guarded solve starts from. The default solves the paper's energy first and uses the guard only when that folds or crosses: *its guarded* counts the guarded solve's iterations, *time guarded* is the whole default transfer (both solves).\n\n"
+        + "The default solves the paper's energy first and uses the guard only when that folds or crosses. *guard's start*: where the guarded solve started (`report[\"fold_guard\"][\"start\"]`): the paper's minimiser, its close-to-folding faces on the finite penalty, or, where that left a fold, the displacement mapping times the fraction given (— : the guard was not needed). *its guarded* counts the guarded solve's iterations, *time guarded* is the whole default transfer (both solves).\n\n"
         + table(["case", "texture", "folds unguarded", "folds guarded", "self-int. unguarded", "self-int. guarded",
-                 "relief gain unguarded", "relief gain guarded", "its unguarded", "its guarded", "start relief",
+                 "relief gain unguarded", "relief gain guarded", "its unguarded", "its guarded", "guard's start",
                  "time unguarded (s)", "time guarded (s)"], guard_rows)
         + "\n\n### The encoding bent onto the base (default) against the flat one (`bend=False`, the paper's), MVE\n\n"
         + "*distance / asked*: the largest distance of a texture vertex from the base along the base normal, "

@@ -223,11 +223,38 @@ def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back, bunny_
     q, g = guarded.quality, guarded.report["fold_guard"]
     assert g["enabled"] and g["used"] and g["unguarded_folds"] == plain.quality["flipped_faces"]
     assert 0 < g["start_relief"] < 1 and g["soft_faces"] >= 1
+    # It started from the paper's minimiser, the faces it took below half the threshold on the
+    # finite penalty, and that left none folded (no second start was needed).
+    assert g["start"] == "paper's minimiser" and g["restart_folds"] == 0 and g["restart_soft_faces"] >= 1
+    assert [s["stage"] for s in guarded.report["solves"]][:2] == ["paper's energy", "fold guard"]
     assert q["flipped_faces"] == 0 and q["self_intersections"] == 0 and q["ok"], q["problems"]
     assert guarded.report["converged"]
     # The barrier is a small part of the final energy (measured 0.2%): it acts on a few faces.
     assert guarded.solve.history["barrier"][-1] < 1e-2 * guarded.solve.energy
     assert q["relief_gain"] > 0.6
+
+
+def test_a_restart_that_leaves_a_fold_falls_back_to_the_displacement_start(bunny_back, monkeypatch):
+    # The finite penalty that lets the guarded solve start at the paper's minimiser may leave a
+    # face folded; then the barrier alone is solved from the displacement mapping. Provoked by
+    # giving the restart's guard next to no weight: it stays at the paper's folded minimiser.
+    T = sys.modules["gttjax.pipeline.transfer"]
+    softened_at = T._softened_at
+
+    def weightless(guarded, x):
+        problem, n = softened_at(guarded, x)
+        return dataclasses.replace(problem, guard=dataclasses.replace(problem.guard, weight=1e-12)), n
+
+    monkeypatch.setattr(T, "_softened_at", weightless)
+    V, F, patch, gravel = bunny_back
+    out = transfer((V, F), patch, gravel, resolution=48, outline="round")
+    g = out.report["fold_guard"]
+    assert g["used"] and g["start"] == "displacement" and g["restart_folds"] > 0
+    assert [s["stage"] for s in out.report["solves"]][:3] == ["paper's energy", "fold guard",
+                                                             "fold guard, from the displacement"]
+    # The barrier's own guard (only the faces folded laid flat are soft) solved it: no fold.
+    assert int(np.sum(out.problem.guard.soft)) == g["soft_faces"]
+    assert out.quality["flipped_faces"] == 0 and out.quality["self_intersections"] == 0 and out.report["converged"]
 
 
 @pytest.mark.parametrize("solver", ["gn", "optimistix-lm"])
@@ -405,7 +432,7 @@ def test_preconditioner_refresh_reads_the_exact_blocks_off_the_jacobian_operator
                                   np.where(unknown, np.asarray(lin.Jq.grads), 0.0))
 
 
-def test_a_fold_guard_that_runs_out_of_steps_lets_go_of_the_texture_handles():
+def test_a_fold_guard_that_runs_out_of_steps_lets_go_of_the_texture_handles(monkeypatch):
     # On a teddy disk of radius 0.2 x its size across the crease, 64² gravel, the guarded
     # solve with the texture handles crawled for all 200 steps (197 cut) and ended with a
     # folded face and relief gain 0.21 (a one-off run; 68 s, too slow here): the handles hold
@@ -415,6 +442,10 @@ def test_a_fold_guard_that_runs_out_of_steps_lets_go_of_the_texture_handles():
     V, F = gttjax.load_mesh(DATA / "teddy.obj")
     patch = geodesic_disk_patch(V, F, 1149, 0.178 * np.ptp(V, axis=0).max())
     gravel = read_heightmap(data_path("gravel_160.png"))
+    # Any relief gain but 1 is outside the matching band here, so that match_relief has to
+    # decide whether to act on the stalled solve (from the paper's minimiser the guard's relief
+    # is within the default band: measured 0.99 at its 12th step).
+    monkeypatch.setattr(sys.modules["gttjax.pipeline.transfer"], "RELIEF_MATCH", 1.0 + 1e-12)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         out = transfer((V, F), patch, gravel, resolution=36, max_iterations=12)
@@ -422,8 +453,9 @@ def test_a_fold_guard_that_runs_out_of_steps_lets_go_of_the_texture_handles():
     stages = [s["stage"] for s in solves]
     assert stages[:3] == ["paper's energy", "fold guard", "without texture handles"], stages
     assert solves[1]["reason"] == "max_iterations" and L["texture_handles_dropped"] == "fold guard stalled"
-    # Its relief (gain 0.69 where it stopped) is not the solve's answer: match_relief leaves it alone.
+    # Its relief is not the solve's answer: match_relief leaves it alone.
     assert "did not converge" in out.report["match_relief"]["skipped"]
+    assert not out.report["match_relief"]["applied"]
     # The guard stays on after the handles go: no face folds, and the one solve without them
     # starts where the guarded one stopped (no fold there either).
     assert out.quality["flipped_faces"] == 0

@@ -15,7 +15,7 @@ from ..errors import GTTError, PatchError, QualityError, TextureError
 from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces, unmerged_note
 from ..geometry.validation import validated_mesh
-from ..models import BaseSurface, build_problem, solve_lap, solve_mve, solve_ncc
+from ..models import BaseSurface, build_problem, folded_faces, solve_lap, solve_mve, solve_ncc
 from ..quality import correspondence_stretch, relief_gain, self_intersecting_pairs
 from ..solvers.gauss_newton import CUT
 from ..solvers.result import SolveResult
@@ -256,9 +256,13 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         GTT-MVE only (not in the paper): when the minimiser of the paper's energy (26) folds a
         texture face against the base normal or makes crossing face pairs, solve again with a
         barrier that keeps every face's area projected on the base normal above zero
-        (:class:`gttjax.models.FoldGuard`), from the largest unfolded fraction of the
-        displacement mapping; ``report["fold_guard"]`` says whether it was used and what the
-        unguarded solve gave. If the guarded solve stops unconverged (out of steps, stalled, or
+        (:class:`gttjax.models.FoldGuard`), from the paper's minimiser, with the faces it takes
+        below half the barrier's threshold given the guard's finite penalty instead (the barrier
+        cannot start on a folded face); where that leaves a face folded, from the largest
+        unfolded fraction of the displacement mapping, under the barrier alone.
+        ``report["fold_guard"]`` says whether it was used, what the unguarded solve gave and
+        which start served (``"start"``, ``"restart_soft_faces"``, ``"restart_folds"``). If the
+        guarded solve stops unconverged (out of steps, stalled, or
         crawling: ``GUARD_CRAWL`` steps in a row cut to 1/64 or less by the line search)
         while texture handles (``texture_rate``) hold the displacement mapping, which folds in a
         crease and which the barrier then blocks, it is solved again without them from where it
@@ -649,9 +653,22 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
                             unguarded_crossings=crossings, unguarded_iterations=int(result.iterations))
         if folds or crossings:
             say(f"fold guard: the paper's energy folds {folds} faces and crosses {crossings} pairs; "
-                "solving again with the guard")
-            problem = guarded
-            result = solve(problem, guarded_init, "fold guard")
+                "solving again with the guard from its minimiser")
+            restart, softened = _softened_at(guarded, result.vertices)
+            result = solve(restart, result.vertices, "fold guard")
+            left = int(folded_faces(guarded, result.vertices).size)
+            guard_report.update(restart_soft_faces=softened, restart_folds=left,
+                                restart_converged=bool(result.converged), start="paper's minimiser")
+            if not left and np.all(np.isfinite(result.vertices)):
+                problem = restart  # (unconverged too: the stall handling below goes on from it)
+            else:
+                # The finite penalty left faces folded: solve the barrier from its own unfolded
+                # start, the displacement mapping cut to fit.
+                say(f"fold guard: from the paper's minimiser it left {left} faces folded; "
+                    "solving again from the displacement mapping")
+                guard_report["start"] = "displacement"
+                problem = guarded
+                result = solve(problem, guarded_init, "fold guard, from the displacement")
     match_report = {"enabled": bool(match_relief and mve_height_map), "applied": False,
                     "gain_before": None, "gain_rounds": [], "vertices": 0, "smallest_factor": 1.0,
                     "largest_factor": 1.0, "raise_undone": None, "skipped": None}
@@ -925,6 +942,26 @@ def _guarded(problem, corr, heights, F_S, up):
     return guarded, start(lo), {"enabled": True, "start_relief": lo, "soft_faces": int(soft.sum())}
 
 
+def _softened_at(guarded, x):
+    """``guarded`` with the faces that ``x`` (the paper's minimiser) takes below half the
+    guard's threshold, folded ones included, given the guard's finite penalty instead of its
+    barrier, so that the guarded solve can start at ``x``; and how many faces that softens.
+
+    From the paper's minimiser the guarded solve only has to pull those faces back (measured on
+    Fertility 1.15M with 128² gravel: 11 steps to an energy 0.6% above the paper's, against 24
+    steps to 2.4% above it from the displacement mapping cut to fit under the barrier). The
+    penalty is finite: where it leaves a face folded, :func:`transfer` solves again from the
+    displacement mapping."""
+    from ..models import fold_barrier, fold_measures
+
+    barrier = fold_barrier(guarded)
+    m = guarded.faces.shape[0]
+    close = np.asarray(barrier.mask)[:m] & (fold_measures(guarded, x, barrier) < 0.5 * guarded.guard.threshold)
+    soft = close if guarded.guard.soft is None else guarded.guard.soft | close
+    softened = int(np.sum(close & ~np.asarray(barrier.soft)[:m]))
+    return dataclasses.replace(guarded, guard=dataclasses.replace(guarded.guard, soft=soft)), softened
+
+
 def _local_scale(planar, F_S, tex_uv, V_patch, patch, patch_uv, corr):
     """Each texture vertex's linear scale on the base under the correspondence, at the patch's
     resolution: the square root of the patch faces' area on the base over their area in the
@@ -1003,8 +1040,6 @@ def _texture_folds_and_crossings(V_tex, F_S, corr) -> tuple[int, int]:
 
 def _folds_and_crossings(guarded, x, F_S) -> tuple[int, int]:
     """Faces of the texture alone folded against the guard's normals, and its crossing pairs."""
-    from ..models import folded_faces
-
     folds = int(folded_faces(guarded, x, soft=True).size)
     crossings = int(self_intersecting_pairs(guarded.full_vertices(x), F_S).shape[0])
     return folds, crossings
