@@ -462,18 +462,25 @@ def test_a_fold_guard_that_runs_out_of_steps_lets_go_of_the_texture_handles(monk
     assert out.report["fold_guard"]["used"]
 
 
+def _stalled_cuts_on_the_crease(monkeypatch):
+    """The teddy's crease at 28², with relief cuts made negligible (the crossings stay) and four
+    pairs of texture faces (rows 0-7 of F_S) said to cross laid flat."""
+    T = sys.modules["gttjax.pipeline.transfer"]
+    V, F = gttjax.load_mesh(DATA / "teddy.obj")
+    patch = geodesic_disk_patch(V, F, 1149, 0.178 * np.ptp(V, axis=0).max())
+    monkeypatch.setattr(T, "_flat_crossing_pairs", lambda corr, F_S: np.array([[0, 1], [2, 3], [4, 5], [6, 7]]))
+    monkeypatch.setattr(T, "_limited_relief", lambda weights, *args: weights * (1 - 1e-9))
+    return T, V, F, patch, read_heightmap(data_path("gravel_160.png"))
+
+
 def test_relief_limit_stops_when_a_cut_removes_no_crossing_and_the_flat_texture_crosses(monkeypatch):
     # Where the texture crosses itself even laid flat on the base (camelhead 1289 of
     # benchmarks/random_patches.py --seed 9, a mouth slit: 4 pairs), a cut that removes none of
     # the crossings is not followed by more: the gate flags the result, saying why. Provoked on
-    # the teddy's crease at 28²: the flat placement's count is stubbed to 4 and the cut made
-    # negligible (the crossings stay).
-    T = sys.modules["gttjax.pipeline.transfer"]
-    V, F = gttjax.load_mesh(DATA / "teddy.obj")
-    patch = geodesic_disk_patch(V, F, 1149, 0.178 * np.ptp(V, axis=0).max())
-    gravel = read_heightmap(data_path("gravel_160.png"))
-    monkeypatch.setattr(T, "_flat_crossings", lambda corr, F_S: 4)
-    monkeypatch.setattr(T, "_limited_relief", lambda weights, *args: weights * (1 - 1e-9))
+    # the teddy's crease at 28²: the flat placement's pairs are stubbed to 4, every pair left
+    # counted as one of them, and the cut made negligible (the crossings stay).
+    T, V, F, patch, gravel = _stalled_cuts_on_the_crease(monkeypatch)
+    monkeypatch.setattr(T, "_crossings_left_are_flat", lambda crossing, first, flat: True)
     with pytest.warns(QualityWarning, match="laid flat on the base") as caught:
         out = transfer((V, F), patch, gravel, resolution=28)
     L = out.report["relief_limit"]
@@ -482,6 +489,31 @@ def test_relief_limit_stops_when_a_cut_removes_no_crossing_and_the_flat_texture_
     assert [s["stage"] for s in out.report["solves"]][-2:] == ["without texture handles", "relief cut 1"]
     assert not out.quality["ok"] and out.quality["flat_crossings"] == 4
     assert "cutting the relief did not remove them" in str(caught[0].message)
+
+
+def test_relief_limit_goes_on_cutting_where_the_pairs_left_do_not_cross_laid_flat(monkeypatch):
+    # The same stalled cut, but the pairs left are not the ones that cross laid flat: a further
+    # cut can still remove them (seed 9's teddy 1076 of benchmarks/random_patches.py: the third
+    # cut left 6 of 6 pairs, while laid flat only 3 pairs cross; the fourth cut left none), so the
+    # cutting goes on to its last round.
+    T, V, F, patch, gravel = _stalled_cuts_on_the_crease(monkeypatch)
+    with pytest.warns(QualityWarning, match="intersect"):
+        out = transfer((V, F), patch, gravel, resolution=28)
+    L = out.report["relief_limit"]
+    assert L["rounds"] == T.RELIEF_LIMIT_ROUNDS and L["stopped"] is None and L["flat_crossings"] == 4
+    assert L["remaining_crossings"] > 0
+
+
+def test_crossings_left_are_flat_only_when_every_pair_left_crosses_laid_flat():
+    from gttjax.pipeline.transfer import _crossings_left_are_flat
+
+    flat = np.array([[3, 1], [5, 7]])
+    first = 100  # the texture's faces are the output's faces 100, 101, ...
+    assert _crossings_left_are_flat(np.array([[101, 103], [107, 105]]), first, flat)  # either order
+    assert _crossings_left_are_flat(np.array([[105, 107]]), first, flat)
+    assert not _crossings_left_are_flat(np.array([[101, 103], [102, 104]]), first, flat)
+    assert not _crossings_left_are_flat(np.array([[12, 103]]), first, flat)  # a base face (12)
+    assert _crossings_left_are_flat(np.zeros((0, 2), int), first, flat)
 
 
 def test_relief_limit_removes_the_crossings_of_a_crease_and_says_where():

@@ -313,9 +313,9 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         ``report["energy"]`` are the last solve's), the vertices whose relief was limited and
         the smallest factor (``result.relief_factor`` per vertex); the quality figures compare
         the relief with the one asked. A cut that removed none of the crossings ends the
-        cutting where the texture crosses itself even laid flat on the base (no relief cut
-        can remove those: ``flat_crossings``, ``stopped`` say so, and so does the gate's
-        complaint). On by default;
+        cutting where every pair left crosses even with the texture laid flat on the base (no
+        relief cut can remove those: ``flat_crossings``, ``stopped`` say so, and so does the
+        gate's complaint). On by default;
         ``False`` keeps the relief asked and the quality gate flags the crossings.
     bend : bool
         GTT-MVE only (not in the paper): encode the texture bent onto the base — the heights
@@ -753,12 +753,16 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         if not stalled and limit_report["rounds"] and crossing.shape[0] >= limit_report["crossings"][-1]:
             # The last cut removed none of the crossings. Where the texture crosses itself even
             # laid flat on the base (its surface closer to itself than the texture's faces can
-            # follow, as in a camel's mouth slit), no relief cut can remove them, and each
+            # follow, as in a camel's mouth slit), no relief cut can remove those, and each
             # further cut costs a solve that the quality gate then flags anyway
             # (benchmarks/random_patches.py --seed 9, camelhead 1289: 4 such pairs; four cuts
-            # took 264 steps and 504 s and left 202 of 625 crossing pairs).
-            limit_report["flat_crossings"] = _flat_crossings(corr, F_S)
-            if limit_report["flat_crossings"]:
+            # took 264 steps and 504 s and left 202 of 625 crossing pairs). So the cutting stops
+            # when every pair left is one of those; others a further cut can still remove (seed
+            # 9's teddy 1076: 6 pairs left by the third cut, 3 crossing laid flat; the fourth
+            # cut left none).
+            flat = _flat_crossing_pairs(corr, F_S)
+            limit_report["flat_crossings"] = int(flat.shape[0])
+            if flat.shape[0] and _crossings_left_are_flat(crossing, texture_faces[0], flat):
                 limit_report["stopped"] = (f"the last cut left {crossing.shape[0]} crossing pairs of "
                                            f"{limit_report['crossings'][-1]}, and laid flat on the base the "
                                            f"texture crosses itself at {limit_report['flat_crossings']}")
@@ -1024,9 +1028,21 @@ def _limited_relief(weights, planar, crossed_faces, offsets, factor=0.5):
     return weights * (1 - (1 - factor) * bump)
 
 
-def _flat_crossings(corr, F_S) -> int:
-    """Crossing pairs of the texture laid flat on the base: each vertex at its place on the patch."""
-    return int(self_intersecting_pairs(corr.base_points, F_S).shape[0])
+def _flat_crossing_pairs(corr, F_S) -> np.ndarray:
+    """Crossing pairs ``(k, 2)`` of texture faces (rows of ``F_S``) laid flat on the base: each
+    vertex at its place on the patch."""
+    return np.asarray(self_intersecting_pairs(corr.base_points, F_S), dtype=np.int64).reshape(-1, 2)
+
+
+def _crossings_left_are_flat(crossing, first_texture_face: int, flat) -> bool:
+    """Whether every crossing pair of the output (``crossing``: rows of its faces, the texture's
+    from ``first_texture_face`` on) is a pair of texture faces that crosses laid flat too
+    (``flat``: rows of ``F_S``), which no cut of the relief can remove."""
+    pairs = np.sort(np.asarray(crossing, dtype=np.int64).reshape(-1, 2), axis=1) - first_texture_face
+    if pairs.size == 0 or pairs.min() < 0:  # (a pair with a base face: the relief can lift off it)
+        return pairs.size == 0
+    flat = {tuple(p) for p in np.sort(np.asarray(flat, dtype=np.int64).reshape(-1, 2), axis=1)}
+    return all(tuple(p) in flat for p in pairs)
 
 
 def _texture_folds_and_crossings(V_tex, F_S, corr) -> tuple[int, int]:
