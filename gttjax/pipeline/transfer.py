@@ -1039,8 +1039,10 @@ def _crossings_left_are_flat(crossing, first_texture_face: int, flat) -> bool:
     from ``first_texture_face`` on) is a pair of texture faces that crosses laid flat too
     (``flat``: rows of ``F_S``), which no cut of the relief can remove."""
     pairs = np.sort(np.asarray(crossing, dtype=np.int64).reshape(-1, 2), axis=1) - first_texture_face
-    if pairs.size == 0 or pairs.min() < 0:  # (a pair with a base face: the relief can lift off it)
-        return pairs.size == 0
+    if pairs.size == 0:
+        return True
+    if pairs.min() < 0:  # a pair with a base face: the relief can lift off it
+        return False
     flat = {tuple(p) for p in np.sort(np.asarray(flat, dtype=np.int64).reshape(-1, 2), axis=1)}
     return all(tuple(p) in flat for p in pairs)
 

@@ -1030,7 +1030,6 @@ def solve(model, x0, *, solver: str = "gn", jacobian: str = "full", assembly: st
                     if ours:
                         total = int(state.descent_state.refreshes)
                         pending_factors, factored = total - factored, total
-                    if ours:
                         pending_careful = (bool(state.descent_state.stiff), int(state.descent_state.stiffened))
                 else:
                     rejected += 1
