@@ -271,18 +271,22 @@ def test_optimistix_solvers_do_not_step_through_the_barrier(bunny_back_guarded, 
     assert folded_faces(problem, result.vertices).size == 0
 
 
-def _assert_careful_steps_follow_the_rule(history):
+def _assert_careful_steps_follow_the_rule(history, reason):
     # Every careful step came right after a step cut below CUT, and no stop comes right after
-    # such a step unless that step was a careful one. (A step cut to CUT itself may count as
-    # below it: the descent measures the cut as the length moved over the full step's, which
-    # round-off puts on either side of 1/8.)
-    from gttjax.solvers.gauss_newton import CUT
+    # such a step unless that step was a careful one, and where that careful step was cut below
+    # CUT too, the last of CAREFUL_RUN careful steps in a row. (A step cut to CUT itself may
+    # count as below it: the descent measures the cut as the length moved over the full step's,
+    # which round-off puts on either side of 1/8.)
+    from gttjax.solvers.gauss_newton import CAREFUL_RUN, CUT
 
     assert len(history["careful"]) == len(history["alpha"])
     for k, careful in enumerate(history["careful"]):
         if careful:
             assert k > 0 and history["alpha"][k - 1] <= CUT
     assert history["alpha"][-1] >= CUT or history["careful"][-1]
+    if history["alpha"][-1] < CUT and reason in ("step", "energy"):  # (the gradient test counts anywhere)
+        run = len(history["careful"]) - max([k for k, c in enumerate(history["careful"]) if not c], default=-1) - 1
+        assert run >= CAREFUL_RUN, (run, history["alpha"][-run - 1:])
 
 
 def test_a_stop_right_after_a_step_cut_far_short_waits_for_a_careful_step():
@@ -307,7 +311,7 @@ def test_a_stop_right_after_a_step_cut_far_short_waits_for_a_careful_step():
     assert result.converged and folded_faces(prob, result.vertices).size == 0
     assert len(h["alpha"]) == result.iterations
     assert any(h["careful"]), f"no careful step: this case no longer stops after a cut step (alphas {h['alpha']})"
-    _assert_careful_steps_follow_the_rule(h)
+    _assert_careful_steps_follow_the_rule(h, result.reason)
 
 
 def test_a_guarded_transfer_with_steps_cut_far_short_ends_at_its_minimum(monkeypatch):
@@ -332,7 +336,7 @@ def test_a_guarded_transfer_with_steps_cut_far_short_ends_at_its_minimum(monkeyp
     assert q["flipped_faces"] == 0 and q["self_intersections"] == 0 and q["ok"], q["problems"]
     assert len(h["alpha"]) == result.solve.iterations
     assert min(h["alpha"]) < CUT, "no step cut far short: this case no longer tests the barrier's cuts"
-    _assert_careful_steps_follow_the_rule(h)
+    _assert_careful_steps_follow_the_rule(h, result.solve.reason)
     further = solve_mve(result.problem, init=result.solve.vertices, tol=1e-8, max_iterations=100)
     assert further.converged and further.energy <= result.solve.energy
     assert result.solve.energy - further.energy < 1e-5 * further.energy

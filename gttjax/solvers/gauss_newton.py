@@ -72,7 +72,9 @@ Gauss-Newton matrix gets the barrier's whole curvature along each face's fold me
 (:class:`~gttjax.solvers.mve_system.BarrierModel`: ``φ''``, not only ``q'²``), and when its
 full step would still take a guarded face below half its distance to folding, it is solved
 again (up to ``BARRIER_ROUNDS`` times) with those faces stiffened by the barrier's curvature
-where they should stop. A test met after a careful step counts, cut or not. The gradient, and
+where they should stop. A test met after a careful step counts unless the line search cut that
+step below ``CUT`` too: then the next step is careful again, up to ``CAREFUL_RUN`` (3) careful
+steps in a row, after which a test met counts, cut or not. The gradient, and
 so the minimiser, stay those of the energy; only the step's model is stiffer. The history's
 ``careful`` and ``stiffened_faces`` say which moves were careful and how many faces they
 stiffened.
@@ -541,6 +543,11 @@ REASON_NAMES = ("", "exact", "gradient", "step", "energy", "stalled", "unconfirm
 # BARRIER_ROUNDS re-solves with stiffened faces, for a stop after a step cut below CUT.
 BARRIER_ROUNDS = 3
 CUT = 0.125
+# A stop met right after a careful step that the line search itself cut below CUT is made
+# careful again, up to CAREFUL_RUN careful steps in a row (then it counts): one careful step cut
+# to 1/2048 stopped the fold guard's solve of bricks on the teddy 1.9% above the energy it
+# reaches run on (benchmarks/stopping.py, from the paper's minimiser); three reached it.
+CAREFUL_RUN = 3
 
 # An accurate solve whose factor's last solve converged so slowly that it would need more than
 # PREDICTED_FAILURE x its CG budget (2 refresh_after) factors first (InexactNewtonDescent; read
@@ -569,7 +576,7 @@ class _DescentState(eqx.Module):
     unrefreshable: Any  # a refresh was refused (the factor would not fit in memory): no more tries
     eager: Any  # an accurate solve failed with the factor it had: refresh before each accurate solve
     previous: Any  # the point of the last query (how far the line search cut the step from it)
-    stiff: Any  # the last step was a careful one (the barrier's full curvature, stiffened faces)
+    stiff: Any  # careful steps in a row up to the last (0: it was not one; the barrier's full curvature, stiffened faces)
     stiffened: Any  # faces stiffened in the last step, summed over its re-solves
     rate: Any  # log(relative residual) per CG iteration of the last solve, with `token` (0: unknown)
     misses: Any  # consecutive points that met a test after an accurate solve that missed confirm_rtol
@@ -617,7 +624,8 @@ class InexactNewtonDescent(optx.NewtonDescent):
       ``cut`` does not count, and the next step is a careful one (the module notes: the
       barrier's whole curvature, and up to ``barrier_rounds`` re-solves with the faces that the
       full step would take below ``collapse`` of their distance to folding stiffened, by
-      ``kappa_growth`` per round); a test met after a careful step counts. With ``check_gap``
+      ``kappa_growth`` per round); a test met after a careful step counts, unless that step
+      was cut below ``cut`` too and fewer than ``CAREFUL_RUN`` careful steps came in a row. With ``check_gap``
       (for a model Jacobian that is not the exact one), a stop on ``etol`` or ``stol`` where an exact Gauss-Newton
       step would still lower ``E`` by more than ``etol E`` (``½ ∇Eᵀ M⁻¹ ∇E``, ``M`` the
       preconditioner) is "stalled" (reason 5): the solve stops there, not converged. A test met
@@ -656,7 +664,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
         token = jnp.asarray(getattr(self.linear_solver, "token", 0))
         return _DescentState(y, optx.RESULTS.successful, f, zero, jnp.array(True), jnp.array(jnp.inf),
                              jnp.array(0.0), jnp.array(jnp.inf), token, jnp.array(self.refresh_first), f,
-                             jnp.array(True), zero, zero, f, f, y, f, zero, jnp.array(0.0), zero)
+                             jnp.array(True), zero, zero, f, f, y, zero, zero, jnp.array(0.0), zero)
 
     def _collapsing(self, y, newton, bm: mv.BarrierModel):
         """Guarded faces the full step ``y - newton`` would take below ``collapse`` of their
@@ -725,17 +733,18 @@ class InexactNewtonDescent(optx.NewtonDescent):
             # A step the line search cut far short (alpha < cut) on the fold barrier lowers the
             # energy little because it is short, not because the point is a minimiser: a stop
             # there is not confirmed. The next step is a careful one instead (the barrier's
-            # missing curvature, stiffened faces: below), and a test met after it counts.
+            # missing curvature, stiffened faces: below), and a test met after it counts (after a
+            # careful step cut below `cut` as well, only once CAREFUL_RUN came in a row).
             dy = jax.tree.map(lambda a, b: a - b, y, state.previous)
             moved = jnp.sqrt(tree_dot(dy, dy))
             full = jnp.sqrt(tree_dot(state.newton, state.newton))
             alpha = jnp.where(full > 0, moved / jnp.where(full > 0, full, 1.0), 1.0)
             guarded = self.model.system.barrier.weight > 0
-            stiffen = confirmed & guarded & ~state.stiff & (alpha < self.cut)
+            stiffen = confirmed & guarded & (state.stiff < CAREFUL_RUN) & (alpha < self.cut)
             confirmed = confirmed & ~stiffen
             # After a stiffened step that lowered the energy by more than the tests allow, the
             # solve goes on with inexact steps again.
-            accurate = accurate & ~(state.stiff & ~met)
+            accurate = accurate & ~((state.stiff > 0) & ~met)
         stop = exact | grad_ok | confirmed | unconfirmed
         reason = jnp.where(exact, 1, jnp.where(grad_ok, 2, jnp.where(confirmed, jnp.where(step_ok, 3, 4), 6)))
         if self.check_gap and self.etol is not None:
@@ -758,7 +767,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
                                  small=jnp.array(True), reason=reason, token=state.token, refresh=state.refresh,
                                  exact_enough=state.exact_enough, cg_steps=jnp.array(0),
                                  refreshes=state.refreshes, unrefreshable=state.unrefreshable, eager=state.eager,
-                                 previous=y, stiff=jnp.array(False), stiffened=jnp.zeros_like(state.stiffened),
+                                 previous=y, stiff=jnp.zeros_like(state.stiff), stiffened=jnp.zeros_like(state.stiffened),
                                  rate=state.rate,
                                  **common)
 
@@ -858,7 +867,7 @@ class InexactNewtonDescent(optx.NewtonDescent):
             exact_enough = jnp.array(True) if self.confirm_rtol is None else rel <= self.confirm_rtol
             return _DescentState(newton=newton, result=result, small=jnp.array(False), reason=jnp.array(0),
                                  token=token, refresh=refresh_next, exact_enough=exact_enough, cg_steps=spent,
-                                 refreshes=refreshes, unrefreshable=off, eager=eager, previous=y, stiff=stiffen,
+                                 refreshes=refreshes, unrefreshable=off, eager=eager, previous=y, stiff=jnp.where(stiffen, state.stiff + 1, 0),
                                  stiffened=stiffened, rate=_rate(rel, its), **common)
 
         return jax.lax.cond(stop, stopped, newton_solve)
