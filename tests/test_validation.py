@@ -61,6 +61,22 @@ def test_duplicate_face():
         validate_mesh(SQUARE_V, np.array([[0, 1, 2], [0, 2, 3], [1, 2, 0]]))
 
 
+@pytest.mark.parametrize("copy", ["flipped, alone", "flipped, in the mesh", "same way round"])
+def test_duplicate_face_found_without_sorting_the_faces_when_none_repeats(copy):
+    # Faces are sorted to name the copies only where the half-edges show that one can repeat:
+    # a flipped copy alone makes a closed two-face pillow whose edges look manifold.
+    from gttjax.geometry.validation import _Edges, _may_repeat_a_face
+
+    F = {"flipped, alone": [[0, 1, 2], [0, 2, 1]], "flipped, in the mesh": [[0, 1, 2], [0, 2, 3], [0, 2, 1]],
+         "same way round": [[0, 1, 2], [0, 2, 3], [2, 0, 1]]}[copy]
+    F = np.array(F)
+    assert _may_repeat_a_face(_Edges(F, 4), F.shape[0])
+    with pytest.raises(DegenerateGeometryError, match="appear more than once"):
+        validate_mesh(SQUARE_V, F, allow_unreferenced=True)
+    V, F = gttjax.heightmap_mesh(np.zeros((6, 7)))
+    assert not _may_repeat_a_face(_Edges(F, len(V)), F.shape[0])  # a valid mesh: no sort
+
+
 def test_unreferenced_vertex():
     V = np.vstack([SQUARE_V, [[5, 5, 5]]])
     with pytest.raises(MeshValidationError, match=r"vertices 4 belong to no face"):
@@ -102,6 +118,70 @@ def test_vertex_fans_agree_with_libigl(second):
     with pytest.raises(NonManifoldError, match=r"vertices 0 are not manifold"):
         _check_vertex_fans(F, n, np.ones(n, dtype=bool))
     _check_vertex_fans(np.array(octa), 6, np.ones(6, dtype=bool))  # one octahedron: fine
+
+
+def _fans_by_components(F, nv, used):
+    # The reference: corners joined across interior edges, the weak components counted per
+    # vertex (the check before the walks).
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from gttjax.geometry.validation import _Edges
+
+    e, m = _Edges(F, nv), F.shape[0]
+    end = lambda h: h + np.where(h % 3 == 2, -2, 1)  # noqa: E731
+    nxt = np.full(3 * m, -1)
+    nxt[e.h1], nxt[e.h2] = end(e.h2), end(e.h1)
+    has = nxt >= 0
+    graph = csr_matrix((np.ones(has.sum()), (np.flatnonzero(has), nxt[has])), shape=(3 * m, 3 * m))
+    n, label = connected_components(graph, directed=True, connection="weak")
+    first = np.full(n, -1)
+    first[label[::-1]] = np.arange(3 * m)[::-1]
+    return np.flatnonzero((np.bincount(e.src[first], minlength=nv) > 1) & used)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_vertex_fans_agree_with_connected_components(seed):
+    # Pieces (closed spheres and open grids, some flipped) glued at random single vertices:
+    # closed fans, open fans and mixes of the two at one vertex (or no merge: all manifold).
+    import trimesh
+
+    from gttjax.geometry.validation import _check_edges, non_manifold_vertices
+
+    rng = np.random.default_rng(seed)
+    parts, offset = [], 0
+    for _ in range(rng.integers(2, 5)):
+        if rng.random() < 0.5:
+            s = trimesh.creation.icosphere(subdivisions=int(rng.integers(0, 2)))
+            Fp = np.asarray(s.faces)
+        else:
+            Fp = gttjax.heightmap_mesh(np.zeros((int(rng.integers(3, 6)), int(rng.integers(3, 6)))))[1]
+        if rng.random() < 0.3:
+            Fp = Fp[:, ::-1]
+        parts.append(Fp + offset)
+        offset += int(Fp.max()) + 1
+    F = np.vstack(parts)
+    # Merge one vertex of each of some pieces into one, a few times; no two pieces twice (two
+    # merges between the same pieces could join an edge of each), no vertex twice.
+    label, joined, taken = np.arange(offset), set(), set()
+    for _ in range(rng.integers(1, 4)):
+        chosen = [k for k in range(len(parts)) if rng.random() < 0.7]
+        pairs = {(a, b) for a in chosen for b in chosen if a < b}
+        if len(chosen) < 2 or pairs & joined:
+            continue
+        joined |= pairs
+        picks = [int(rng.choice(np.setdiff1d(np.unique(parts[k]), list(taken)))) for k in chosen]
+        taken.update(picks)
+        label[picks] = picks[0]
+    F = label[F]
+    used = np.zeros(offset, dtype=bool)
+    used[F.ravel()] = True
+    edges = _check_edges(F, offset)  # vertex merges across pieces leave every edge manifold
+    expected = _fans_by_components(F, offset, used)
+    merged = np.flatnonzero(np.bincount(label, minlength=offset) > 1)
+    np.testing.assert_array_equal(expected, merged)  # each merge: one fan per piece at one vertex
+    np.testing.assert_array_equal(non_manifold_vertices(F, offset, used, edges), expected)
+    np.testing.assert_array_equal(non_manifold_vertices(F, offset, used), expected)
 
 
 def test_topology_rejects_two_fans():

@@ -108,8 +108,38 @@ def validated_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarra
     is closed), so that a caller who needs both sorts the half-edges once."""
     V, F = check_mesh_arrays(V, F, what=None)
     check_faces_not_degenerate(V, F, what=None)
+    edges = _Edges(F, V.shape[0])
+    if _may_repeat_a_face(edges, F.shape[0]):
+        _check_no_repeated_faces(F, V.shape[0])
+    used = np.zeros(V.shape[0], dtype=bool)
+    used[F.ravel()] = True
+    if not allow_unreferenced and not used.all():
+        raise MeshValidationError(
+            f"vertices {_ids(np.flatnonzero(~used))} belong to no face; remove them "
+            "(load_mesh does so by default)"
+        )
+    _check_edges(F, V.shape[0], edges)
+    _check_vertex_fans(F, V.shape[0], used, edges)
+    return V, F, int(edges.lone.size)
+
+
+def _may_repeat_a_face(e: "_Edges", m: int) -> bool:
+    """Whether a face of the half-edges ``e`` (of ``m`` faces, none repeating a vertex) can
+    appear twice: a face and its copy share all three edges, so each of them is in three
+    or more faces, or traversed twice the same way (the copy in the same orientation), or
+    the two faces meet across all three edges and nothing else (the copy flipped: a closed
+    two-face pillow). False proves that no face repeats, without sorting the faces."""
+    if (e.counts > 2).any() or (e.src[e.h1] == e.src[e.h2]).any():
+        return True
+    across = np.full(3 * m, -1, dtype=np.int64)  # the face on the other side of each half-edge
+    across[e.h1], across[e.h2] = e.h2 // 3, e.h1 // 3
+    across = across.reshape(m, 3)
+    return bool(((across[:, 0] >= 0) & (across[:, 0] == across[:, 1]) & (across[:, 1] == across[:, 2])).any())
+
+
+def _check_no_repeated_faces(F: np.ndarray, n: int) -> None:
+    """Raise :class:`DegenerateGeometryError` naming the faces that appear more than once."""
     canon = np.sort(F, axis=1)
-    n = V.shape[0]
     # One integer per face (exact while n³ fits in int64) sorts far faster than rows.
     keys = (canon[:, 0] * n + canon[:, 1]) * n + canon[:, 2] if n < 2_000_000 else canon
     # (Stable: faster on a mesh's face order, as in _Edges.)
@@ -118,16 +148,6 @@ def validated_mesh(V, F, *, allow_unreferenced: bool = False) -> tuple[np.ndarra
     if (repeat if repeat.ndim == 1 else repeat.all(axis=1)).any():  # only then find which (a slower sort)
         _, first, counts = np.unique(keys, axis=0 if keys.ndim == 2 else None, return_index=True, return_counts=True)
         raise DegenerateGeometryError(f"faces {_ids(first[counts > 1])} appear more than once")
-    used = np.zeros(V.shape[0], dtype=bool)
-    used[F.ravel()] = True
-    if not allow_unreferenced and not used.all():
-        raise MeshValidationError(
-            f"vertices {_ids(np.flatnonzero(~used))} belong to no face; remove them "
-            "(load_mesh does so by default)"
-        )
-    edges = _check_edges(F, V.shape[0])
-    _check_vertex_fans(F, V.shape[0], used, edges)
-    return V, F, int(edges.lone.size)
 
 
 class _Edges:
@@ -156,9 +176,9 @@ class _Edges:
         self.lone = self.order[starts[self.counts == 1]]
 
 
-def _check_edges(F: np.ndarray, nv: int) -> _Edges:
+def _check_edges(F: np.ndarray, nv: int, edges: _Edges | None = None) -> _Edges:
     """Every edge in at most two faces, traversed once each way; the sorted half-edges."""
-    e = _Edges(F, nv)
+    e = _Edges(F, nv) if edges is None else edges
     if (e.counts > 2).any():
         k = e.keys[e.counts > 2]
         raise NonManifoldError(
@@ -176,37 +196,55 @@ def _check_edges(F: np.ndarray, nv: int) -> _Edges:
 
 
 def _check_vertex_fans(F: np.ndarray, nv: int, used: np.ndarray, edges: _Edges | None = None) -> None:
-    """Every vertex's faces form one fan (run after :func:`_check_edges`).
+    """Every vertex's faces form one fan (run after :func:`_check_edges`)."""
+    bad = non_manifold_vertices(F, nv, used, edges)
+    if bad.size:
+        raise NonManifoldError(f"vertices {_ids(bad)} are not manifold: their faces form several fans")
 
-    Corners (face, vertex) are joined across each interior edge to the corner of the same
-    vertex in the face on the other side; the joined groups are the fans, so a vertex is
-    manifold when its corners form one group. Vectorised (``igl.is_vertex_manifold`` walks
-    the fans one vertex at a time: 3.4 s on 1.5M faces, this about 0.35 s on 2.3M faces).
+
+def non_manifold_vertices(F: np.ndarray, nv: int, used: np.ndarray, edges: _Edges | None = None) -> np.ndarray:
+    """The used vertices whose faces form more than one fan, sorted (``F`` must have passed
+    :func:`_check_edges`: every edge in at most two faces, consistently oriented).
+
+    Each corner (face, vertex) links across its outgoing edge to the corner of the same
+    vertex in the face on the other side (none on a boundary edge). Every corner has at most
+    one link out and one in, so a vertex's corners form paths (their heads: corners no link
+    enters) and cycles, and each path or cycle is one fan. A vertex is manifold when one walk
+    along the links, from its path's head or, where it has none, from any corner, visits all
+    its corners: two heads are two fans, and a walk that ends early left a cycle out.
+    Vectorised over the vertices, one step of every walk at a time (``igl.is_vertex_manifold``
+    walks the fans one vertex at a time: 3.4 s on 1.5M faces).
     """
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import connected_components
-
     e = _Edges(F, nv) if edges is None else edges
     m = F.shape[0]
     src = e.src
     h1, h2 = e.h1, e.h2  # the two half-edges of an interior edge
+
     # Half-edge h = 3f + k leaves corner 3f + k; its twin enters that vertex, in the face on the
-    # other side, at the twin's end corner. Each corner points to that one corner across its
-    # outgoing edge (none on a boundary edge): a graph of at most one edge per row, built as
-    # CSR without a sort, whose weak components are the fans.
+    # other side, at the twin's end corner.
     def end(h):
         return h + np.where(h % 3 == 2, -2, 1)
 
     nxt = np.full(3 * m, -1, dtype=np.int64)
     nxt[h1], nxt[h2] = end(h2), end(h1)
-    has = nxt >= 0
-    indptr = np.zeros(3 * m + 1, dtype=np.int64)
-    np.cumsum(has, out=indptr[1:])
-    graph = csr_matrix((np.ones(int(indptr[-1]), dtype=np.int8), nxt[has], indptr), shape=(3 * m, 3 * m))
-    n_fans, label = connected_components(graph, directed=True, connection="weak")
-    first = np.full(n_fans, -1, dtype=np.int64)
-    first[label[::-1]] = np.arange(3 * m)[::-1]
-    fans = np.bincount(src[first], minlength=nv)
-    bad = np.flatnonzero((fans > 1) & used[:nv])
-    if bad.size:
-        raise NonManifoldError(f"vertices {_ids(bad)} are not manifold: their faces form several fans")
+    entered = np.zeros(3 * m, dtype=bool)
+    entered[nxt[nxt >= 0]] = True
+    heads = np.flatnonzero(~entered)
+    bad = np.bincount(src[heads], minlength=nv) > 1
+    corners = np.bincount(src, minlength=nv)
+    start = np.full(nv, -1, dtype=np.int64)
+    start[src[::-1]] = np.arange(3 * m - 1, -1, -1)  # each vertex's first corner ...
+    start[src[heads]] = heads  # ... or its path's head
+    vertex = np.flatnonzero((start >= 0) & ~bad)
+    first = start[vertex]
+    at, seen = first.copy(), np.ones(vertex.size, dtype=np.int64)
+    while vertex.size:
+        at = nxt[at]
+        going = (at >= 0) & (at != first)
+        seen += going
+        done = ~going
+        if done.any():
+            ended = vertex[done]
+            bad[ended[seen[done] != corners[ended]]] = True
+            vertex, first, at, seen = vertex[going], first[going], at[going], seen[going]
+    return np.flatnonzero(bad & used[:nv])
