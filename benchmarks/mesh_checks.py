@@ -1,4 +1,4 @@
-"""The pipeline's mesh work outside the solve: the self-intersection check and the footprint mesh.
+"""The pipeline's mesh work outside the solve: base validation, the self-intersection check and the footprint mesh.
 
     python benchmarks/mesh_checks.py [--repeats 7]
 
@@ -10,7 +10,9 @@ iterations. Timed here on fixed inputs, median of ``--repeats``:
 * ``self_intersecting_pairs`` on a bent 160x160 grid (50k faces, all of them queried: the
   figure ``benchmarks/quality.py`` also reports) and on the stitched output of the Spot demo
   patch with the bundled gravel at 200² (its texture faces queried, as the pipeline does);
-* ``footprint_mesh`` for that patch at 128² and 200² (the inputs the pipeline gives it).
+* ``footprint_mesh`` for that patch at 128² and 200² (the inputs the pipeline gives it);
+* ``validate_mesh`` on Fertility subdivided to 1.15M vertices (``benchmarks/large_base.py``'s
+  largest base, which every transfer on it validates whole).
 
 The script imports whichever gttjax Python finds, so running it from another checkout (with
 ``PYTHONPATH`` pointing there) times that code on the same inputs.
@@ -104,6 +106,16 @@ def main():
         out = footprint_module.footprint_mesh(*fp_args, **fp_kwargs)
         rows.append(["footprint_mesh", f"Spot demo patch, {resolution}² gravel", f"{out[1].shape[0]:,}", "-", fmt(t)])
         print(rows[-1], flush=True)
+
+    import igl
+
+    from gttjax.geometry import validate_mesh
+
+    V, F = gttjax.load_mesh(Path(__file__).resolve().parents[1] / "tests" / "data" / "fertility.off")
+    V, F = igl.upsample(V, F, 4)
+    t = _median_time(lambda: validate_mesh(V, F), args.repeats)
+    rows.append(["validate_mesh", f"Fertility subdivided, {V.shape[0]:,} vertices", f"{F.shape[0]:,}", "-", fmt(t)])
+    print(rows[-1], flush=True)
 
     root = Path(gttjax.__file__).resolve().parents[1]
     commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], capture_output=True,
