@@ -17,8 +17,9 @@ blocks the steps: a few faces that the Gauss-Newton model sees no barrier on wou
 the full step, and the line search cuts it); does that grow with the resolution, and where
 does its time go?
 
-Run: ``python benchmarks/texture_resolution.py``; prints a table and rewrites its section of
-RESULTS.md.
+Run: ``python benchmarks/texture_resolution.py`` (about 25 minutes on 2 cores, most of it the
+bricks at 192²; ``--sizes 96 144`` for a shorter run); prints a table and rewrites its section
+of RESULTS.md.
 """
 
 from __future__ import annotations
