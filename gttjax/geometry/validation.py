@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..errors import (
@@ -129,7 +131,7 @@ def _may_repeat_a_face(e: "_Edges", m: int) -> bool:
     or more faces, or traversed twice the same way (the copy in the same orientation), or
     the two faces meet across all three edges and nothing else (the copy flipped: a closed
     two-face pillow). False proves that no face repeats, without sorting the faces."""
-    if (e.counts > 2).any() or (e.src[e.h1] == e.src[e.h2]).any():
+    if e.overfull.any() or e.same_way.any():
         return True
     across = np.full(3 * m, -1, dtype=np.int64)  # the face on the other side of each half-edge
     across[e.h1], across[e.h2] = e.h2 // 3, e.h1 // 3
@@ -175,17 +177,27 @@ class _Edges:
         self.h1, self.h2 = self.order[two], self.order[two + 1]
         self.lone = self.order[starts[self.counts == 1]]
 
+    @functools.cached_property
+    def overfull(self) -> np.ndarray:
+        """Per edge: shared by more than two faces."""
+        return self.counts > 2
+
+    @functools.cached_property
+    def same_way(self) -> np.ndarray:
+        """Per edge of two faces (``h1, h2``): both faces traverse it the same way."""
+        return self.src[self.h1] == self.src[self.h2]
+
 
 def _check_edges(F: np.ndarray, nv: int, edges: _Edges | None = None) -> _Edges:
     """Every edge in at most two faces, traversed once each way; the sorted half-edges."""
     e = _Edges(F, nv) if edges is None else edges
-    if (e.counts > 2).any():
-        k = e.keys[e.counts > 2]
+    if e.overfull.any():
+        k = e.keys[e.overfull]
         raise NonManifoldError(
             f"edges {', '.join(f'({x // nv}, {x % nv})' for x in k[:5])} are shared by more than "
             f"two faces ({k.size} such edges)"
         )
-    same = e.src[e.h1] == e.src[e.h2]  # both faces traverse the edge the same way
+    same = e.same_way
     if same.any():
         pairs = zip(e.src[e.h1[same]].tolist(), e.dst[e.h1[same]].tolist())
         raise OrientationError(
