@@ -37,20 +37,17 @@ PATCHES = ("spot (demo patch)", "bunny (back)")
 TEXTURES = ("gravel (bundled)", "bricks (skimage)")
 
 
-def _solves(report, careful):
+def _solves(report):
     """Each solve's steps (cut, careful), refreshes and CG iterations, in the order made."""
-    return "; ".join(f"{s['stage']}: {s['iterations']} ({s['cut_steps']} cut, {c} careful), "
+    return "; ".join(f"{s['stage']}: {s['iterations']} ({s['cut_steps']} cut, {s['careful_steps']} careful), "
                      f"{s['preconditioner_refreshes']} refreshes, {s['cg_iterations']} CG"
-                     for s, c in zip(report["solves"], careful))
+                     for s in report["solves"])
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", type=int, nargs="+", default=[96, 144, 192])
     args = p.parse_args()
-    import importlib
-
-    pipeline = importlib.import_module("gttjax.pipeline.transfer")
     tex = textures()
     rows = []
     for label, mesh, centre, radius in CASES:
@@ -60,21 +57,9 @@ def main():
         for size in args.sizes:
             run(V, F, patch, tex[TEXTURES[0]], resolution=size)  # compiles this size's programs
             for name in TEXTURES:
-                careful = []
-                original = pipeline.solve_mve
-
-                def recording(problem, **kw):
-                    out = original(problem, **kw)
-                    careful.append(int(sum(out.history.get("careful", []))))
-                    return out
-
-                pipeline.solve_mve = recording
-                try:
-                    result, seconds = run(V, F, patch, tex[name], resolution=size)
-                finally:
-                    pipeline.solve_mve = original
+                result, seconds = run(V, F, patch, tex[name], resolution=size)
                 rp, q = result.report, result.report["quality"]
-                rows.append([label, name, f"{size}²", f"{rp['texture_vertices']:,}", _solves(rp, careful),
+                rows.append([label, name, f"{size}²", f"{rp['texture_vertices']:,}", _solves(rp),
                              sum(s["iterations"] for s in rp["solves"]), q["flipped_faces"], q["self_intersections"],
                              f"{q['relief_gain']:.3g}", "yes" if q["ok"] else "no", fmt(seconds)])
                 print(rows[-1], flush=True)

@@ -550,7 +550,8 @@ def test_relief_limit_removes_the_crossings_of_a_crease_and_says_where():
     assert stages[len(stages) - L["rounds"]:] == [f"relief cut {k}" for k in range(1, L["rounds"] + 1)]
     assert [s["iterations"] for s in solves[len(solves) - L["rounds"] - 1:-1]] == L["iterations"]
     assert solves[-1]["iterations"] == limited.report["iterations"]
-    assert all(0 <= s["cut_steps"] <= s["iterations"] and s["cg_iterations"] > 0 and s["seconds"] > 0 for s in solves)
+    assert all(0 <= s["cut_steps"] <= s["iterations"] and 0 <= s["careful_steps"] <= s["iterations"]
+               and s["cg_iterations"] > 0 and s["seconds"] > 0 for s in solves)
     # Cut around the crease only (measured: 197 of 905 vertices), the relief as a whole is
     # within 10% of the one asked (measured 0.97 x).
     assert 0 < L["limited_vertices"] == q["relief_limited_vertices"] < 0.6 * limited.report["texture_vertices"]

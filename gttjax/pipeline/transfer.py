@@ -15,7 +15,8 @@ from ..errors import GTTError, PatchError, QualityError, TextureError
 from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces, unmerged_note
 from ..geometry.validation import validated_mesh
-from ..models import BaseSurface, build_problem, folded_faces, solve_lap, solve_mve, solve_ncc
+from ..models import (BaseSurface, FoldGuard, build_problem, fold_barrier, fold_measures, folded_faces,
+                      solve_lap, solve_mve, solve_ncc, source_projected_areas)
 from ..quality import correspondence_stretch, relief_gain, self_intersecting_pairs
 from ..solvers.gauss_newton import CUT
 from ..solvers.result import SolveResult
@@ -380,7 +381,8 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         energy, the fold guard's, the relief matched, the one without texture handles and each
         relief cut, those that ran — with its ``stage``, ``iterations``, ``reason``, ``cut_steps`` (moves the line
         search cut below :data:`gttjax.solvers.gauss_newton.CUT` of the Gauss-Newton step: the
-        fold barrier blocking the steps), ``cg_iterations``, ``preconditioner_refreshes`` and
+        fold barrier blocking the steps), ``careful_steps`` (the careful steps among its moves:
+        :mod:`gttjax.solvers.gauss_newton`), ``cg_iterations``, ``preconditioner_refreshes`` and
         ``seconds``.
     """
     from ..jacobians.blocks import JACOBIANS
@@ -638,6 +640,7 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         alpha = out.history.get("alpha", [])
         solves.append({"stage": stage, "iterations": int(out.iterations), "reason": out.reason,
                        "cut_steps": int(sum(a < CUT for a in alpha)),
+                       "careful_steps": int(sum(out.history.get("careful", []))),
                        "cg_iterations": int(sum(out.history.get("cg_iterations", []))),
                        "preconditioner_refreshes": int(out.history.get("preconditioner_refreshes", 0)),
                        "seconds": float(out.timings["total"])})
@@ -911,8 +914,6 @@ def _guarded(problem, corr, heights, F_S, up):
     lines cross), and the barrier needs an unfolded start, with a margin (Gauss-Newton crawls
     on a barrier it starts against).
     """
-    from ..models import FoldGuard, fold_barrier, fold_measures, source_projected_areas
-
     ref = corr.base_normals[F_S].sum(axis=1)
     source = fold_barrier(dataclasses.replace(problem, guard=FoldGuard(ref, up)))
     source_area, mask = source_projected_areas(problem, up)
@@ -956,8 +957,6 @@ def _softened_at(guarded, x):
     steps to 2.4% above it from the displacement mapping cut to fit under the barrier). The
     penalty is finite: where it leaves a face folded, :func:`transfer` solves again from the
     displacement mapping."""
-    from ..models import fold_barrier, fold_measures
-
     barrier = fold_barrier(guarded)
     m = guarded.faces.shape[0]
     close = np.asarray(barrier.mask)[:m] & (fold_measures(guarded, x, barrier) < 0.5 * guarded.guard.threshold)
