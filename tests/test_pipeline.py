@@ -325,6 +325,37 @@ def test_geodesic_disk_equals_the_one_from_whole_mesh_geodesics(name, frac):
     assert np.array_equal(patch.face_ids, np.unique(_fill_holes(F, faces)))
 
 
+@pytest.mark.parametrize("name, where", [("bunny.off", "top"), ("spot.obj", "top"), ("spot.obj", "in a face")])
+def test_faces_near_the_centre_hold_every_face_reaching_into_the_ball(name, where):
+    # The exact geodesics run on these faces: a face with any point in the ball must be among
+    # them (sampled densely on every face; "in a face": a ball inside the largest face, which
+    # holds none of its corners), and no face whose nearest corner is farther than the radius
+    # plus its longest edge.
+    from gttjax.geometry.patch import _faces_reaching
+
+    V, F = load(name)
+    if where == "top":
+        r = 0.1 * np.ptp(V, axis=0).max()
+        centre = V[int(np.argmax(V[:, 2]))] + 0.3 * r * np.array([0.6, 0.0, -0.8])
+    else:
+        big = int(np.argmax(np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)))
+        centre = V[F[big]].mean(axis=0)
+        r = 0.5 * np.linalg.norm(V[F[big]] - centre, axis=1).min()
+    near = _faces_reaching(V, F, centre, r)
+    k = 12
+    a, b = np.meshgrid(np.arange(k + 1), np.arange(k + 1))
+    keep = a + b <= k
+    w = np.column_stack([a[keep], b[keep], k - a[keep] - b[keep]]) / k  # barycentric samples
+    points = np.einsum("sk,fkd->fsd", w, V[F])
+    reaching = np.flatnonzero((np.linalg.norm(points - centre, axis=2) <= r).any(axis=1))
+    assert reaching.size and np.isin(reaching, near).all()
+    if where != "top":
+        assert big in reaching and not (np.linalg.norm(V[F[big]] - centre, axis=1) <= r).any()
+    corner = np.linalg.norm(V[F[near]] - centre, axis=2).min(axis=1)
+    longest = np.linalg.norm(V[F[near]] - V[F[near][:, [1, 2, 0]]], axis=2).max(axis=1)
+    assert np.all(corner <= r + longest * (1 + 1e-12))
+
+
 def _inside_shares(V, F, patch):
     """At each boundary vertex, the share of its total angle inside the patch."""
     from gttjax.quality import triangle_angles

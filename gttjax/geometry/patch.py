@@ -368,13 +368,17 @@ def _faces_reaching(V, F, centre, radius) -> np.ndarray:
     """
     gap = V - centre
     d2 = np.einsum("ij,ij->i", gap, gap)
-    corner = np.sqrt(np.minimum(np.minimum(d2[F[:, 0]], d2[F[:, 1]]), d2[F[:, 2]]))
-    return np.flatnonzero(corner <= radius + _longest_edges(V, F))
+    columns = np.ascontiguousarray(F.T)
+    corner = np.sqrt(np.minimum(np.minimum(d2.take(columns[0]), d2.take(columns[1])), d2.take(columns[2])))
+    return np.flatnonzero(corner <= radius + _longest_edges(V, columns))
 
 
-def _longest_edges(V, F) -> np.ndarray:
-    """Longest edge of each face: no point of a face is farther than this from its corners."""
-    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]  # three (m, 3) gathers, not one (m, 3, 3) and a copy
+def _longest_edges(V, columns) -> np.ndarray:
+    """Longest edge of each face (``columns``: the faces' corners as three contiguous rows, ``F.T``):
+    no point of a face is farther than this from its corners."""
+    # Three (m, 3) gathers, not one (m, 3, 3) and a copy; np.take with contiguous indices
+    # gathers rows in about half the time of fancy indexing with a column of F (2.3M faces).
+    A, B, C = (V.take(c, axis=0) for c in columns)
 
     def squared(X, Y):
         d = X - Y
