@@ -503,6 +503,48 @@ def folded_faces(problem: GTTProblem, x_unknown, soft: bool = False) -> np.ndarr
     return np.flatnonzero(guarded & (d <= 0))
 
 
+def branch_points(problem: GTTProblem, x_unknown) -> np.ndarray:
+    """Unknown vertices (mesh ids) at unknowns ``x`` around which the surface covers the base
+    twice or more: their one ring, projected along the mean of its faces' guard normals, winds
+    round them two or more times (the corner angles there sum to 4π or more).
+
+    The fold barrier keeps every guarded face's orientation, not the surface one-to-one over
+    the base: a ring of faces all the right way up can still wind twice round its vertex, and
+    the faces on its two sheets then cross. With every face of a ring held by the barrier
+    itself that cannot arise (the winding is an integer and changes only when a face of the
+    ring turns edge-on), but a face on the guard's finite penalty (``guard.soft``) can pass
+    through edge-on and leave one (bricks at 192² on the bunny's back,
+    ``benchmarks/texture_resolution.py``: its crossing pairs, which four relief cuts left, lay
+    round two such vertices). Only vertices whose faces are all guarded count."""
+    barrier = fold_barrier(problem)
+    m = problem.faces.shape[0]
+    F = problem.faces
+    n_vertices = problem.source.shape[0]
+    X = np.asarray(problem.source, dtype=np.float64).copy()
+    X[problem.layout.unknown_ids] = np.asarray(x_unknown)[: problem.n_unknown]
+    X[problem.layout.fixed_ids] = problem.fixed_positions
+    normals = np.asarray(barrier.normals)[:m]
+    guarded = np.asarray(barrier.mask)[:m]
+    up = np.zeros((n_vertices, 3))
+    for k in range(3):
+        np.add.at(up, F[:, k], normals)
+    up /= np.maximum(np.linalg.norm(up, axis=1, keepdims=True), np.finfo(np.float64).tiny)
+    angles = np.zeros(n_vertices)
+    for k in range(3):
+        o, a, b = F[:, k], F[:, (k + 1) % 3], F[:, (k + 2) % 3]
+        n = up[o]
+        u, w = X[a] - X[o], X[b] - X[o]
+        u = u - np.einsum("ij,ij->i", u, n)[:, None] * n
+        w = w - np.einsum("ij,ij->i", w, n)[:, None] * n
+        angles += np.bincount(o, np.arctan2(np.einsum("ij,ij->i", np.cross(u, w), n), np.einsum("ij,ij->i", u, w)),
+                              minlength=n_vertices)
+    all_guarded = np.ones(n_vertices, dtype=bool)
+    all_guarded[F[~guarded].ravel()] = False
+    unknown = np.zeros(n_vertices, dtype=bool)
+    unknown[problem.layout.unknown_ids] = True
+    return np.flatnonzero(unknown & all_guarded & (angles > 3 * np.pi))
+
+
 def initial_guess(model: MVEModel, init) -> np.ndarray:
     """Unknown positions ``(n, 3)`` to start Gauss-Newton from.
 

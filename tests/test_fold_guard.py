@@ -15,7 +15,7 @@ import gttjax
 from gttjax.errors import ArgumentError
 from gttjax.examples import cylinder_problem
 from gttjax.geometry import geodesic_disk_patch
-from gttjax.models import FoldGuard, build_problem, folded_faces, mve_model, solve_mve
+from gttjax.models import FoldGuard, branch_points, build_problem, folded_faces, mve_model, solve_mve
 from gttjax.pipeline import transfer
 from gttjax.cli import data_path
 from gttjax.pipeline.texture import read_heightmap
@@ -226,7 +226,11 @@ def test_guard_removes_the_folds_of_a_rough_texture_on_a_scan(bunny_back, bunny_
     # It started from the paper's minimiser, the faces it took below half the threshold on the
     # finite penalty, and that left none folded (no second start was needed).
     assert g["start"] == "paper's minimiser" and g["restart_folds"] == 0 and g["restart_soft_faces"] >= 1
+    assert g["restart_branch_points"] == 0
     assert [s["stage"] for s in guarded.report["solves"]][:2] == ["paper's energy", "fold guard"]
+    # From here on the barrier itself holds the faces the restart had on the finite penalty:
+    # the problem's guard has only the faces folded laid flat soft, as the barrier's own.
+    assert int(np.sum(guarded.problem.guard.soft)) == g["soft_faces"]
     assert q["flipped_faces"] == 0 and q["self_intersections"] == 0 and q["ok"], q["problems"]
     assert guarded.report["converged"]
     # The barrier is a small part of the final energy (measured 0.2%): it acts on a few faces.
@@ -255,6 +259,61 @@ def test_a_restart_that_leaves_a_fold_falls_back_to_the_displacement_start(bunny
     # The barrier's own guard (only the faces folded laid flat are soft) solved it: no fold.
     assert int(np.sum(out.problem.guard.soft)) == g["soft_faces"]
     assert out.quality["flipped_faces"] == 0 and out.quality["self_intersections"] == 0 and out.report["converged"]
+
+
+def test_branch_points_finds_a_ring_wound_twice_round_its_vertex(guarded):
+    # Every face the right way up, yet the ring of one vertex winds twice round it (its eight
+    # neighbours laid 90° apart in its tangent plane, twice round): the faces of its two
+    # sheets cross, which no face's orientation shows. At the exact surface, none.
+    prob, _, _ = guarded
+    P = cylinder_problem(24, rate=20)
+    x = P.exact[prob.layout.unknown_ids].copy()
+    assert branch_points(prob, x).size == 0
+    F = prob.faces
+    unknown = np.zeros(prob.source.shape[0], bool)
+    unknown[prob.layout.unknown_ids] = True
+    valence = np.bincount(F.ravel(), minlength=unknown.size)
+    fans = [v for v in np.flatnonzero(unknown & (valence == 8))
+            if unknown[F[(F == v).any(axis=1)]].all()]
+    v = int(fans[len(fans) // 2])
+    around = F[(F == v).any(axis=1)]
+    nxt = {}
+    for f in around:  # each face (v, a, b) in its orientation: a -> b round v
+        k = int(np.flatnonzero(f == v)[0])
+        nxt[int(f[(k + 1) % 3])] = int(f[(k + 2) % 3])
+    ring = [next(iter(nxt))]
+    while len(ring) < 8:
+        ring.append(nxt[ring[-1]])
+    row = {int(u): i for i, u in enumerate(prob.layout.unknown_ids)}
+    X = P.exact.copy()
+    n = np.mean(face_normals(P.exact, around), axis=0)
+    n /= np.linalg.norm(n)
+    e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    r = 0.5 * np.linalg.norm(X[ring[0]] - X[v])
+    for i, u in enumerate(ring):
+        t = i * 4 * np.pi / 8
+        x[row[u]] = X[v] + r * (np.cos(t) * e1 + np.sin(t) * e2)
+    Y = X.copy()
+    Y[prob.layout.unknown_ids] = x
+    cross = np.cross(Y[around[:, 1]] - Y[around[:, 0]], Y[around[:, 2]] - Y[around[:, 0]]) @ n
+    assert np.all(cross > 0)  # every face of the fan the right way up
+    assert v in branch_points(prob, x)
+
+
+def test_a_restart_that_leaves_a_ring_wound_twice_falls_back_to_the_displacement_start(bunny_back, monkeypatch):
+    # As a fold left by the restart's finite penalty: the barrier alone is then solved from the
+    # displacement mapping (provoked: branch_points reports a vertex after the restart).
+    T = sys.modules["gttjax.pipeline.transfer"]
+    monkeypatch.setattr(T, "branch_points", lambda problem, x: np.array([problem.layout.unknown_ids[0]]))
+    V, F, patch, gravel = bunny_back
+    out = transfer((V, F), patch, gravel, resolution=48, outline="round")
+    g = out.report["fold_guard"]
+    assert g["start"] == "displacement" and g["restart_folds"] == 0 and g["restart_branch_points"] == 1
+    assert [s["stage"] for s in out.report["solves"]][:3] == ["paper's energy", "fold guard",
+                                                             "fold guard, from the displacement"]
+    assert out.quality["flipped_faces"] == 0 and out.quality["self_intersections"] == 0
 
 
 @pytest.mark.parametrize("solver", ["gn", "optimistix-lm"])

@@ -15,8 +15,8 @@ from ..errors import GTTError, PatchError, QualityError, TextureError
 from ..geometry.io import load_mesh
 from ..geometry.patch import Patch, patch_from_faces, unmerged_note
 from ..geometry.validation import validated_mesh
-from ..models import (BaseSurface, FoldGuard, build_problem, fold_barrier, fold_measures, folded_faces,
-                      solve_lap, solve_mve, solve_ncc, source_projected_areas)
+from ..models import (BaseSurface, FoldGuard, branch_points, build_problem, fold_barrier, fold_measures,
+                      folded_faces, solve_lap, solve_mve, solve_ncc, source_projected_areas)
 from ..quality import correspondence_stretch, relief_gain, self_intersecting_pairs
 from ..solvers.gauss_newton import CUT
 from ..solvers.result import SolveResult
@@ -259,10 +259,12 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
         barrier that keeps every face's area projected on the base normal above zero
         (:class:`gttjax.models.FoldGuard`), from the paper's minimiser, with the faces it takes
         below half the barrier's threshold given the guard's finite penalty instead (the barrier
-        cannot start on a folded face); where that leaves a face folded, from the largest
-        unfolded fraction of the displacement mapping, under the barrier alone.
-        ``report["fold_guard"]`` says whether it was used, what the unguarded solve gave and
-        which start served (``"start"``, ``"restart_soft_faces"``, ``"restart_folds"``). If the
+        cannot start on a folded face); where that leaves a face folded or a vertex whose ring
+        winds twice round it (:func:`gttjax.models.branch_points`), from the largest unfolded
+        fraction of the displacement mapping, under the barrier alone; later solves hold every
+        face by the barrier itself. ``report["fold_guard"]`` says whether it was used, what the
+        unguarded solve gave and which start served (``"start"``, ``"restart_soft_faces"``,
+        ``"restart_folds"``, ``"restart_branch_points"``). If the
         guarded solve stops unconverged (out of steps, stalled, or
         crawling: ``GUARD_CRAWL`` steps in a row cut to 1/64 or less by the line search)
         while texture handles (``texture_rate``) hold the displacement mapping, which folds in a
@@ -660,15 +662,23 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             restart, softened = _softened_at(guarded, result.vertices)
             result = solve(restart, result.vertices, "fold guard")
             left = int(folded_faces(guarded, result.vertices).size)
-            guard_report.update(restart_soft_faces=softened, restart_folds=left,
+            # A face on the finite penalty can pass through edge-on where the barrier would
+            # not let it, and leave its ring wound twice round a vertex with every face the
+            # right way up (no fold, but the two sheets cross: models.branch_points).
+            branched = 0 if left else int(branch_points(guarded, result.vertices).size)
+            guard_report.update(restart_soft_faces=softened, restart_folds=left, restart_branch_points=branched,
                                 restart_converged=bool(result.converged), start="paper's minimiser")
-            if not left and np.all(np.isfinite(result.vertices)):
-                problem = restart  # (unconverged too: the stall handling below goes on from it)
+            if not left and not branched and np.all(np.isfinite(result.vertices)):
+                # Every face the barrier guards is unfolded now: later solves (the relief's
+                # match and cuts, the texture handles let go) hold them all by the barrier
+                # itself, under which no face can pass through edge-on. (Unconverged too: the
+                # stall handling below goes on from it.)
+                problem = guarded
             else:
-                # The finite penalty left faces folded: solve the barrier from its own unfolded
-                # start, the displacement mapping cut to fit.
-                say(f"fold guard: from the paper's minimiser it left {left} faces folded; "
-                    "solving again from the displacement mapping")
+                # The finite penalty left faces folded, or a ring wound twice: solve the barrier
+                # from its own unfolded start, the displacement mapping cut to fit.
+                say(f"fold guard: from the paper's minimiser it left {left} faces folded and {branched} vertices "
+                    "wound twice; solving again from the displacement mapping")
                 guard_report["start"] = "displacement"
                 problem = guarded
                 result = solve(problem, guarded_init, "fold guard, from the displacement")
