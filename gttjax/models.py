@@ -520,9 +520,7 @@ def branch_points(problem: GTTProblem, x_unknown) -> np.ndarray:
     m = problem.faces.shape[0]
     F = problem.faces
     n_vertices = problem.source.shape[0]
-    X = np.asarray(problem.source, dtype=np.float64).copy()
-    X[problem.layout.unknown_ids] = np.asarray(x_unknown)[: problem.n_unknown]
-    X[problem.layout.fixed_ids] = problem.fixed_positions
+    X = problem.full_vertices(x_unknown)
     normals = np.asarray(barrier.normals)[:m]
     guarded = np.asarray(barrier.mask)[:m]
     up = np.zeros((n_vertices, 3))

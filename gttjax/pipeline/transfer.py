@@ -668,19 +668,17 @@ def transfer(base, patch, texture, *, method: str = "mve", rate: float = 20.0, l
             branched = 0 if left else int(branch_points(guarded, result.vertices).size)
             guard_report.update(restart_soft_faces=softened, restart_folds=left, restart_branch_points=branched,
                                 restart_converged=bool(result.converged), start="paper's minimiser")
-            if not left and not branched and np.all(np.isfinite(result.vertices)):
-                # Every face the barrier guards is unfolded now: later solves (the relief's
-                # match and cuts, the texture handles let go) hold them all by the barrier
-                # itself, under which no face can pass through edge-on. (Unconverged too: the
-                # stall handling below goes on from it.)
-                problem = guarded
-            else:
+            # From here on (the relief's match and cuts, the texture handles let go) every face is
+            # held by the barrier itself, under which no face can pass through edge-on: after a
+            # restart that left every guarded face unfolded (unconverged too: the stall handling
+            # below goes on from it), or from the displacement start.
+            problem = guarded
+            if left or branched or not np.all(np.isfinite(result.vertices)):
                 # The finite penalty left faces folded, or a ring wound twice: solve the barrier
                 # from its own unfolded start, the displacement mapping cut to fit.
                 say(f"fold guard: from the paper's minimiser it left {left} faces folded and {branched} vertices "
                     "wound twice; solving again from the displacement mapping")
                 guard_report["start"] = "displacement"
-                problem = guarded
                 result = solve(problem, guarded_init, "fold guard, from the displacement")
     match_report = {"enabled": bool(match_relief and mve_height_map), "applied": False,
                     "gain_before": None, "gain_rounds": [], "vertices": 0, "smallest_factor": 1.0,
